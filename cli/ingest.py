@@ -1,0 +1,152 @@
+"""`palum-batch ingest` and `palum-batch inspect`."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import click
+from tqdm import tqdm
+
+from pipeline.dataset import DatasetError, open_dataset
+from pipeline.groups import GROUP_NAMES
+from pipeline.ingest import IngestError, ingest
+from pipeline.policy import PolicyError, builtin_policies, load_policy
+
+EXIT_OK = 0
+EXIT_REJECTS = 3  # the run finished, some files were rejected (see `inspect`)
+EXIT_STRICT_STOP = 4  # --strict stopped at the first rejected file
+
+
+@click.command("ingest")
+@click.argument("libraries", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
+              help="Dataset directory to create or extend.")
+@click.option("--policy", default="mixamo", show_default=True,
+              help=f"Joint policy: a built-in name ({', '.join(builtin_policies())}) or a TOML policy file.")
+@click.option("--split", type=click.Choice(["none", "san"]), default="none", show_default=True,
+              help="'san' also adds each standard character's SAN-split `<name>_m` variant, its clips split too.")
+@click.option("--fps", type=float, default=30.0, show_default=True,
+              help="Resample to this rate (60 -> 30 keeps every second frame); 0 keeps the native rate.")
+@click.option("--character-from", type=click.Choice(["folder", "file"]), default="folder", show_default=True,
+              help="Take the character name from the clip's folder, or from the file name (one file per character).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes of a local Dask cluster; 1 runs in this process.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Address of an existing Dask scheduler (tcp://host:8786); overrides --workers.")
+@click.option("--strict", is_flag=True, help="Stop at the first rejected file.")
+@click.option("--shard-size", type=click.IntRange(min=1), default=64, show_default=True,
+              help="Clips per Parquet shard.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def ingest_command(libraries, out, policy, split, fps, character_from, workers, scheduler, strict, shard_size, quiet):
+    """Ingest Mixamo-style BVH LIBRARIES (folders of <Character>/<Clip>.bvh, or files) into a
+    Parquet dataset.
+
+    Every input file becomes exactly one clip row or one reject row with a reason.
+    Re-running adds only files not yet in the dataset; a killed run is completed
+    by the next one.
+
+    \b
+    Exit status: 0 all files ingested; 3 some files rejected (listed by
+    `palum-batch inspect`); 4 --strict stopped at a rejected file; 1 the run
+    could not start (bad option, unreadable policy, dataset of other options).
+    """
+    try:
+        joint_policy = load_policy(policy)
+    except PolicyError as error:
+        raise click.ClickException(str(error)) from None
+
+    bar = None
+    started = time.perf_counter()
+
+    def progress(result, summary):
+        nonlocal bar
+        if quiet:
+            return
+        if bar is None:
+            bar = tqdm(total=summary.files_seen - summary.files_skipped, unit="file", desc="ingest",
+                       file=sys.stderr, dynamic_ncols=True)
+        bar.update(1)
+        elapsed = max(time.perf_counter() - started, 1e-9)
+        bar.set_postfix(clips_per_s=f"{summary.clips_written / elapsed:.1f}", rejects=summary.rejects_written)
+
+    try:
+        summary = ingest(libraries, out, joint_policy, fps=fps, split=split, character_from=character_from,
+                         workers=workers, scheduler=scheduler, strict=strict, shard_size=shard_size,
+                         progress=progress)
+    except (IngestError, DatasetError) as error:
+        raise click.ClickException(str(error)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+
+    click.echo(f"{summary.dataset}: {summary.clips_written} clips written, {summary.rejects_written} rejected, "
+               f"{summary.files_skipped} already ingested, of {summary.files_seen} files "
+               f"({len(summary.characters)} characters, {summary.seconds:.1f}s)")
+    if summary.stopped_early:
+        click.echo("stopped at the first rejected file (--strict); `palum-batch inspect` lists it", err=True)
+        sys.exit(EXIT_STRICT_STOP)
+    if summary.rejects_written:
+        click.echo(f"{summary.rejects_written} files rejected; `palum-batch inspect {out}` lists the reasons",
+                   err=True)
+        sys.exit(EXIT_REJECTS)
+
+
+def dataset_summary(path: str) -> dict:
+    """The machine summary `inspect --json` prints."""
+    ds = open_dataset(path)
+    table = ds.clip_table()
+    counts = table.groupby("character").size().to_dict() if len(table) else {}
+    characters = {}
+    for name in ds.characters:
+        info = ds.character(name)
+        characters[name] = {
+            "clips": int(counts.get(name, 0)),
+            "joints": list(info.skeleton.names),
+            "joint_count": info.skeleton.num_joints,
+            "original_joint_count": info.original.num_joints,
+            "height": info.height,
+            "root_height": info.root_height,
+            "variant": info.variant,
+            "groups": {g: [info.skeleton.names[j] for j in idx] for g, idx in zip(GROUP_NAMES, info.groups)},
+            "frames": int(table.loc[table.character == name, "frames"].sum()) if len(table) else 0,
+        }
+    rejects = [{"path": r.path, "reason": r.reason} for r in ds.rejects().itertuples()]
+    manifest = {k: v for k, v in ds.manifest.items() if k != "inputs"}
+    return {"dataset": str(ds.root), "clips": int(len(table)), "characters": characters, "rejects": rejects,
+            "manifest": manifest}
+
+
+@click.command("inspect")
+@click.argument("dataset", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary instead of the human one.")
+def inspect_command(dataset, as_json):
+    """Summarise an ingested DATASET: clips and joints per character, heights, groups,
+    rejects with reasons, and the manifest."""
+    try:
+        summary = dataset_summary(dataset)
+    except DatasetError as error:
+        raise click.ClickException(str(error)) from None
+    if as_json:
+        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        return
+    manifest = summary["manifest"]
+    options = manifest.get("options", {})
+    click.echo(f"{summary['dataset']}: {summary['clips']} clips, {len(summary['characters'])} characters, "
+               f"{len(summary['rejects'])} rejects")
+    click.echo(f"policy {options.get('policy', {}).get('name')}, fps {options.get('fps')}, "
+               f"split {options.get('split')}, dataset id {manifest.get('dataset_id')}"
+               + ("" if manifest.get("complete", True) else "  (INCOMPLETE: re-run ingest to finish)"))
+    click.echo("")
+    click.echo(f"{'character':<20} {'clips':>6} {'joints':>7} {'of':>4} {'height':>8}  groups (joints each)")
+    for name, info in summary["characters"].items():
+        groups = " ".join(f"{g}:{len(j)}" for g, j in info["groups"].items())
+        click.echo(f"{name:<20} {info['clips']:>6} {info['joint_count']:>7} {info['original_joint_count']:>4} "
+                   f"{info['height']:>8.2f}  {groups}")
+    for name, info in summary["characters"].items():
+        click.echo(f"\n{name} joints: {', '.join(info['joints'])}")
+    if summary["rejects"]:
+        click.echo("\nrejects:")
+        for reject in summary["rejects"]:
+            click.echo(f"  {reject['reason']}")

@@ -1,0 +1,76 @@
+"""``palum-batch splits``: the sc/uc x sm/um evaluation-split manifest of a dataset."""
+
+from __future__ import annotations
+
+import click
+
+from pipeline.splits import KINDS, SCENARIOS, SplitError, split_dataset, write_manifest
+
+
+def format_split_table(manifest: dict) -> str:
+    """A per-scenario table of pair counts (intra, cross, total, excluded)."""
+    counts = manifest["header"]["counts"]
+    header = ("scenario",) + KINDS + ("total", "excluded")
+    rows = [header]
+    for s in SCENARIOS:
+        pairs = counts["pairs"][s]
+        rows.append((s,) + tuple(str(pairs[k]) for k in KINDS)
+                    + (str(pairs["total"]), str(counts["excluded_pairs"][s])))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(r[0].ljust(widths[0]) if i == 0 else r[i].rjust(widths[i])
+                       for i in range(len(header))) for r in rows]
+    chars, motions = manifest["characters"], counts["motions"]
+    lines.append("")
+    lines.append(f"training clips: {counts['training_clips']} "
+                 f"({len(chars['train'])} training characters x {motions['seen']} seen motions, "
+                 f"less missing clips)")
+    lines.append(f"characters: train {', '.join(chars['train']) or '-'}; "
+                 f"test {', '.join(chars['test']) or '-'}")
+    if chars["absent_optional"]:
+        lines.append(f"absent optional characters: {', '.join(chars['absent_optional'])}")
+    if chars["ignored"]:
+        lines.append(f"ignored (not in the spec): {', '.join(chars['ignored'])}")
+    lines.append(f"motions: {motions['seen']} seen, {motions['unseen']} unseen, "
+                 f"{motions['excluded']} excluded")
+    missing = manifest["missing_clips"]
+    if missing:
+        lines.append("missing clips: " + "; ".join(f"{c} lacks {len(v)}" for c, v in sorted(missing.items())))
+    return "\n".join(lines)
+
+
+@click.command("splits")
+@click.argument("dataset", type=click.Path(file_okay=False))
+@click.option("--spec", "spec_path", required=True, type=click.Path(dir_okay=False),
+              help="Split spec (TOML): training and test characters, unseen motions, e.g. "
+                   "data_manifests/mixamo.toml.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Where to write the split manifest (JSON), e.g. data_manifests/mixamo-splits.json.")
+def splits_command(dataset: str, spec_path: str, out_path: str) -> None:
+    """Write the evaluation-split manifest of DATASET (an ingested dataset directory).
+
+    The spec names the training (seen) characters, the test (unseen) characters
+    and the unseen motions (by name or by a seeded hash rule). The manifest lists
+    the training clips (training characters x seen motions) and, for each scenario
+    sc+sm, sc+um, uc+sm, uc+um (target character seen/unseen x motion
+    seen/unseen), every evaluation pair: a source character's clip retargeted to
+    another character that has the same clip, labelled intra- or cross-structural
+    by topology. Pairs whose frame counts differ are listed as excluded.
+
+    Reads only DATASET/clips/*.parquet (character, clip, frames),
+    DATASET/skeletons.parquet (character, topology) and DATASET/manifest.json.
+    The output is byte-identical for the same dataset and spec.
+
+    Example:
+
+        palum-batch splits DATASET --spec data_manifests/mixamo.toml --out data_manifests/mixamo-splits.json
+    """
+    try:
+        manifest = split_dataset(dataset, spec_path)
+        write_manifest(manifest, out_path)
+    except SplitError as exc:
+        raise click.ClickException(str(exc)) from exc
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else out_path
+        raise click.ClickException(f"{where}: {exc.strerror or exc}") from exc
+    click.echo(format_split_table(manifest))
+    click.echo(f"wrote {out_path}")

@@ -1,0 +1,210 @@
+"""Reading API for an ingested dataset (what training, retargeting and
+evaluation use).
+
+    ds = open_dataset("data/mixamo")
+    ds.characters                       # ["Aj", "Aj_m", ...]
+    info = ds.character("Aj")           # CharacterInfo: kept skeleton, groups, heights, original rig
+    ds.clip_table()                     # pandas DataFrame, one row per clip, no arrays
+    for clip in ds.iter_clips(characters=["Aj"]):   # one shard in memory at a time
+        clip.rotation_6d                # (F, J, 6) float32
+    ds.load_clip("Aj", "Box Turn")
+
+Arrays are float32 in BVH units; shapes are in :class:`Clip`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from .shards import shard_paths
+from .skeleton import Skeleton
+
+_ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions", "features")
+
+
+class DatasetError(ValueError):
+    """A dataset directory that is missing or incomplete."""
+
+
+def _split_channels(joined: list[str]) -> list[tuple[str, ...]]:
+    return [tuple(c.split()) for c in joined]
+
+
+def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
+    names = row[f"{prefix}names" if prefix else "joint_names"]
+    end_j = row[f"{prefix}end_site_joints"]
+    end_off = np.array(row[f"{prefix}end_site_offsets"], dtype=np.float64).reshape(-1, 3)
+    return Skeleton(
+        names=list(names),
+        parents=np.array(row[f"{prefix}parents"]),
+        offsets=np.array(row[f"{prefix}offsets"], dtype=np.float64).reshape(-1, 3),
+        channels=_split_channels(row[f"{prefix}channels"]),
+        end_sites={int(j): end_off[k] for k, j in enumerate(end_j)},
+    )
+
+
+@dataclass
+class CharacterInfo:
+    """A character's rig as ingested.
+
+    skeleton:    the kept joints (after the joint policy / split)
+    original:    the full rig of the source file, for BVH export
+    kept_index:  (J,) kept joint -> index in ``original``
+    groups:      six lists of kept joint indices (pipeline.groups.GROUP_NAMES order)
+    tpose:       (J, 3) rest positions relative to the root, BVH units
+    height:      SAN height; root_height: rest root height (both BVH units)
+    """
+
+    name: str
+    variant: str
+    base_character: str
+    skeleton: Skeleton
+    original: Skeleton
+    kept_index: np.ndarray
+    groups: list[list[int]]
+    tpose: np.ndarray
+    height: float
+    root_height: float
+    topology: str
+    source_path: str
+
+    @property
+    def joint_names(self) -> list[str]:
+        return self.skeleton.names
+
+
+@dataclass
+class Clip:
+    """One clip's arrays. F frames, J kept joints."""
+
+    character: str
+    clip: str
+    fps: float
+    frame_time: float
+    root_position: np.ndarray   # (F, 3)
+    rotation_6d: np.ndarray     # (F, J, 6) local rotations
+    positions: np.ndarray       # (F, J, 3) global FK positions
+    features: np.ndarray        # (F, 12 + 9 (J - 1))
+    source_path: str = ""
+
+    @property
+    def frames(self) -> int:
+        return int(self.root_position.shape[0])
+
+
+def _clip_from_row(row: dict) -> Clip:
+    """A Clip from a shard row; array columns that were not read come back empty."""
+    frames, joints = int(row["frames"]), int(row["joints"])
+
+    def array(name: str, shape: tuple[int, ...]) -> np.ndarray:
+        values = row.get(name)
+        if values is None:
+            return np.zeros((0,), np.float32)
+        return np.asarray(values, dtype=np.float32).reshape(shape)
+
+    return Clip(
+        character=row["character"], clip=row["clip"], fps=float(row["fps"]), frame_time=float(row["frame_time"]),
+        root_position=array("root_position", (frames, 3)),
+        rotation_6d=array("rotation_6d", (frames, joints, 6)),
+        positions=array("positions", (frames, joints, 3)),
+        features=array("features", (frames, -1)),
+        source_path=row.get("source_path", ""),
+    )
+
+
+class Dataset:
+    """An ingested dataset directory (see README, "Dataset schema")."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        if not (self.root / "manifest.json").is_file():
+            raise DatasetError(f"{self.root}: not a palum-batch dataset (no manifest.json); run `palum-batch ingest`")
+        self.manifest = json.loads((self.root / "manifest.json").read_text())
+
+    @property
+    def dataset_id(self) -> str:
+        return self.manifest.get("dataset_id", "")
+
+    @cached_property
+    def _skeleton_rows(self) -> dict[str, dict]:
+        path = self.root / "skeletons.parquet"
+        if not path.is_file():
+            return {}
+        return {row["character"]: row for row in pq.read_table(path).to_pylist()}
+
+    @property
+    def characters(self) -> list[str]:
+        return sorted(self._skeleton_rows)
+
+    def character(self, name: str) -> CharacterInfo:
+        try:
+            row = self._skeleton_rows[name]
+        except KeyError:
+            raise DatasetError(
+                f"{self.root}: no character {name!r} (have: {', '.join(self.characters) or 'none'})") from None
+        return CharacterInfo(
+            name=name, variant=row["variant"], base_character=row["base_character"],
+            skeleton=_skeleton_from_row(row), original=_skeleton_from_row(row, "original_"),
+            kept_index=np.array(row["kept_index"], dtype=np.int64),
+            groups=[list(g) for g in row["groups"]],
+            tpose=np.array(row["tpose"], dtype=np.float64).reshape(-1, 3),
+            height=float(row["height"]), root_height=float(row["root_height"]),
+            topology=row["topology"], source_path=row["source_path"],
+        )
+
+    def clip_table(self) -> pd.DataFrame:
+        """One row per clip: character, clip, variant, frames, joints, fps, source, shard."""
+        columns = ["character", "clip", "variant", "frames", "joints", "fps", "frame_time", "source_path",
+                   "source_sha256", "policy_fk_error"]
+        frames = []
+        for shard in shard_paths(self.root, "clips"):
+            table = pq.read_table(shard, columns=columns).to_pandas()
+            table["shard"] = shard.name
+            frames.append(table)
+        if not frames:
+            return pd.DataFrame(columns=columns + ["shard"])
+        return pd.concat(frames, ignore_index=True).sort_values(["character", "clip"], ignore_index=True)
+
+    def rejects(self) -> pd.DataFrame:
+        frames = [pq.read_table(p).to_pandas() for p in shard_paths(self.root, "rejects")]
+        if not frames:
+            return pd.DataFrame(columns=["path", "source_sha256", "reason"])
+        return pd.concat(frames, ignore_index=True).sort_values("path", ignore_index=True)
+
+    def iter_clips(self, characters: Iterable[str] | None = None, clips: Iterable[str] | None = None,
+                   columns: Iterable[str] = _ARRAY_COLUMNS) -> Iterator[Clip]:
+        """Clips shard by shard (only one shard's rows in memory), filtered by character / clip name."""
+        wanted_chars = set(characters) if characters is not None else None
+        wanted_clips = set(clips) if clips is not None else None
+        needed = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path", *columns]
+        for shard in shard_paths(self.root, "clips"):
+            table = pq.read_table(shard, columns=needed)
+            mask = None
+            if wanted_chars is not None:
+                mask = pc.is_in(table["character"], value_set=pa.array(sorted(wanted_chars)))
+            if wanted_clips is not None:
+                m2 = pc.is_in(table["clip"], value_set=pa.array(sorted(wanted_clips)))
+                mask = m2 if mask is None else pc.and_(mask, m2)
+            if mask is not None:
+                table = table.filter(mask)
+            for row in table.to_pylist():
+                yield _clip_from_row(row)
+
+    def load_clip(self, character: str, clip: str) -> Clip:
+        for found in self.iter_clips(characters=[character], clips=[clip]):
+            return found
+        raise DatasetError(f"{self.root}: no clip {clip!r} of character {character!r}")
+
+
+def open_dataset(path: str | Path) -> Dataset:
+    return Dataset(path)

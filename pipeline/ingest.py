@@ -1,0 +1,386 @@
+"""The ingest stage: BVH library -> Parquet dataset.
+
+``process_file`` is the plain, picklable function a Dask worker runs on one
+input file: read, apply the joint policy, optionally add the SAN-split
+variant, resample, compute features. It never raises for bad input: it
+returns a reject with a reason a person can act on.
+
+``ingest`` drives it over a library (serially, on a local Dask cluster, or on
+an existing scheduler), consumes the results in input order (so the outcome
+does not depend on which worker finished first), and writes shards
+atomically. Bad-input policy: every input file ends up as exactly one clip
+row (plus its ``_m`` variant row with ``split="san"``) or one reject row.
+Re-running skips files already recorded (same path and content hash), so an
+interrupted run is completed by the next one, and nothing is duplicated.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import __version__
+from .bvh import BvhError, parse_bvh_bytes
+from .features import motion_features, resample, root_rest_height, skeleton_height
+from .groups import GroupingError, body_part_groups
+from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error
+from .rotations import matrix_to_rotation_6d
+from .shards import (
+    CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
+    read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard, write_reject_shard,
+)
+from .skeleton import Skeleton, forward_kinematics
+from .split import can_san_split, san_split
+
+SKELETON_TOLERANCE = 1e-3  # BVH units: clips of one character must share rest offsets to this
+
+
+class IngestError(RuntimeError):
+    """A problem with the run itself (not with one input file)."""
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    policy: dict                     # JointPolicy.to_dict()
+    fps: float = 30.0                # 0 keeps the native rate
+    split: str = "none"              # "none" or "san"
+    character_from: str = "folder"   # "folder": parent folder name; "file": the file name
+
+    def comparable(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class FileTask:
+    path: str
+    character: str
+    clip: str
+
+
+@dataclass
+class FileResult:
+    path: str
+    sha256: str
+    clips: list[dict] = field(default_factory=list)      # clip rows
+    skeletons: list[dict] = field(default_factory=list)  # skeleton rows, parallel to clips
+    reject: str | None = None
+
+
+# ---------------------------------------------------------------- one file
+
+def _skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
+                  groups) -> dict:
+    end_j = sorted(kept_skel.end_sites)
+    orig_end = sorted(original.end_sites)
+    return {
+        "character": character, "variant": variant, "base_character": base,
+        "source_path": source_path, "source_sha256": sha,
+        "joint_names": list(kept_skel.names), "parents": kept_skel.parents.astype(np.int32).tolist(),
+        "offsets": kept_skel.offsets.reshape(-1).tolist(),
+        "channels": [" ".join(c) for c in kept_skel.channels],
+        "end_site_joints": end_j, "end_site_offsets": [float(v) for j in end_j for v in kept_skel.end_sites[j]],
+        "tpose": kept_skel.rest_positions().reshape(-1).tolist(),
+        "height": skeleton_height(kept_skel, groups), "root_height": root_rest_height(kept_skel),
+        "groups": groups, "topology": kept_skel.topology_signature(),
+        "kept_index": [int(j) for j in kept_index],
+        "original_names": list(original.names), "original_parents": original.parents.astype(np.int32).tolist(),
+        "original_offsets": original.offsets.reshape(-1).tolist(),
+        "original_channels": [" ".join(c) for c in original.channels],
+        "original_end_site_joints": orig_end,
+        "original_end_site_offsets": [float(v) for j in orig_end for v in original.end_sites[j]],
+    }
+
+
+def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error) -> dict:
+    positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+    return {
+        "character": character, "clip": clip, "variant": variant,
+        "source_path": task_path, "source_sha256": sha,
+        "source_fps": source_fps, "source_frames": source_frames,
+        "fps": motion.fps, "frame_time": motion.frame_time,
+        "frames": motion.num_frames, "joints": skel.num_joints,
+        "root_position": as_float32_list(motion.root_position),
+        "rotation_6d": as_float32_list(matrix_to_rotation_6d(motion.rotations)),
+        "positions": as_float32_list(positions),
+        "features": as_float32_list(motion_features(skel, motion)),
+        "policy_fk_error": fk_error,
+    }
+
+
+def process_file(task: FileTask, options: IngestOptions) -> FileResult:
+    """Read one BVH file into clip rows (and skeleton rows), or a reject."""
+    try:
+        data = Path(task.path).read_bytes()
+    except OSError as error:
+        return FileResult(task.path, "", reject=f"{task.path}: cannot read: {error.strerror or error}")
+    sha = sha256_bytes(data)
+    result = FileResult(task.path, sha)
+    try:
+        skeleton, motion = parse_bvh_bytes(data, task.path)
+        policy = JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.policy.items()})
+        kept_skel, kept_motion, kept_index = apply_policy(skeleton, motion, policy)
+        groups = body_part_groups(kept_skel)
+        fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion)
+        out_motion = resample(kept_motion, options.fps)
+        result.skeletons.append(_skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
+                                              skeleton, groups))
+        result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, motion.fps,
+                                      motion.num_frames, kept_skel, out_motion, fk_error))
+        if options.split == "san" and can_san_split(kept_skel):
+            split_skel, split_motion = san_split(kept_skel, out_motion)
+            split_groups = body_part_groups(split_skel)
+            name = f"{task.character}_m"
+            result.skeletons.append(_skeleton_row(name, "san_split", task.character, task.path, sha, split_skel,
+                                                  range(split_skel.num_joints), split_skel, split_groups))
+            result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
+                                          motion.num_frames, split_skel, split_motion, fk_error))
+    except (BvhError, PolicyError, GroupingError, ValueError) as error:
+        message = str(error)
+        if not message.startswith(task.path):
+            message = f"{task.path}: {message}"
+        return FileResult(task.path, sha, reject=message)
+    except (RecursionError, MemoryError) as error:  # defensive: never take the run down
+        return FileResult(task.path, sha, reject=f"{task.path}: {type(error).__name__} while reading")
+    return result
+
+
+# ---------------------------------------------------------------- the run
+
+def discover(libraries: Iterable[str | Path], character_from: str = "folder") -> list[FileTask]:
+    """BVH files under the given folders (recursively) or given directly, sorted."""
+    tasks: dict[str, FileTask] = {}
+    for library in libraries:
+        root = Path(library)
+        if root.is_file():
+            files = [root]
+        elif root.is_dir():
+            files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() == ".bvh")
+        else:
+            raise IngestError(f"{library}: no such file or folder")
+        for f in files:
+            resolved = str(f.resolve())
+            if character_from == "folder":
+                character = f.parent.name
+            elif character_from == "file":
+                character = f.stem
+            else:
+                raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
+            tasks[resolved] = FileTask(resolved, character, f.stem)
+    return sorted(tasks.values(), key=lambda t: t.path)
+
+
+def _skeletons_match(a: dict, b: dict) -> str | None:
+    """None when two skeleton rows describe the same rig, else what differs."""
+    if a["joint_names"] != b["joint_names"] or a["parents"] != b["parents"]:
+        return "joint names or hierarchy"
+    diff = np.abs(np.array(a["offsets"]) - np.array(b["offsets"]))
+    if diff.size and diff.max() > SKELETON_TOLERANCE:
+        j = int(np.argmax(diff)) // 3
+        return f"rest offset of joint {a['joint_names'][j]!r} (by {diff.max():.4g})"
+    return None
+
+
+@dataclass
+class IngestSummary:
+    dataset: str
+    files_seen: int = 0
+    files_skipped: int = 0      # already in the dataset
+    clips_written: int = 0
+    rejects_written: int = 0
+    characters: list[str] = field(default_factory=list)
+    stopped_early: bool = False
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _load_existing(dataset: Path):
+    done: set[tuple[str, str]] = set()
+    clip_keys: dict[tuple[str, str], str] = {}
+    clips = read_columns(dataset, "clips", ["character", "clip", "source_path", "source_sha256"], CLIP_SCHEMA)
+    for character, clip, path, sha in zip(*(clips.column(c).to_pylist() for c in clips.column_names)):
+        done.add((path, sha))
+        clip_keys[(character, clip)] = sha
+    rejects = read_columns(dataset, "rejects", ["path", "source_sha256"], REJECT_SCHEMA)
+    for path, sha in zip(rejects.column("path").to_pylist(), rejects.column("source_sha256").to_pylist()):
+        done.add((path, sha))
+    skeletons: dict[str, dict] = {}
+    skel_path = dataset / "skeletons.parquet"
+    if skel_path.exists():
+        for row in pq.read_table(skel_path).to_pylist():
+            skeletons[row["character"]] = row
+    return done, clip_keys, skeletons
+
+
+def _versions() -> dict:
+    import numpy
+    import pandas
+    return {"palum_batch": __version__, "python": platform.python_version(), "numpy": numpy.__version__,
+            "pyarrow": pa.__version__, "pandas": pandas.__version__}
+
+
+def _results_in_order(tasks, options, workers, scheduler, window):
+    """Yield FileResults in task order, computed serially or on Dask."""
+    if scheduler is None and workers <= 1:
+        for task in tasks:
+            yield process_file(task, options)
+        return
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        pending: collections.deque = collections.deque()
+        iterator = iter(tasks)
+        for task in iterator:
+            pending.append(client.submit(process_file, task, options, pure=False))
+            if len(pending) >= window:
+                break
+        while pending:
+            future = pending.popleft()
+            result = future.result()
+            future.release()
+            nxt = next(iterator, None)
+            if nxt is not None:
+                pending.append(client.submit(process_file, nxt, options, pure=False))
+            yield result
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy, *, fps: float = 30.0,
+           split: str = "none", character_from: str = "folder", workers: int = 1, scheduler: str | None = None,
+           strict: bool = False, shard_size: int = 64,
+           progress: Callable[[FileResult, IngestSummary], None] | None = None) -> IngestSummary:
+    """Ingest BVH libraries into the dataset at ``out`` (created or extended)."""
+    if split not in ("none", "san"):
+        raise IngestError(f"--split must be 'none' or 'san', got {split!r}")
+    started = time.perf_counter()
+    dataset = Path(out)
+    options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
+    tasks = discover(libraries, character_from)
+    manifest_path = dataset / "manifest.json"
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if previous.get("options") != options.comparable():
+            raise IngestError(
+                f"{manifest_path}: the dataset was ingested with other options "
+                f"({previous.get('options')}); ingest into a new --out or use the same options")
+    dataset.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(dataset)
+    done, clip_keys, skeletons = _load_existing(dataset)
+    manifest = {"format": 1, "options": options.comparable(), "versions": _versions()}
+    if not manifest_path.exists():
+        atomic_write_json(manifest_path, {**manifest, "complete": False})
+
+    summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks))
+    todo = []
+    for task in tasks:
+        try:
+            sha = sha256_bytes(Path(task.path).read_bytes()) if any(p == task.path for p, _ in done) else None
+        except OSError:
+            sha = None
+        if sha is not None and (task.path, sha) in done:
+            summary.files_skipped += 1
+        else:
+            todo.append(task)
+
+    clip_buffer: list[dict] = []
+    reject_buffer: list[dict] = []
+    skeletons_dirty = False
+
+    def flush():
+        nonlocal skeletons_dirty
+        if skeletons_dirty:
+            rows = [skeletons[c] for c in sorted(skeletons)]
+            atomic_write_table(dataset / "skeletons.parquet", pa.Table.from_pylist(rows, schema=SKELETON_SCHEMA))
+            skeletons_dirty = False
+        if clip_buffer:
+            write_clip_shard(dataset, clip_buffer)
+            clip_buffer.clear()
+        if reject_buffer:
+            write_reject_shard(dataset, reject_buffer)
+            reject_buffer.clear()
+
+    window = max(4, 4 * max(workers, 1))
+    for result in _results_in_order(todo, options, workers, scheduler, window):
+        reason = result.reject
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                known = skeletons.get(clip_row["character"])
+                if known is not None:
+                    mismatch = _skeletons_match(known, skel_row)
+                    if mismatch:
+                        reason = (f"{result.path}: skeleton differs from the one character "
+                                  f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
+                        break
+                previous_sha = clip_keys.get((clip_row["character"], clip_row["clip"]))
+                if previous_sha is not None and previous_sha != result.sha256:
+                    reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
+                              "the dataset from other file contents; ingest changed files into a new --out")
+                    break
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                if clip_row["character"] not in skeletons:
+                    skeletons[clip_row["character"]] = skel_row
+                    skeletons_dirty = True
+                clip_keys[(clip_row["character"], clip_row["clip"])] = result.sha256
+                clip_buffer.append(clip_row)
+            summary.clips_written += len(result.clips)
+        else:
+            reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
+            summary.rejects_written += 1
+        result.reject = reason
+        if progress is not None:
+            progress(result, summary)
+        if reason is not None and strict:
+            summary.stopped_early = True
+            break
+        if len(clip_buffer) >= shard_size or len(reject_buffer) >= shard_size:
+            flush()
+    flush()
+
+    summary.characters = sorted(skeletons)
+    summary.seconds = time.perf_counter() - started
+    _write_manifest(dataset, manifest, complete=not summary.stopped_early)
+    return summary
+
+
+def _write_manifest(dataset: Path, manifest: dict, complete: bool) -> None:
+    clips = read_columns(dataset, "clips", ["character", "clip", "source_path", "source_sha256", "frames"], CLIP_SCHEMA)
+    rejects = read_columns(dataset, "rejects", ["path", "source_sha256"], REJECT_SCHEMA)
+    per_character = collections.Counter(clips.column("character").to_pylist())
+    inputs = {p: s for p, s in zip(clips.column("source_path").to_pylist(), clips.column("source_sha256").to_pylist())}
+    inputs.update(zip(rejects.column("path").to_pylist(), rejects.column("source_sha256").to_pylist()))
+    keys = sorted(f"{c}/{k}/{s}" for c, k, s in zip(clips.column("character").to_pylist(),
+                                                   clips.column("clip").to_pylist(),
+                                                   clips.column("source_sha256").to_pylist()))
+    identity = json.dumps({"options": manifest["options"], "clips": keys}, sort_keys=True).encode()
+    manifest = {
+        **manifest,
+        "complete": complete,
+        "dataset_id": sha256_bytes(identity)[:16],
+        "counts": {"clips": clips.num_rows, "rejects": rejects.num_rows, "characters": len(per_character),
+                   "clips_per_character": dict(sorted(per_character.items())),
+                   "frames": int(sum(clips.column("frames").to_pylist()))},
+        "inputs": dict(sorted(inputs.items())),
+    }
+    atomic_write_json(dataset / "manifest.json", manifest)

@@ -1,0 +1,163 @@
+"""Joint policies: which joints of a rig the model sees.
+
+A policy is data (SPEC.md, "Joint policy"): a TOML file with
+
+    name = "mixamo"
+    drop_substrings = ["finger", "thumb", ...]   # drop the joint and its subtree
+    keep_substrings = ["Hips", "Spine", ...]     # keep only joints whose name contains one
+
+Matching is on namespace-stripped names and case-insensitive. Built-in
+policies live in ``pipeline/builtin/<name>.toml`` (``mixamo``, ``cmu``);
+``load_policy`` takes a built-in name or a path.
+
+Removing a joint keeps the motion of its kept descendants: the removed
+joint's local rotation is composed into its kept children
+(``L'_child = L_removed @ L_child``) and its rest offset is added to theirs.
+That is exact when the removed joint does not rotate; otherwise
+:func:`removal_fk_error` measures the error it introduces.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .skeleton import Motion, Skeleton, forward_kinematics, strip_namespace
+
+BUILTIN_DIR = Path(__file__).parent / "builtin"
+
+
+class PolicyError(ValueError):
+    """A policy file that cannot be used, or a skeleton a policy cannot apply to."""
+
+
+@dataclass(frozen=True)
+class JointPolicy:
+    name: str
+    drop_substrings: tuple[str, ...]
+    keep_substrings: tuple[str, ...]
+    description: str = ""
+
+    def is_dropped(self, name: str) -> bool:
+        low = strip_namespace(name).lower()
+        return any(s.lower() in low for s in self.drop_substrings)
+
+    def is_kept(self, name: str) -> bool:
+        low = strip_namespace(name).lower()
+        return any(s.lower() in low for s in self.keep_substrings)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "drop_substrings": list(self.drop_substrings),
+            "keep_substrings": list(self.keep_substrings),
+        }
+
+
+def builtin_policies() -> list[str]:
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def load_policy(name_or_path: str | Path) -> JointPolicy:
+    """A built-in policy by name (``mixamo``, ``cmu``) or a TOML policy file."""
+    path = Path(name_or_path)
+    if not path.suffix and str(name_or_path) in builtin_policies():
+        path = BUILTIN_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise PolicyError(
+            f"{name_or_path}: no such policy file (built-in policies: {', '.join(builtin_policies())})"
+        )
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise PolicyError(f"{path}: not a valid TOML policy: {error}") from None
+    for key in ("keep_substrings",):
+        if key not in data:
+            raise PolicyError(f"{path}: missing key {key!r}")
+    for key in ("drop_substrings", "keep_substrings"):
+        value = data.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise PolicyError(f"{path}: {key!r} must be a list of non-empty strings")
+    return JointPolicy(
+        name=str(data.get("name", path.stem)),
+        drop_substrings=tuple(data.get("drop_substrings", [])),
+        keep_substrings=tuple(data["keep_substrings"]),
+        description=str(data.get("description", "")),
+    )
+
+
+def select_joints(skeleton: Skeleton, policy: JointPolicy) -> np.ndarray:
+    """Indices (sorted) of the joints the policy keeps. The root must be kept."""
+    dropped = np.zeros(skeleton.num_joints, dtype=bool)
+    for j, name in enumerate(skeleton.names):
+        parent = skeleton.parents[j]
+        dropped[j] = policy.is_dropped(name) or (parent >= 0 and dropped[parent])
+    kept = [j for j, name in enumerate(skeleton.names) if not dropped[j] and policy.is_kept(name)]
+    if not kept or kept[0] != 0:
+        raise PolicyError(
+            f"policy {policy.name!r} removes the root joint {skeleton.names[0]!r}; "
+            "the root must match one of keep_substrings"
+        )
+    return np.array(kept, dtype=np.int64)
+
+
+def reduce_skeleton(skeleton: Skeleton, kept: np.ndarray) -> Skeleton:
+    """The skeleton with only ``kept`` joints; each keeps its nearest kept ancestor
+    as parent, with the removed joints' rest offsets added to its offset. End Sites
+    of kept joints stay; those of removed joints go."""
+    new_index = {int(j): k for k, j in enumerate(kept)}
+    parents, offsets = [], []
+    for j in kept:
+        offset = skeleton.offsets[j].copy()
+        a = skeleton.parents[j]
+        while a >= 0 and int(a) not in new_index:
+            offset += skeleton.offsets[a]
+            a = skeleton.parents[a]
+        parents.append(new_index[int(a)] if a >= 0 else -1)
+        offsets.append(offset)
+    return Skeleton(
+        names=[skeleton.names[j] for j in kept],
+        parents=np.array(parents),
+        offsets=np.array(offsets),
+        channels=[skeleton.channels[j] for j in kept],
+        end_sites={new_index[j]: off.copy() for j, off in skeleton.end_sites.items() if j in new_index},
+    )
+
+
+def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton) -> Motion:
+    """The motion on ``reduced``: removed ancestors' rotations composed into each kept joint."""
+    kept_set = set(int(j) for j in kept)
+    rot = motion.rotations[:, kept].copy()
+    trans = np.broadcast_to(reduced.offsets, (motion.num_frames, len(kept), 3)).copy()
+    for k, j in enumerate(kept):
+        if skeleton.has_position_channels(int(j)):
+            trans[:, k] = motion.translations[:, j]
+        a = skeleton.parents[j]
+        chain = []
+        while a >= 0 and int(a) not in kept_set:
+            chain.append(int(a))
+            a = skeleton.parents[a]
+        for removed in chain:  # nearest first: L' = L_far @ ... @ L_near @ L_j
+            rot[:, k] = motion.rotations[:, removed] @ rot[:, k]
+    return Motion(rot, trans, motion.frame_time)
+
+
+def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton,
+                     reduced_motion: Motion) -> float:
+    """Largest distance (BVH units) between a kept joint's FK position before and
+    after the removal, over all frames."""
+    before = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)[0][:, kept]
+    after = forward_kinematics(reduced.parents, reduced_motion.rotations, reduced_motion.translations)[0]
+    return float(np.abs(before - after).max()) if before.size else 0.0
+
+
+def apply_policy(skeleton: Skeleton, motion: Motion | None, policy: JointPolicy):
+    """Apply ``policy``. Returns (reduced skeleton, reduced motion or None, kept indices)."""
+    kept = select_joints(skeleton, policy)
+    reduced = reduce_skeleton(skeleton, kept)
+    reduced_motion = reduce_motion(skeleton, motion, kept, reduced) if motion is not None else None
+    return reduced, reduced_motion, kept
