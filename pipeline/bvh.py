@@ -6,7 +6,9 @@ writes them back, keeping each joint's channel layout and Euler order.
 
 Supported: any per-joint channel layout of 0, 3 or 6 channels (3 rotation
 channels in any Euler order, 3 position channels on any joint), End Sites,
-tabs, CRLF line ends, scientific notation, namespaced names (``mixamorig:``).
+tabs, LF / CRLF / CR line ends (mixed too), a UTF-8 byte-order mark,
+scientific notation, namespaced names (``mixamorig:``, kept exactly; two
+joints whose names are equal once stripped of it are duplicates).
 Euler angles are degrees; a joint with ``CHANNELS 3 Zrotation Xrotation
 Yrotation`` has local rotation ``Rz @ Rx @ Ry``. A joint with position
 channels takes its local translation from them (the root's global position),
@@ -16,11 +18,18 @@ Malformed input raises :class:`BvhError` whose message starts with
 ``path:line:`` (or names the frame) and says what was expected. The parser is
 iterative (no recursion, so deep hierarchies are fine) and never allocates for
 the declared ``Frames:`` count, only for the frame lines actually present.
+
+The writer lists joints depth first (and each frame's values in that order,
+whatever the skeleton's joint order), writes the frame time exactly
+(``repr``) and angles with 6 decimals, so a read-write-read round trip keeps
+rotations to about 1e-6 degrees.
 """
 
 from __future__ import annotations
 
+import functools
 import io
+import math
 import os
 import re
 from pathlib import Path
@@ -28,11 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from . import rotations
-from .skeleton import Motion, Skeleton
+from .skeleton import Motion, Skeleton, strip_namespace
 
 _ROTATION_CHANNELS = {"xrotation", "yrotation", "zrotation"}
 _POSITION_CHANNELS = {"xposition", "yposition", "zposition"}
-_LOADTXT_ROW = re.compile(r"at row (\d+)")
+_LINE_BREAK = re.compile(r"\r\n|\r|\n")
+_OTHER_BREAKS = "\v\f\x1c\x1d\x1e\x85\u2028\u2029"  # where str.splitlines also splits
+_WHOLE_NUMBER = re.compile(r"[0-9]+")
+_END_SITE = -2  # stack entry of an End Site block
 
 
 class BvhError(ValueError):
@@ -44,53 +56,86 @@ def _fail(path, line_no, message):
     raise BvhError(f"{location}: {message}")
 
 
+def _split_lines(text: str) -> list[str]:
+    """Lines split at LF, CRLF or CR only (``str.splitlines`` also splits at form
+    feeds, U+2028 and others, which would put line numbers off from an editor's)."""
+    if not any(c in text for c in _OTHER_BREAKS):
+        return text.splitlines()  # the same lines, faster
+    lines = _LINE_BREAK.split(text)
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
 def _parse_floats(tokens, path, line_no, count, what):
     if len(tokens) != count:
         _fail(path, line_no, f"expected {count} {what} values, got {len(tokens)}")
     try:
-        values = np.array([float(t) for t in tokens], dtype=np.float64)
+        values = [float(t) for t in tokens]
     except ValueError:
         _fail(path, line_no, f"expected {count} numbers for {what}, got {' '.join(tokens)!r}")
-    if not np.all(np.isfinite(values)):
+    if not all(map(math.isfinite, values)):
         _fail(path, line_no, f"{what} contains NaN or infinity")
     return values
 
 
-def _validate_channels(channels, path, line_no):
+@functools.lru_cache(maxsize=256)
+def _channel_problem(channels: tuple[str, ...]) -> str | None:
+    """What is wrong with a CHANNELS list (None when it is fine); cached, as
+    nearly every joint of a file repeats one of a few layouts."""
     lowered = [c.lower() for c in channels]
     unknown = [c for c, low in zip(channels, lowered) if low not in _ROTATION_CHANNELS | _POSITION_CHANNELS]
     if unknown:
-        _fail(path, line_no, f"unknown channel {unknown[0]!r} (expected X/Y/Z position or rotation)")
+        return f"unknown channel {unknown[0]!r} (expected X/Y/Z position or rotation)"
     n_rot = sum(low in _ROTATION_CHANNELS for low in lowered)
     n_pos = sum(low in _POSITION_CHANNELS for low in lowered)
     if n_rot not in (0, 3) or n_pos not in (0, 3) or len(set(lowered)) != len(lowered):
-        _fail(path, line_no, f"expected 0 or 3 distinct rotation and 0 or 3 position channels, got {' '.join(channels)}")
+        return f"expected 0 or 3 distinct rotation and 0 or 3 position channels, got {' '.join(channels)}"
+    return None
+
+
+def _validate_channels(channels, path, line_no):
+    problem = _channel_problem(tuple(channels))
+    if problem:
+        _fail(path, line_no, problem)
+
+
+@functools.lru_cache(maxsize=256)
+def _channel_layout(channels: tuple[str, ...]) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
+    """(rotation order, rotation columns, X/Y/Z position columns) within one joint's channels."""
+    rot = tuple(k for k, c in enumerate(channels) if c.lower() in _ROTATION_CHANNELS)
+    pos = {c[0].upper(): k for k, c in enumerate(channels) if c.lower() in _POSITION_CHANNELS}
+    order = "".join(channels[k][0].upper() for k in rot)
+    return order, rot, tuple(pos[a] for a in "XYZ") if pos else ()
 
 
 def parse_bvh_text(text: str, path: str = "<string>") -> tuple[Skeleton, Motion]:
     """Parse BVH text. ``path`` is only used in error messages."""
+    text = text.lstrip("\ufeff")
     if not text.strip():
         _fail(path, 0, "empty file (expected HIERARCHY)")
-    lines = text.splitlines()
+    lines = _split_lines(text)
 
     names: list[str] = []
     parents: list[int] = []
-    offsets: list[np.ndarray] = []
-    channels: list[tuple[str, ...]] = []
-    end_sites: dict[int, np.ndarray] = {}
-    seen_names: dict[str, int] = {}
+    offsets: list[np.ndarray | None] = []
+    channels: list[tuple[str, ...] | None] = []
+    starts: list[int] = []  # line of each joint's ROOT / JOINT keyword
+    end_sites: dict[int, np.ndarray | None] = {}
+    end_site_start = 0
+    seen_names: dict[str, int] = {}  # namespace-stripped name -> joint
 
-    # Each stack entry is the joint index a "{" opened (-2 for an End Site).
+    # Each stack entry is the joint index a "{" opened (_END_SITE for an End Site).
     stack: list[int] = []
-    pending: int | None = None  # joint (or -2) waiting for its "{"
+    pending: int | None = None  # joint (or _END_SITE) waiting for its "{"
+    pending_line = 0
     motion_line = None
     i = 0
     first = None
     while i < len(lines):
-        raw = lines[i]
         line_no = i + 1
+        stripped = lines[i].strip()
         i += 1
-        stripped = raw.strip()
         if not stripped:
             continue
         if first is None:
@@ -98,43 +143,49 @@ def parse_bvh_text(text: str, path: str = "<string>") -> tuple[Skeleton, Motion]
             if stripped.split()[0].upper() != "HIERARCHY":
                 _fail(path, line_no, f"expected HIERARCHY, got {stripped[:40]!r}")
             continue
-        keyword, _, rest = stripped.partition(" ")
-        if "\t" in keyword:
-            keyword, _, rest2 = keyword.partition("\t")
-            rest = (rest2 + " " + rest).strip()
-        rest = rest.strip()
+        if pending is not None and stripped != "{":
+            what = "End Site" if pending == _END_SITE else repr(names[pending])
+            _fail(path, line_no, f"expected '{{' after {what} (line {pending_line}), got {stripped[:40]!r}")
+        parts = stripped.split(None, 1)
+        keyword = parts[0]
+        rest = parts[1].strip() if len(parts) > 1 else ""
         upper = keyword.upper()
         if upper in ("ROOT", "JOINT"):
             if upper == "ROOT" and (names or stack):
                 _fail(path, line_no, "a second ROOT (only one skeleton per file is supported)")
             if upper == "JOINT" and not stack:
                 _fail(path, line_no, "JOINT outside of any ROOT block")
-            if stack and stack[-1] == -2:
+            if stack and stack[-1] == _END_SITE:
                 _fail(path, line_no, "JOINT inside an End Site block")
             opens = rest.endswith("{")
             name = rest[:-1].strip() if opens else rest
             if not name:
-                _fail(path, line_no, f"{keyword} without a name")
-            if name in seen_names:
-                _fail(path, line_no, f"duplicate joint name {name!r} (first at joint {seen_names[name]})")
-            seen_names[name] = len(names)
+                _fail(path, line_no, f"{keyword} without a name (expected {keyword} <name>)")
+            key = strip_namespace(name)
+            if key in seen_names:
+                first_j = seen_names[key]
+                _fail(path, line_no, f"duplicate joint name {name!r} (first at line {starts[first_j]}"
+                      + ("" if names[first_j] == name else f" as {names[first_j]!r}") + ")")
+            seen_names[key] = len(names)
             names.append(name)
             parents.append(stack[-1] if stack else -1)
             offsets.append(None)
             channels.append(None)
-            pending = len(names) - 1
+            starts.append(line_no)
+            pending, pending_line = len(names) - 1, line_no
             if opens:
                 stack.append(pending)
                 pending = None
         elif upper == "END":
-            if not stack or stack[-1] == -2:
+            if not stack or stack[-1] == _END_SITE:
                 _fail(path, line_no, "End Site outside of a joint")
             if stack[-1] in end_sites:
                 _fail(path, line_no, f"second End Site under joint {names[stack[-1]]!r}")
             end_sites[stack[-1]] = None
-            pending = -2
+            end_site_start = line_no
+            pending, pending_line = _END_SITE, line_no
             if rest.endswith("{"):
-                stack.append(-2)
+                stack.append(_END_SITE)
                 pending = None
         elif stripped == "{":
             if pending is None:
@@ -147,113 +198,128 @@ def parse_bvh_text(text: str, path: str = "<string>") -> tuple[Skeleton, Motion]
             closed = stack.pop()
             if closed >= 0:
                 if offsets[closed] is None:
-                    _fail(path, line_no, f"joint {names[closed]!r} has no OFFSET")
+                    _fail(path, line_no, f"joint {names[closed]!r} (line {starts[closed]}) has no OFFSET "
+                          "(expected 'OFFSET x y z' before its '}')")
                 if channels[closed] is None:
-                    _fail(path, line_no, f"joint {names[closed]!r} has no CHANNELS")
-            elif closed == -2 and end_sites[stack[-1]] is None:
-                _fail(path, line_no, "End Site has no OFFSET")
+                    _fail(path, line_no, f"joint {names[closed]!r} (line {starts[closed]}) has no CHANNELS "
+                          "(expected 'CHANNELS <count> <names...>' before its '}')")
+            elif end_sites[stack[-1]] is None:
+                _fail(path, line_no, f"End Site (line {end_site_start}) has no OFFSET "
+                      "(expected 'OFFSET x y z' before its '}')")
         elif upper == "OFFSET":
             if not stack:
                 _fail(path, line_no, "OFFSET outside of a joint")
             values = _parse_floats(rest.split(), path, line_no, 3, "OFFSET")
-            if stack[-1] == -2:
+            if stack[-1] == _END_SITE:
+                if end_sites[stack[-2]] is not None:
+                    _fail(path, line_no, "second OFFSET in an End Site")
                 end_sites[stack[-2]] = values
             else:
+                if offsets[stack[-1]] is not None:
+                    _fail(path, line_no, f"second OFFSET in joint {names[stack[-1]]!r}")
                 offsets[stack[-1]] = values
         elif upper == "CHANNELS":
-            if not stack or stack[-1] == -2:
+            if not stack or stack[-1] == _END_SITE:
                 _fail(path, line_no, "CHANNELS outside of a joint")
+            if channels[stack[-1]] is not None:
+                _fail(path, line_no, f"second CHANNELS in joint {names[stack[-1]]!r}")
             tokens = rest.split()
-            if not tokens or not tokens[0].isdigit():
+            if not tokens or not _WHOLE_NUMBER.fullmatch(tokens[0]):
                 _fail(path, line_no, "expected CHANNELS <count> <names...>")
             count = int(tokens[0])
             if count != len(tokens) - 1:
-                _fail(path, line_no, f"CHANNELS says {count} but lists {len(tokens) - 1} names")
+                _fail(path, line_no, f"CHANNELS says {count} but lists {len(tokens) - 1} names "
+                      f"(expected {count} channel names)")
             _validate_channels(tokens[1:], path, line_no)
             channels[stack[-1]] = tuple(tokens[1:])
         elif upper == "MOTION":
             if stack:
-                _fail(path, line_no, f"MOTION before the hierarchy closed ({len(stack)} '{{' still open)")
+                _fail(path, line_no, f"MOTION before the hierarchy closed ({len(stack)} '{{' still open; "
+                      "expected '}')")
             motion_line = line_no
             break
         else:
             _fail(path, line_no, f"unexpected {stripped[:40]!r} in HIERARCHY")
+    if pending is not None:
+        _fail(path, len(lines), f"file ends after line {pending_line} (expected '{{')")
     if stack:
-        _fail(path, len(lines), f"file ends inside the hierarchy ({len(stack)} '{{' still open)")
+        _fail(path, len(lines), f"file ends inside the hierarchy ({len(stack)} '{{' still open; expected '}}')")
     if not names:
-        _fail(path, len(lines), "no ROOT joint")
+        _fail(path, len(lines), "no ROOT joint (expected ROOT <name> after HIERARCHY)")
     if motion_line is None:
-        _fail(path, len(lines), "no MOTION section")
+        _fail(path, len(lines), "no MOTION section (expected MOTION after the hierarchy)")
 
-    skeleton = Skeleton(names, np.array(parents), np.stack(offsets), channels,
-                        {j: v for j, v in end_sites.items()})
+    skeleton = Skeleton(names, np.array(parents), np.array(offsets, dtype=np.float64).reshape(-1, 3), channels,
+                        {j: np.array(v, dtype=np.float64) for j, v in end_sites.items()})
     motion = _parse_motion(lines, i, skeleton, path)
     return skeleton, motion
 
 
 def _header_value(lines, i, key, path):
-    """Find the next non-empty line, which must start with ``key``; return (value, next i)."""
+    """Find the next non-empty line, which must start with ``key``; return (value, its line number, next i)."""
     while i < len(lines) and not lines[i].strip():
         i += 1
     if i >= len(lines):
-        _fail(path, i, f"MOTION block ends before '{key}'")
+        _fail(path, len(lines), f"MOTION block ends before '{key}' (expected '{key} <value>')")
     stripped = lines[i].strip()
     if not stripped.lower().startswith(key.lower()):
         _fail(path, i + 1, f"expected '{key} <value>', got {stripped[:40]!r}")
-    return stripped[len(key):].strip(), i + 1
+    return stripped[len(key):].strip(), i + 1, i + 1
 
 
 def _parse_motion(lines, i, skeleton, path) -> Motion:
-    frames_text, i = _header_value(lines, i, "Frames:", path)
-    if not frames_text.isdigit():
-        _fail(path, i, f"expected a whole number of frames, got {frames_text!r}")
+    frames_text, frames_line, i = _header_value(lines, i, "Frames:", path)
+    if not _WHOLE_NUMBER.fullmatch(frames_text):
+        _fail(path, frames_line, f"expected a whole number of frames, got {frames_text!r}")
     declared = int(frames_text)
-    time_text, i = _header_value(lines, i, "Frame Time:", path)
+    time_text, time_line, i = _header_value(lines, i, "Frame Time:", path)
     try:
         frame_time = float(time_text)
     except ValueError:
-        _fail(path, i, f"expected a number for Frame Time, got {time_text!r}")
+        _fail(path, time_line, f"expected a number for Frame Time, got {time_text!r}")
     if not np.isfinite(frame_time) or frame_time <= 0:
-        _fail(path, i, f"Frame Time must be a positive number, got {time_text!r}")
+        _fail(path, time_line, f"Frame Time must be a positive number, got {time_text!r}")
 
-    data_start = i  # 0-based index of the first frame line
-    frame_lines = [ln for ln in lines[data_start:] if ln.strip()]
-    if len(frame_lines) != declared:
-        what = "only" if len(frame_lines) < declared else "but"
-        _fail(path, data_start, f"Frames: says {declared} but the file has {what} {len(frame_lines)} frame lines"
-              + (" (truncated MOTION block?)" if len(frame_lines) < declared else ""))
+    # Only the lines present are ever looked at: a huge declared count costs nothing.
+    data = [(k + 1, ln) for k, ln in enumerate(lines[i:], start=i) if ln.strip()]
+    if len(data) != declared:
+        if len(data) < declared:
+            _fail(path, frames_line, f"Frames: says {declared} but the file has only {len(data)} frame lines "
+                  "(truncated MOTION block?)")
+        _fail(path, frames_line, f"Frames: says {declared} but the file has {len(data)} frame lines")
     if declared == 0:
-        _fail(path, data_start, "the motion has no frames")
+        _fail(path, frames_line, "the motion has no frames (expected Frames: 1 or more)")
     num_values = sum(len(c) for c in skeleton.channels)
 
-    def frame_file_line(frame_index: int) -> int:
-        seen = -1
-        for k in range(data_start, len(lines)):
-            if lines[k].strip():
-                seen += 1
-                if seen == frame_index:
-                    return k + 1
-        return len(lines)
-
-    if num_values == 0:
-        values = np.zeros((declared, 0))
-    else:
+    values = None
+    if num_values:
         try:
-            values = np.loadtxt(io.StringIO("\n".join(frame_lines)), dtype=np.float64, ndmin=2)
-        except ValueError as error:
-            match = _LOADTXT_ROW.search(str(error))
-            frame = int(match.group(1)) - 1 if match else 0
-            line_no = frame_file_line(frame)
-            tokens = frame_lines[frame].split() if frame < len(frame_lines) else []
+            values = np.loadtxt(io.StringIO("\n".join(ln for _, ln in data)), dtype=np.float64, ndmin=2,
+                                comments=None)
+        except ValueError:
+            values = None  # located below, line by line
+        if values is not None and values.shape != (declared, num_values):
+            values = None
+    if values is None:
+        # Find the first bad frame (loadtxt's messages are not a stable interface).
+        for frame, (line_no, ln) in enumerate(data):
+            tokens = ln.split()
             if len(tokens) != num_values:
                 _fail(path, line_no, f"frame {frame}: expected {num_values} values, got {len(tokens)}")
-            _fail(path, line_no, f"frame {frame}: expected {num_values} numbers, got a value that is not a number")
-        if values.shape[1] != num_values:
-            _fail(path, frame_file_line(0), f"frame 0: expected {num_values} values, got {values.shape[1]}")
+            for column, token in enumerate(tokens):
+                try:
+                    float(token)
+                except ValueError:
+                    _fail(path, line_no, f"frame {frame}: expected {num_values} numbers, value {column + 1} "
+                          f"is {token[:40]!r}")
+        if num_values:  # every line looks fine to Python: read them the slow way
+            values = np.array([[float(t) for t in ln.split()] for _, ln in data], dtype=np.float64)
+        else:
+            values = np.zeros((declared, 0))
     bad = ~np.isfinite(values)
     if bad.any():
-        frame = int(np.argwhere(bad)[0, 0])
-        _fail(path, frame_file_line(frame), f"frame {frame}: NaN or infinite value")
+        frame, column = (int(v) for v in np.argwhere(bad)[0])
+        _fail(path, data[frame][0], f"frame {frame}: NaN or infinite value (value {column + 1})")
     return motion_from_channels(skeleton, values, frame_time)
 
 
@@ -263,18 +329,21 @@ def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: flo
     num_joints = skeleton.num_joints
     rot = rotations.identity((num_frames, num_joints))
     trans = np.broadcast_to(skeleton.offsets, (num_frames, num_joints, 3)).copy()
-    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+    by_order: dict[str, tuple[list[int], list[tuple[int, ...]]]] = {}
+    pos_joints, pos_cols = [], []
     column = 0
     for j, chans in enumerate(skeleton.channels):
-        rot_cols = [column + k for k, c in enumerate(chans) if c.lower() in _ROTATION_CHANNELS]
-        pos_cols = {c[0].upper(): column + k for k, c in enumerate(chans) if c.lower() in _POSITION_CHANNELS}
-        if pos_cols:
-            trans[:, j] = values[:, [pos_cols["X"], pos_cols["Y"], pos_cols["Z"]]]
-        if rot_cols:
-            joints, cols = by_order.setdefault(skeleton.rotation_order(j), ([], []))
+        order, rot_k, pos_k = _channel_layout(chans)
+        if pos_k:
+            pos_joints.append(j)
+            pos_cols.append([column + k for k in pos_k])
+        if rot_k:
+            joints, cols = by_order.setdefault(order, ([], []))
             joints.append(j)
-            cols.append(rot_cols)
+            cols.append([column + k for k in rot_k])
         column += len(chans)
+    if pos_joints:
+        trans[:, pos_joints] = values[:, np.array(pos_cols)]
     for order, (joints, cols) in by_order.items():
         angles = values[:, np.array(cols)]  # (F, Jo, 3) in channel order
         rot[:, joints] = rotations.euler_to_matrix(angles, order)
@@ -313,14 +382,18 @@ def read_bvh(path: str | os.PathLike) -> tuple[Skeleton, Motion]:
 def parse_bvh_bytes(data: bytes, path: str = "<bytes>") -> tuple[Skeleton, Motion]:
     if not data.strip():
         _fail(path, 0, "empty file (expected HIERARCHY)")
-    if b"\x00" in data[:65536]:
-        _fail(path, 0, "binary data (NUL bytes), not a BVH text file")
+    nul = data.find(b"\x00", 0, 65536)
+    if nul >= 0:
+        _fail(path, data[:nul].count(b"\n") + 1, "binary data (NUL bytes), not a BVH text file")
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as error:
         line_no = data[: error.start].count(b"\n") + 1
-        _fail(path, line_no, "text is not valid UTF-8 (joint names must be UTF-8)")
+        _fail(path, line_no, f"text is not valid UTF-8 (byte 0x{data[error.start]:02x}; joint names must be UTF-8)")
     return parse_bvh_text(text, path)
+
+
+_MAX_INDENT = 64
 
 
 def _format(values: np.ndarray, decimals: int) -> str:
@@ -328,7 +401,10 @@ def _format(values: np.ndarray, decimals: int) -> str:
 
 
 def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
-    """BVH text for ``skeleton`` and ``motion`` (tabs, LF, ``decimals`` decimals)."""
+    """BVH text for ``skeleton`` and ``motion`` (tabs, LF, ``decimals`` decimals).
+
+    Joints are written depth first (the only order a BVH hierarchy can have), and
+    each frame's values in that same order, whatever the skeleton's joint order."""
     if motion.rotations.shape[1] != skeleton.num_joints:
         raise ValueError(
             f"motion has {motion.rotations.shape[1]} joints, skeleton has {skeleton.num_joints}"
@@ -339,14 +415,18 @@ def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
     out = io.StringIO()
     out.write("HIERARCHY\n")
     children = skeleton.children()
+    written: list[int] = []  # joints in file (pre-order) order
     # Iterative pre-order walk; ("close", depth) entries emit the closing brace.
+    # Indentation stops growing at _MAX_INDENT levels, so a very deep hierarchy
+    # does not cost depth**2 tab characters.
     todo: list[tuple[str, int, int]] = [("open", 0, 0)]
     while todo:
         action, j, depth = todo.pop()
-        tab = "\t" * depth
+        tab = "\t" * min(depth, _MAX_INDENT)
         if action == "close":
             out.write(f"{tab}}}\n")
             continue
+        written.append(j)
         keyword = "ROOT" if j == 0 else "JOINT"
         out.write(f"{tab}{keyword} {skeleton.names[j]}\n{tab}{{\n")
         out.write(f"{tab}\tOFFSET {_format(skeleton.offsets[j], decimals)}\n")
@@ -358,7 +438,11 @@ def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
         if j in skeleton.end_sites:
             inner = tab + "\t"
             out.write(f"{inner}End Site\n{inner}{{\n{inner}\tOFFSET {_format(skeleton.end_sites[j], decimals)}\n{inner}}}\n")
-    out.write(f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {motion.frame_time:.6f}\n")
+    if written != list(range(skeleton.num_joints)):
+        first = np.cumsum([0] + [len(c) for c in skeleton.channels])
+        columns = [np.arange(first[j], first[j + 1]) for j in written]
+        values = values[:, np.concatenate(columns) if columns else np.zeros(0, dtype=np.int64)]
+    out.write(f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {float(motion.frame_time)!r}\n")
     for row in values:
         out.write(_format(row, decimals))
         out.write("\n")

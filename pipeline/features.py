@@ -66,20 +66,23 @@ def skeleton_height(skeleton: Skeleton, groups: list[list[int]] | None = None) -
     root plus from the root down to the left toe's end; an End Site at the end of
     either chain counts as its last bone."""
     groups = groups or body_part_groups(skeleton)
+    depth = _depths(skeleton)
     total = 0.0
     for group in (groups[5], groups[1]):  # head, left leg
-        tip = max(group, key=lambda j: (_depth(skeleton, j), -j))
+        tip = max(group, key=lambda j: (depth[j], -j))
         total += _chain_length(skeleton, tip)
         if tip in skeleton.end_sites:
             total += float(np.linalg.norm(skeleton.end_sites[tip]))
     return total
 
 
-def _depth(skeleton: Skeleton, j: int) -> int:
-    depth = 0
-    while skeleton.parents[j] >= 0:
-        j = skeleton.parents[j]
-        depth += 1
+def _depths(skeleton: Skeleton) -> list[int]:
+    """Depth of every joint (root 0), in one pass: parents come before children.
+    (Walking up from each joint instead is quadratic on a deep chain.)"""
+    depth = [0] * skeleton.num_joints
+    parents = skeleton.parents.tolist()
+    for j in range(1, skeleton.num_joints):
+        depth[j] = depth[parents[j]] + 1
     return depth
 
 

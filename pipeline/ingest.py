@@ -144,6 +144,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
                                                   range(split_skel.num_joints), split_skel, split_groups))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
                                           motion.num_frames, split_skel, split_motion, fk_error))
+        _check_finite(result, skeleton, motion)
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)
         if not message.startswith(task.path):
@@ -151,7 +152,27 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         return FileResult(task.path, sha, reject=message)
     except (RecursionError, MemoryError) as error:  # defensive: never take the run down
         return FileResult(task.path, sha, reject=f"{task.path}: {type(error).__name__} while reading")
+    except Exception as error:  # a bug, not bad input: still one reject row, and the run goes on
+        return FileResult(task.path, sha, reject=f"{task.path}: internal error while ingesting "
+                                                 f"({type(error).__name__}: {error}); please report it")
     return result
+
+
+def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
+    """Huge but finite BVH values (an OFFSET of 1e39) overflow FK or float32 into
+    inf; reject them rather than store non-finite features."""
+    for row in result.clips:
+        bad = [c for c in ("root_position", "rotation_6d", "positions", "features", "policy_fk_error")
+               if not np.isfinite(row[c]).all()]
+        if bad:
+            offsets = np.abs(skeleton.offsets).max(axis=1)
+            j = int(np.argmax(offsets))
+            moved = [k for k in range(skeleton.num_joints) if skeleton.has_position_channels(k)]
+            largest = float(np.abs(motion.translations[:, moved]).max()) if moved else 0.0
+            raise ValueError(
+                f"values too large: the clip's {', '.join(bad)} overflow float32 (largest |OFFSET| "
+                f"{offsets[j]:.3g} at joint {skeleton.names[j]!r}, largest |position channel| {largest:.3g}); "
+                "expected BVH units such as centimetres")
 
 
 # ---------------------------------------------------------------- the run
@@ -207,11 +228,11 @@ class IngestSummary:
 
 def _load_existing(dataset: Path):
     done: set[tuple[str, str]] = set()
-    clip_keys: dict[tuple[str, str], str] = {}
+    clip_keys: dict[tuple[str, str], tuple[str, str]] = {}  # (character, clip) -> (sha256, path)
     clips = read_columns(dataset, "clips", ["character", "clip", "source_path", "source_sha256"], CLIP_SCHEMA)
     for character, clip, path, sha in zip(*(clips.column(c).to_pylist() for c in clips.column_names)):
         done.add((path, sha))
-        clip_keys[(character, clip)] = sha
+        clip_keys[(character, clip)] = (sha, path)
     rejects = read_columns(dataset, "rejects", ["path", "source_sha256"], REJECT_SCHEMA)
     for path, sha in zip(rejects.column("path").to_pylist(), rejects.column("source_sha256").to_pylist()):
         done.add((path, sha))
@@ -293,11 +314,12 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
 
     summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks))
     todo = []
+    done_paths = {p for p, _ in done}  # a set: checking each task against a list is quadratic
     for task in tasks:
         try:
-            sha = sha256_bytes(Path(task.path).read_bytes()) if any(p == task.path for p, _ in done) else None
+            sha = sha256_bytes(Path(task.path).read_bytes()) if task.path in done_paths else None
         except OSError:
-            sha = None
+            sha = ""  # still unreadable: skipped when it was already rejected as unreadable (sha "")
         if sha is not None and (task.path, sha) in done:
             summary.files_skipped += 1
         else:
@@ -332,17 +354,19 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
                         reason = (f"{result.path}: skeleton differs from the one character "
                                   f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
                         break
-                previous_sha = clip_keys.get((clip_row["character"], clip_row["clip"]))
-                if previous_sha is not None and previous_sha != result.sha256:
+                previous = clip_keys.get((clip_row["character"], clip_row["clip"]))
+                if previous is not None:
+                    what = "the same file contents" if previous[0] == result.sha256 else "other file contents"
                     reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
-                              "the dataset from other file contents; ingest changed files into a new --out")
+                              f"the dataset from {what} ({previous[1]}); rename the clip, or ingest changed files "
+                              "into a new --out")
                     break
         if reason is None:
             for clip_row, skel_row in zip(result.clips, result.skeletons):
                 if clip_row["character"] not in skeletons:
                     skeletons[clip_row["character"]] = skel_row
                     skeletons_dirty = True
-                clip_keys[(clip_row["character"], clip_row["clip"])] = result.sha256
+                clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
                 clip_buffer.append(clip_row)
             summary.clips_written += len(result.clips)
         else:

@@ -280,3 +280,16 @@ def test_ingest_with_two_dask_workers_equals_serial(library, tmp_path):
     a = serial.load_clip("Stretch", "Turn Walk")
     b = parallel.load_clip("Stretch", "Turn Walk")
     np.testing.assert_array_equal(a.features, b.features)
+
+
+def test_a_copy_of_an_ingested_file_under_another_path_is_rejected_not_duplicated(library, tmp_path):
+    out = tmp_path / "ds"
+    ingest([library], out, MIXAMO)
+    other = tmp_path / "elsewhere" / "Robo"
+    other.mkdir(parents=True)
+    (other / "Walk.bvh").write_bytes((library / "Robo" / "Walk.bvh").read_bytes())
+    summary = ingest([library, tmp_path / "elsewhere"], out, MIXAMO)
+    assert summary.clips_written == 0 and summary.rejects_written == 1
+    reason = open_dataset(out).rejects().reason[0]
+    assert "clip 'Walk' of 'Robo' is already in the dataset from the same file contents" in reason
+    assert len(open_dataset(out).clip_table()) == 6
