@@ -109,7 +109,7 @@ def _channel_layout(channels: tuple[str, ...]) -> tuple[str, tuple[int, ...], tu
     return order, rot, tuple(pos[a] for a in "XYZ") if pos else ()
 
 
-def parse_bvh_text(text: str, path: str = "<string>") -> tuple[Skeleton, Motion]:
+def parse_bvh_text(text: str, path: str = "<string>", rotations_for=None) -> tuple[Skeleton, Motion]:
     """Parse BVH text. ``path`` is only used in error messages."""
     text = text.lstrip("\ufeff")
     if not text.strip():
@@ -251,7 +251,8 @@ def parse_bvh_text(text: str, path: str = "<string>") -> tuple[Skeleton, Motion]
 
     skeleton = Skeleton(names, np.array(parents), np.array(offsets, dtype=np.float64).reshape(-1, 3), channels,
                         {j: np.array(v, dtype=np.float64) for j, v in end_sites.items()})
-    motion = _parse_motion(lines, i, skeleton, path)
+    joints = rotations_for(skeleton) if rotations_for is not None else None
+    motion = _parse_motion(lines, i, skeleton, path, joints)
     return skeleton, motion
 
 
@@ -267,7 +268,7 @@ def _header_value(lines, i, key, path):
     return stripped[len(key):].strip(), i + 1, i + 1
 
 
-def _parse_motion(lines, i, skeleton, path) -> Motion:
+def _parse_motion(lines, i, skeleton, path, joints=None) -> Motion:
     frames_text, frames_line, i = _header_value(lines, i, "Frames:", path)
     if not _WHOLE_NUMBER.fullmatch(frames_text):
         _fail(path, frames_line, f"expected a whole number of frames, got {frames_text!r}")
@@ -320,11 +321,16 @@ def _parse_motion(lines, i, skeleton, path) -> Motion:
     if bad.any():
         frame, column = (int(v) for v in np.argwhere(bad)[0])
         _fail(path, data[frame][0], f"frame {frame}: NaN or infinite value (value {column + 1})")
-    return motion_from_channels(skeleton, values, frame_time)
+    return motion_from_channels(skeleton, values, frame_time, joints)
 
 
-def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: float) -> Motion:
-    """Channel values (F, C) in file order -> Motion (rotation matrices, translations)."""
+def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: float, joints=None) -> Motion:
+    """Channel values (F, C) in file order -> Motion (rotation matrices, translations).
+
+    ``joints`` (optional): convert Euler angles only for these joint indices; the
+    others keep identity rotations (ingest passes the joints a policy keeps and
+    their ancestors, and never looks at the rest)."""
+    wanted = None if joints is None else set(int(j) for j in joints)
     num_frames = values.shape[0]
     num_joints = skeleton.num_joints
     rot = rotations.identity((num_frames, num_joints))
@@ -337,16 +343,16 @@ def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: flo
         if pos_k:
             pos_joints.append(j)
             pos_cols.append([column + k for k in pos_k])
-        if rot_k:
-            joints, cols = by_order.setdefault(order, ([], []))
-            joints.append(j)
+        if rot_k and (wanted is None or j in wanted):
+            members, cols = by_order.setdefault(order, ([], []))
+            members.append(j)
             cols.append([column + k for k in rot_k])
         column += len(chans)
     if pos_joints:
         trans[:, pos_joints] = values[:, np.array(pos_cols)]
-    for order, (joints, cols) in by_order.items():
+    for order, (members, cols) in by_order.items():
         angles = values[:, np.array(cols)]  # (F, Jo, 3) in channel order
-        rot[:, joints] = rotations.euler_to_matrix(angles, order)
+        rot[:, members] = rotations.euler_to_matrix(angles, order)
     return Motion(rot, trans, float(frame_time))
 
 
@@ -379,7 +385,9 @@ def read_bvh(path: str | os.PathLike) -> tuple[Skeleton, Motion]:
     return parse_bvh_bytes(data, path)
 
 
-def parse_bvh_bytes(data: bytes, path: str = "<bytes>") -> tuple[Skeleton, Motion]:
+def parse_bvh_bytes(data: bytes, path: str = "<bytes>", rotations_for=None) -> tuple[Skeleton, Motion]:
+    """Parse BVH bytes (UTF-8). ``rotations_for(skeleton) -> joint indices`` limits
+    which joints get rotation matrices (the others stay identity)."""
     if not data.strip():
         _fail(path, 0, "empty file (expected HIERARCHY)")
     nul = data.find(b"\x00", 0, 65536)
@@ -390,7 +398,7 @@ def parse_bvh_bytes(data: bytes, path: str = "<bytes>") -> tuple[Skeleton, Motio
     except UnicodeDecodeError as error:
         line_no = data[: error.start].count(b"\n") + 1
         _fail(path, line_no, f"text is not valid UTF-8 (byte 0x{data[error.start]:02x}; joint names must be UTF-8)")
-    return parse_bvh_text(text, path)
+    return parse_bvh_text(text, path, rotations_for)
 
 
 _MAX_INDENT = 64

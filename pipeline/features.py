@@ -19,9 +19,11 @@ ROOT_FEATURES = 12
 JOINT_FEATURES = 9
 
 
-def motion_features(skeleton: Skeleton, motion: Motion) -> np.ndarray:
-    """(F, 12 + 9 (J - 1)) float32: the root's 12-D features then every other joint's 9-D."""
-    positions, _ = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)
+def motion_features(skeleton: Skeleton, motion: Motion, positions: np.ndarray | None = None) -> np.ndarray:
+    """(F, 12 + 9 (J - 1)) float32: the root's 12-D features then every other joint's 9-D.
+    ``positions`` (F, J, 3): the motion's FK positions, when the caller has them."""
+    if positions is None:
+        positions, _ = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)
     root = positions[:, 0]
     velocity = np.diff(root, axis=0, prepend=root[:1])
     if len(root) > 1:

@@ -33,7 +33,7 @@ from . import __version__
 from .bvh import BvhError, parse_bvh_bytes
 from .features import motion_features, resample, root_rest_height, skeleton_height
 from .groups import GroupingError, body_part_groups
-from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error
+from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, select_joints, with_ancestors
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
@@ -112,7 +112,7 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
         "root_position": as_float32_list(motion.root_position),
         "rotation_6d": as_float32_list(matrix_to_rotation_6d(motion.rotations)),
         "positions": as_float32_list(positions),
-        "features": as_float32_list(motion_features(skel, motion)),
+        "features": as_float32_list(motion_features(skel, motion, positions)),
         "policy_fk_error": fk_error,
     }
 
@@ -126,8 +126,10 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     sha = sha256_bytes(data)
     result = FileResult(task.path, sha)
     try:
-        skeleton, motion = parse_bvh_bytes(data, task.path)
         policy = JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.policy.items()})
+        # Only joints the policy keeps, and their ancestors, need rotation matrices.
+        skeleton, motion = parse_bvh_bytes(
+            data, task.path, rotations_for=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
         kept_skel, kept_motion, kept_index = apply_policy(skeleton, motion, policy)
         groups = body_part_groups(kept_skel)
         fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion)
@@ -262,7 +264,7 @@ def _results_in_order(tasks, options, workers, scheduler, window):
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -146,11 +146,27 @@ def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced:
     return Motion(rot, trans, motion.frame_time)
 
 
+def with_ancestors(skeleton: Skeleton, joints: np.ndarray) -> np.ndarray:
+    """Sorted indices of ``joints`` and all their ancestors (what FK of them needs)."""
+    needed = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0 and j not in needed:
+            needed.add(j)
+            j = int(skeleton.parents[j])
+    return np.array(sorted(needed), dtype=np.int64)
+
+
 def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton,
                      reduced_motion: Motion) -> float:
     """Largest distance (BVH units) between a kept joint's FK position before and
-    after the removal, over all frames."""
-    before = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)[0][:, kept]
+    after the removal, over all frames (FK runs over the kept joints and their
+    ancestors only)."""
+    needed = with_ancestors(skeleton, kept)
+    position = {int(j): k for k, j in enumerate(needed)}
+    sub_parents = np.array([position[int(skeleton.parents[j])] if skeleton.parents[j] >= 0 else -1 for j in needed])
+    before = forward_kinematics(sub_parents, motion.rotations[:, needed], motion.translations[:, needed])[0]
+    before = before[:, [position[int(j)] for j in kept]]
     after = forward_kinematics(reduced.parents, reduced_motion.rotations, reduced_motion.translations)[0]
     return float(np.abs(before - after).max()) if before.size else 0.0
 

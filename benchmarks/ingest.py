@@ -1,0 +1,554 @@
+#!/usr/bin/env python
+"""Ingest throughput benchmark: palum-batch vs. bvhio vs. a numpy.loadtxt floor.
+
+All measures run in one process, on the same files (every ``*.bvh`` of one
+character folder, found the way ``ingest`` finds them), in ``--repeats``
+rounds; each round runs every measure once, so a burst of load on a shared
+machine hits all rows alike. The table reports the best and the median time
+and MB/s (MB = 10^6 bytes of BVH file, the whole file for every row, so rows
+compare directly).
+
+  1. bvhio parse        ``bvhio.readAsBvh(path)`` (bvhio's cheapest full parse;
+                        it only takes a path, so it reads the page-cached file)
+  2. bvhio parse + FK   ``bvhio.readAsHierarchy`` + ``loadPose(frame)`` and
+                        ``PositionWorld`` of every joint for every frame
+                        (on a subset of the files, ``--fk-mb``: it is slow)
+  3. numpy.loadtxt      on the MOTION block text only (pre-extracted), the
+                        floor for a parser that uses ``np.loadtxt``
+  4. ours parse         ``pipeline.bvh.parse_bvh_bytes`` on bytes in memory
+  5. ours process_file  ``pipeline.ingest.process_file``: read (page cache),
+                        sha256, parse, mixamo policy, FK, features, 30 fps,
+                        split none; serial, one core
+  6. ingest             ``pipeline.ingest.ingest`` into a fresh temp dir with
+                        workers=1 and workers=2 (local Dask cluster; start-up
+                        included), the cluster start-up alone, and workers=2
+                        on an already started cluster (start-up excluded);
+                        and, as this machine's parallel ceiling, process_file
+                        split over 2 plain processes (no Dask, 6e)
+
+Usage (bvhio is a benchmark-only dependency: ``pip install bvhio``)::
+
+    python benchmarks/ingest.py --library /path/to/mixamo-unpacked [--character Aj]
+        [--repeats 3] [--json-out results.json] [--profile 5]
+
+``--library`` (or the environment variable PALUM_MIXAMO_UNPACKED) is a
+folder of ``<Character>/<Clip>.bvh``, i.e. the unpacked archives of
+``shared/data/mixamo``; a folder of ``.tar.xz`` archives is refused with
+the command that unpacks it.
+"""
+
+from __future__ import annotations
+
+import os
+
+# "One core" means one core: keep BLAS/OpenMP from spreading the numpy work
+# (Dask worker processes inherit this too). Set before numpy is imported.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import cProfile  # noqa: E402
+import datetime  # noqa: E402
+import gc  # noqa: E402
+import hashlib  # noqa: E402
+import importlib  # noqa: E402
+import io  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import pstats  # noqa: E402
+import shutil  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from importlib import metadata  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_LIBRARY = REPO.parent / "shared" / "data" / "mixamo-unpacked"
+ENV_LIBRARY = "PALUM_MIXAMO_UNPACKED"
+TARGET_RATIO = 15.0
+
+if str(REPO) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(REPO))
+
+from pipeline.bvh import parse_bvh_bytes  # noqa: E402
+from pipeline.ingest import FileTask, IngestOptions, discover, ingest, process_file  # noqa: E402
+from pipeline.policy import load_policy  # noqa: E402
+
+
+class BenchError(SystemExit):
+    def __init__(self, message: str):
+        super().__init__(f"benchmarks/ingest.py: {message}")
+
+
+# ---------------------------------------------------------------- inputs
+
+def resolve_files(library_arg: str | None, character: str) -> tuple[Path, list[FileTask]]:
+    """The character folder and its files (as ``ingest`` discovers them)."""
+    if library_arg:
+        library, source = Path(library_arg), "--library"
+    elif os.environ.get(ENV_LIBRARY):
+        library, source = Path(os.environ[ENV_LIBRARY]), ENV_LIBRARY
+    else:
+        library, source = DEFAULT_LIBRARY, "the default"
+    how = (f"pass --library DIR (a folder of <Character>/<Clip>.bvh, the unpacked archives of "
+           f"shared/data/mixamo) or set {ENV_LIBRARY}")
+    if not library.is_dir():
+        raise BenchError(f"no BVH library at {library} ({source}); {how}")
+    folder = library / character
+    if not folder.is_dir() and library.name == character:
+        folder = library  # the character folder itself was given
+    if not folder.is_dir() or not any(folder.glob("*.bvh")):
+        archives = sorted(library.glob("*.tar.xz")) + sorted(library.glob("*.tar.gz")) + sorted(library.glob("*.tar"))
+        if archives:
+            archive = next((a for a in archives if a.name.split(".")[0] == character), archives[0])
+            raise BenchError(
+                f"{library} holds archives ({', '.join(a.name for a in archives)}), not unpacked BVH folders.\n"
+                f"  Unpack first, e.g.:  mkdir -p /tmp/mixamo-unpacked && tar -xf {archive} -C /tmp/mixamo-unpacked\n"
+                f"  then run with:       --library /tmp/mixamo-unpacked   (or {ENV_LIBRARY}=/tmp/mixamo-unpacked)")
+        present = sorted(p.name for p in library.iterdir() if p.is_dir() and any(p.glob("*.bvh")))
+        raise BenchError(f"no {character}/*.bvh under {library}"
+                         + (f" (characters there: {', '.join(present)}); use --character" if present else f"; {how}"))
+    tasks = discover([folder], "folder")
+    if not tasks:
+        raise BenchError(f"no .bvh files under {folder}")
+    return folder, tasks
+
+
+def motion_block(text: str) -> str:
+    """The frame lines of a BVH text (after ``Frame Time:``)."""
+    start = text.find("\nMOTION")
+    if start < 0:
+        raise ValueError("no MOTION section")
+    at = text.find("Frame Time:", start)
+    return text[text.index("\n", at) + 1:]
+
+
+def fk_subset(tasks: list[FileTask], sizes: list[int], budget_mb: float) -> list[int]:
+    """Indices of files spread evenly over the list, adding up to about ``budget_mb``."""
+    total = sum(sizes)
+    if budget_mb <= 0:
+        return []
+    if budget_mb * 1e6 >= total:
+        return list(range(len(tasks)))
+    order = np.argsort(np.arange(len(tasks)) * 0.618033988749895 % 1.0, kind="stable")  # low-discrepancy spread
+    chosen, acc = [], 0
+    for i in order:
+        if acc >= budget_mb * 1e6:
+            break
+        chosen.append(int(i))
+        acc += sizes[int(i)]
+    return sorted(chosen)
+
+
+# ---------------------------------------------------------------- timing
+
+@dataclass
+class Measure:
+    key: str
+    label: str
+    files: int
+    nbytes: int | None
+    fn: Callable[[], float | None]  # returns its own time (s), or None to be timed around
+    note: str = ""
+    times: list[float] = field(default_factory=list)
+
+
+def run_rounds(measures: list[Measure], repeats: int) -> None:
+    """Round-robin: every round runs each measure once, so a burst of load from a
+    neighbour on the shared machine hits all rows alike instead of one row's repeats."""
+    for round_no in range(repeats):
+        for m in measures:
+            gc.collect()
+            t0 = time.perf_counter()
+            own = m.fn()
+            m.times.append(own if own is not None else time.perf_counter() - t0)
+            print(f"  round {round_no + 1}/{repeats}: {m.label:<46} {m.times[-1]:7.3f}s", file=sys.stderr,
+                  flush=True)
+
+
+def as_row(m: Measure) -> dict:
+    best, median = min(m.times), statistics.median(m.times)
+    mb = None if m.nbytes is None else m.nbytes / 1e6
+    return {"key": m.key, "label": m.label, "files": m.files, "mb": mb, "times_s": m.times, "best_s": best,
+            "median_s": median, "best_mb_s": None if mb is None else mb / best,
+            "median_mb_s": None if mb is None else mb / median, "note": m.note}
+
+
+def fmt(v, spec):
+    return "-" if v is None else format(v, spec)
+
+
+def print_table(results: list, out=sys.stdout):
+    w = max([46] + [len(r["label"]) for r in results])
+    head = (f"| {'measure':<{w}} | {'files':>5} | {'MB':>6} | {'best s':>7} | {'median s':>8} | "
+            f"{'best MB/s':>9} | {'median MB/s':>11} |")
+    print(head, file=out)
+    print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|", file=out)
+    for r in results:
+        print(f"| {r['label']:<{w}} | {r['files']:>5} | {fmt(r['mb'], '6.2f'):>6} | {r['best_s']:7.3f} | "
+              f"{r['median_s']:8.3f} | {fmt(r['best_mb_s'], '9.2f'):>9} | {fmt(r['median_mb_s'], '11.2f'):>11} |",
+              file=out)
+
+
+# ---------------------------------------------------------------- measures
+
+def bvhio_measures(bvhio, paths, sizes, fk_idx) -> list[Measure]:
+    def parse_all():
+        for p in paths:
+            bvhio.readAsBvh(p)
+    out = [Measure("bvhio_parse", "1. bvhio readAsBvh (parse)", len(paths), sum(sizes), parse_all,
+                   "reads the page-cached file by path (bvhio takes no bytes)")]
+    if not fk_idx:
+        return out
+    sub = [paths[i] for i in fk_idx]
+    sub_bytes = sum(sizes[i] for i in fk_idx)
+
+    def fk_all():
+        for p in sub:
+            root = bvhio.readAsHierarchy(p)
+            joints = [j for j, _, _ in root.layout()]
+            frames = root.getKeyframeRange()[1] + 1
+            for frame in range(frames):
+                root.loadPose(frame, recursive=True)
+                for j in joints:
+                    j.PositionWorld  # world position (FK), evaluated per joint per frame
+    subset = "" if len(sub) == len(paths) else f" [subset {len(sub)}/{len(paths)}]"
+    note = "" if not subset else f"subset of {len(sub)} of {len(paths)} files ({sub_bytes / 1e6:.1f} MB), --fk-mb"
+    out.append(Measure("bvhio_fk", f"2a. bvhio readAsHierarchy + FK{subset}", len(sub), sub_bytes, fk_all, note))
+    if subset:  # the same subset's parse alone, so the FK cost can be read off the same files
+        def parse_sub():
+            for p in sub:
+                bvhio.readAsBvh(p)
+        out.append(Measure("bvhio_parse_subset", "2b. bvhio readAsBvh [same files as 2a]", len(sub), sub_bytes,
+                           parse_sub, "the parse alone on the files of 2a"))
+    return out
+
+
+def loadtxt_measure(texts, sizes) -> Measure:
+    blocks = [motion_block(t) for t in texts]
+
+    def run():
+        for b in blocks:
+            np.loadtxt(io.StringIO(b), dtype=np.float64, ndmin=2)
+    motion_mb = sum(len(b) for b in blocks) / 1e6
+    return Measure("loadtxt", "3. numpy.loadtxt on MOTION text only", len(texts), sum(sizes), run,
+                   f"MB/s over whole-file bytes; the MOTION text is {motion_mb:.2f} of {sum(sizes) / 1e6:.2f} MB")
+
+
+def our_measures(paths, datas, tasks, options) -> list[Measure]:
+    def parse():
+        for p, d in zip(paths, datas):
+            parse_bvh_bytes(d, p)
+
+    def process():
+        for t in tasks:
+            r = process_file(t, options)
+            if r.reject is not None:
+                raise RuntimeError(r.reject)
+    nbytes = sum(map(len, datas))
+    return [Measure("ours_parse", "4. ours parse_bvh_bytes (parse)", len(paths), nbytes, parse, "bytes in memory"),
+            Measure("ours_process", "5. ours process_file (parse+policy+FK+feat)", len(paths), nbytes, process,
+                    "reads the page-cached file, sha256; mixamo policy, fps 30, split none; 1 core")]
+
+
+def _new_cluster():
+    from dask.distributed import LocalCluster
+    # The cluster pipeline.ingest starts for workers=2, except for the HTTP port: ":0" (any free
+    # port) rather than None, which still binds the scheduler's HTTP server to 8787 and warns
+    # when another cluster on a shared machine holds it.
+    return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
+
+
+def ingest_measures(folder, policy, nbytes, nfiles, stack: contextlib.ExitStack) -> list[Measure]:
+    from dask.distributed import Client
+
+    def one(workers, scheduler=None):
+        out = Path(tempfile.mkdtemp(prefix="palum-bench-ingest-"))
+        try:
+            t0 = time.perf_counter()
+            summary = ingest([folder], out / "ds", policy, fps=30.0, split="none", workers=workers,
+                             scheduler=scheduler)
+            dt = time.perf_counter() - t0
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+        if summary.clips_written != nfiles or summary.rejects_written:
+            raise RuntimeError(f"ingest wrote {summary.clips_written} clips, {summary.rejects_written} rejects "
+                               f"of {nfiles} files")
+        return dt
+
+    closes: list[float] = []
+
+    def start():
+        t0 = time.perf_counter()
+        cluster = _new_cluster()
+        client = Client(cluster)
+        client.wait_for_workers(2)
+        started = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        client.close()
+        cluster.close()
+        closes.append(time.perf_counter() - t0)
+        return started
+
+    # A cluster started (and its workers' imports done) before any timing, for 6d.
+    warm = stack.enter_context(_new_cluster())
+    with Client(warm) as client:
+        client.wait_for_workers(2)
+        client.run(importlib.import_module, "pipeline.ingest")
+
+    class StartNote:  # filled in after the rounds
+        def __str__(self):
+            if not closes:
+                return ""
+            return f"close takes best {min(closes):.2f}s / median {statistics.median(closes):.2f}s more"
+
+    return [
+        Measure("ingest_w1", "6a. ingest workers=1", nfiles, nbytes, lambda: one(1),
+                "fresh temp dir each time; serial in this process"),
+        Measure("ingest_w2", "6b. ingest workers=2 (incl. cluster start)", nfiles, nbytes, lambda: one(2),
+                "ingest starts and closes its own LocalCluster(2 processes)"),
+        Measure("cluster_start", "6c. LocalCluster(2) start (Client ready)", 0, None, start, StartNote()),
+        Measure("ingest_w2_warm", "6d. ingest workers=2 (pre-started cluster)", nfiles, nbytes,
+                lambda: one(2, scheduler=warm.scheduler_address),
+                "ingest(scheduler=address) of a started, warmed-up LocalCluster(2): start-up excluded"),
+    ]
+
+
+def _process_chunk(tasks, options) -> int:
+    for t in tasks:
+        process_file(t, options)
+    return len(tasks)
+
+
+def processes_measure(tasks, options, nbytes, stack: contextlib.ExitStack) -> Measure:
+    """process_file over the files split between 2 plain processes (no Dask, no writes, results
+    dropped in the workers): the parallel ceiling this machine gives, to read 6b/6d against."""
+    import multiprocessing
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    pool = stack.enter_context(multiprocessing.get_context(method).Pool(2))
+    pool.starmap(_process_chunk, [(tasks[:1], options)] * 2)  # warm-up
+    chunks = [(tasks[0::2], options), (tasks[1::2], options)]
+    return Measure("processes_2", "6e. process_file in 2 plain processes", len(tasks), nbytes,
+                   lambda: (pool.starmap(_process_chunk, chunks), None)[1],
+                   "multiprocessing.Pool(2), started outside the timing, files split odd/even, results not "
+                   "sent back: the 2-core ceiling of this machine for row 5")
+
+
+def profile_process_file(tasks, options, count, out=sys.stdout, top=25):
+    picks = [tasks[int(i)] for i in np.linspace(0, len(tasks) - 1, min(count, len(tasks))).round()]
+    for t in picks:  # warm-up (imports, page cache) outside the profile
+        process_file(t, options)
+    prof = cProfile.Profile()
+    prof.enable()
+    for t in picks:
+        process_file(t, options)
+    prof.disable()
+    print(f"\ncProfile of process_file on {len(picks)} files ({', '.join(Path(t.path).name for t in picks)}):",
+          file=out)
+    for key in ("tottime", "cumulative"):
+        stream = io.StringIO()
+        pstats.Stats(prof, stream=stream).strip_dirs().sort_stats(key).print_stats(top)
+        text = stream.getvalue()
+        print(f"\n-- sorted by {key} --", file=out)
+        print(text[text.find("   ncalls"):].rstrip(), file=out)
+
+
+# ---------------------------------------------------------------- main
+
+def machine_load() -> str:
+    """Load from other processes, for reading noisy numbers: 1-min load average and
+    Linux CPU pressure ("some avg60": % of time some task waited for a CPU)."""
+    parts = []
+    if hasattr(os, "getloadavg"):
+        parts.append(f"loadavg1 {os.getloadavg()[0]:.2f}")
+    try:
+        some = Path("/proc/pressure/cpu").read_text().split("\n")[0]
+        parts.append("cpu pressure avg60 " + some.split("avg60=")[1].split()[0] + "%")
+    except (OSError, IndexError):
+        pass
+    return ", ".join(parts) or "unknown"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo; platform.processor() is often empty on Linux)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git_state() -> str | None:
+    """HEAD commit, with "+dirty" when tracked files differ from it (None outside git)."""
+    import subprocess
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def code_fingerprint() -> str:
+    """sha256 (12 hex) of pipeline/*.py, to tell which version of the code a result is for."""
+    digest = hashlib.sha256()
+    for path in sorted((REPO / "pipeline").glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
+
+
+def ratio(results, a, b, stat):
+    ra = next((r for r in results if r["key"] == a), None)
+    rb = next((r for r in results if r["key"] == b), None)
+    if ra is None or rb is None or ra[stat] is None or rb[stat] is None:
+        return None
+    return ra[stat] / rb[stat]
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--library", help=f"folder of <Character>/*.bvh (default: ${ENV_LIBRARY}, else {DEFAULT_LIBRARY})")
+    parser.add_argument("--character", default="Aj", help="character folder to use (default: %(default)s)")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; each runs every measure once (default: %(default)s)")
+    parser.add_argument("--fk-mb", type=float, default=3.0,
+                        help="MB of files for the slow bvhio FK measure, spread over the set; 0 skips it "
+                             "(default: %(default)s)")
+    parser.add_argument("--max-files", type=int, default=0, help="use only the first N files (0: all)")
+    parser.add_argument("--no-bvhio", action="store_true", help="skip the bvhio rows (when bvhio is not installed)")
+    parser.add_argument("--no-dask", action="store_true", help="skip the ingest and multi-process rows (6a-6e)")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="afterwards, cProfile process_file on N files spread over the set (not timed)")
+    parser.add_argument("--json-out", help="also write the results as JSON here")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
+
+    bvhio = None
+    if not args.no_bvhio:
+        try:
+            import bvhio  # noqa: F811
+        except ImportError:
+            raise BenchError("bvhio is not installed. It is a benchmark-only dependency (not in pyproject): "
+                             "`pip install bvhio`, or run with --no-bvhio to skip its rows.") from None
+
+    started = time.perf_counter()
+    folder, tasks = resolve_files(args.library, args.character)
+    if args.max_files:
+        tasks = tasks[:args.max_files]
+    paths = [t.path for t in tasks]
+    datas = [Path(p).read_bytes() for p in paths]  # also warms the page cache for the path-based readers
+    texts = [d.decode("utf-8") for d in datas]
+    sizes = [len(d) for d in datas]
+    nbytes = sum(sizes)
+    policy = load_policy("mixamo")
+    options = IngestOptions(policy=policy.to_dict(), fps=30.0, split="none", character_from="folder")
+    fk_idx = fk_subset(tasks, sizes, args.fk_mb)
+    if args.max_files and not args.no_dask:
+        print("note: --max-files limits rows 1-5 and 6e; ingest (6a-6d) always takes the whole folder",
+              file=sys.stderr)
+
+    meta = {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
+        "library": str(folder.parent), "character": args.character, "files": len(paths), "mb": nbytes / 1e6,
+        "repeats": args.repeats, "python": platform.python_version(), "numpy": np.__version__,
+        "bvhio": metadata.version("bvhio") if bvhio is not None else None,
+        "processor": platform.processor(), "machine": platform.machine(), "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "pipeline_sha256": code_fingerprint(), "git": git_state(), "load_before": machine_load(),
+    }
+    print(f"{len(paths)} files of {args.character} ({nbytes / 1e6:.2f} MB) from {folder}; "
+          f"{args.repeats} rounds; {meta['cpu_model']}, {meta['cpu_count']} CPUs", file=sys.stderr)
+
+    # Warm-up outside the timings: imports and first-call costs.
+    parse_bvh_bytes(datas[0], paths[0])
+    process_file(tasks[0], options)
+    if bvhio is not None:
+        bvhio.readAsBvh(paths[0])
+
+    with contextlib.ExitStack() as stack:
+        measures: list[Measure] = []
+        if bvhio is not None:
+            measures += bvhio_measures(bvhio, paths, sizes, fk_idx)
+        measures.append(loadtxt_measure(texts, sizes))
+        measures += our_measures(paths, datas, tasks, options)
+        if not args.no_dask:
+            full = discover([folder], "folder")
+            full_bytes = sum(Path(t.path).stat().st_size for t in full)
+            pool = processes_measure(tasks, options, nbytes, stack)  # fork before any Dask threads exist
+            measures += ingest_measures(folder, policy, full_bytes, len(full), stack)
+            measures.append(pool)
+        run_rounds(measures, args.repeats)
+    results = [as_row(m) for m in measures]
+    for r in results:
+        r["note"] = str(r["note"])
+
+    ratios = {}
+    for stat in ("best_mb_s", "median_mb_s"):
+        kind = stat.split("_")[0]
+        ratios[f"ours_process_over_bvhio_parse_{kind}"] = ratio(results, "ours_process", "bvhio_parse", stat)
+        ratios[f"ours_parse_over_bvhio_parse_{kind}"] = ratio(results, "ours_parse", "bvhio_parse", stat)
+        ratios[f"ours_process_over_bvhio_fk_{kind}"] = ratio(results, "ours_process", "bvhio_fk", stat)
+        ratios[f"loadtxt_over_ours_parse_{kind}"] = ratio(results, "loadtxt", "ours_parse", stat)
+        ratios[f"processes_2_over_1_{kind}"] = ratio(results, "processes_2", "ours_process", stat)
+        ratios[f"ingest_speedup_2w_over_1w_incl_startup_{kind}"] = ratio(results, "ingest_w2", "ingest_w1", stat)
+        ratios[f"ingest_speedup_2w_over_1w_excl_startup_{kind}"] = ratio(results, "ingest_w2_warm", "ingest_w1", stat)
+    meta["seconds"] = time.perf_counter() - started
+    meta["load_after"] = machine_load()
+
+    out = sys.stdout
+    print(f"\npalum-batch ingest benchmark, {meta['date']}", file=out)
+    print(f"{meta['files']} files of {meta['character']}, {meta['mb']:.2f} MB; repeats {meta['repeats']}; "
+          f"python {meta['python']}, numpy {meta['numpy']}, bvhio {meta['bvhio']}; "
+          f"{meta['cpu_model']} ({meta['machine']}), {meta['cpu_count']} CPUs; "
+          f"pipeline code {meta['pipeline_sha256']}\n", file=out)
+    print_table(results, out)
+    notes = [f"{r['label'].split(' ', 1)[0]} {r['note']}" for r in results if r["note"]]
+    print("\nnotes:", file=out)
+    for n in notes:
+        print(f"  {n}", file=out)
+
+    def show(name, key, target=None):
+        b, m = ratios.get(f"{key}_best"), ratios.get(f"{key}_median")
+        if b is None:
+            return
+        verdict = ""
+        if target is not None:
+            verdict = f"   (target >= {target:g}x: {'MET' if b >= target else 'NOT MET'})"
+        print(f"  {name:<66} {b:6.2f}x best, {m:6.2f}x median{verdict}", file=out)
+    print("\nratios (of MB/s):", file=out)
+    show("ours parse+policy+FK+features / bvhio parse", "ours_process_over_bvhio_parse", TARGET_RATIO)
+    show("ours parse / bvhio parse", "ours_parse_over_bvhio_parse")
+    fk_row = next((r for r in results if r["key"] == "bvhio_fk"), None)
+    sub = "" if fk_row is None or fk_row["files"] == len(paths) else " (bvhio on its subset)"
+    show(f"ours parse+policy+FK+features / bvhio parse+FK{sub}", "ours_process_over_bvhio_fk")
+    show("numpy.loadtxt floor / ours parse", "loadtxt_over_ours_parse")
+    show("ingest 2 workers / 1 worker, incl. cluster start-up", "ingest_speedup_2w_over_1w_incl_startup")
+    show("ingest 2 workers / 1 worker, excl. cluster start-up", "ingest_speedup_2w_over_1w_excl_startup")
+    show("process_file 2 plain processes / 1 (this machine's ceiling)", "processes_2_over_1")
+    print(f"\nbenchmark wall time {meta['seconds']:.0f}s; machine load before: {meta['load_before']}; "
+          f"after: {meta['load_after']}", file=out)
+
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps({"meta": meta, "results": results, "ratios": ratios}, indent=1))
+        print(f"wrote {args.json_out}", file=sys.stderr)
+    if args.profile:
+        profile_process_file(tasks, options, args.profile, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""BVH export of retargeting results (``palum-batch export-bvh RESULTS --out DIR``).
+
+One BVH per ok result row, ``DIR/<target>/<source_character>__<clip>.bvh``, on the target's
+*full original* rig (RESULTS/targets.parquet, the ``original_*`` columns): every joint keeps its
+name, channel layout and Euler order; the joints the joint policy removed (fingers,
+accessories) come back at their rest pose (identity rotation); the frame time is the row's
+(as ingested).
+
+Why this is exact: the policy composes a removed joint's rotation into its kept children and
+adds its rest offset to theirs (pipeline.policy). With every removed joint at identity, a kept
+joint's original local rotation is its kept local rotation, and FK through the removed joints'
+original offsets adds up to the kept offset, so FK of the exported file gives the result's
+positions (to the six decimals BVH text keeps). Non-root joints with position channels get
+their rest offsets; the root's position channels get ``root_position``.
+
+Error rows have no motion: they are skipped and reported.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from .bvh import write_bvh
+from .dataset import _skeleton_from_row
+from .rotations import identity, rotation_6d_to_matrix
+from .skeleton import Motion, Skeleton
+
+
+class ExportError(ValueError):
+    """A results folder (or row) that cannot be exported."""
+
+
+_UNSAFE = re.compile(r"[\\/\x00-\x1f]")
+
+
+def safe_file_name(name: str) -> str:
+    """A name usable as one path component (separators and control characters -> '_')."""
+    cleaned = _UNSAFE.sub("_", str(name)).strip()
+    return "_" if cleaned in ("", ".", "..") else cleaned
+
+
+def result_to_bvh(row: dict, target_row: dict) -> tuple[Skeleton, Motion]:
+    """(the target's full original Skeleton, the Motion on it) for an ok result row."""
+    if row.get("status") != "ok":
+        raise ExportError(f"{row.get('source_character')}/{row.get('clip')} -> {row.get('target')}: "
+                          f"an error row has no motion ({row.get('error')})")
+    original = _skeleton_from_row(target_row, "original_")
+    kept_index = np.asarray(target_row["kept_index"], dtype=np.int64)
+    frames, joints = int(row["frames"]), int(row["joints"])
+    if joints != len(kept_index):
+        raise ExportError(f"result row for target {row['target']!r} has {joints} joints, the target's kept "
+                          f"skeleton {len(kept_index)}")
+    frame_time = float(row["frame_time"])
+    if not frame_time > 0:
+        raise ExportError(f"result row {row['source_character']}/{row['clip']}: frame_time {frame_time} is not positive")
+    root = np.asarray(row["root_position"], dtype=np.float64).reshape(frames, 3)
+    rot6d = np.asarray(row["rotation_6d"], dtype=np.float64).reshape(frames, joints, 6)
+    rotations = identity((frames, original.num_joints))
+    rotations[:, kept_index] = rotation_6d_to_matrix(rot6d)
+    translations = np.broadcast_to(original.offsets, (frames, original.num_joints, 3)).copy()
+    translations[:, 0] = root
+    if not (np.isfinite(rotations).all() and np.isfinite(translations).all()):
+        raise ExportError(f"result row {row['source_character']}/{row['clip']} -> {row['target']}: NaN in the motion")
+    return original, Motion(rotations, translations, frame_time)
+
+
+def result_parts(results_dir: str | Path) -> list[Path]:
+    """The results' parts, in the manifest's (plan) order when it lists them."""
+    results = Path(results_dir)
+    manifest = results / "manifest.json"
+    if manifest.is_file():
+        listed = json.loads(manifest.read_text()).get("parts")
+        if listed is not None:
+            return [results / "parts" / p for p in listed if (results / "parts" / p).exists()]
+    return sorted((results / "parts").glob("part-*.parquet"))
+
+
+def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list | None = None) -> list[Path]:
+    """Write one BVH per ok row; returns the paths written. Error rows (and rows whose target is not
+    in targets.parquet) are skipped; when ``skipped`` is a list, one dict per skipped row
+    (source_character, clip, target, reason) is appended to it."""
+    results = Path(results_dir)
+    targets_path = results / "targets.parquet"
+    if not targets_path.is_file():
+        raise ExportError(f"{results}: not a retargeting results folder (no targets.parquet); "
+                          "run `palum-batch retarget` first")
+    targets = {row["character"]: row for row in pq.read_table(targets_path).to_pylist()}
+    out = Path(out_dir)
+    written: list[Path] = []
+    for part in result_parts(results):
+        for row in pq.read_table(part).to_pylist():
+            key = {k: row[k] for k in ("source_character", "clip", "target")}
+            if row["status"] != "ok":
+                if skipped is not None:
+                    skipped.append({**key, "reason": row["error"]})
+                continue
+            target_row = targets.get(row["target"])
+            if target_row is None:
+                if skipped is not None:
+                    skipped.append({**key, "reason": f"target {row['target']!r} is not in {targets_path}"})
+                continue
+            skeleton, motion = result_to_bvh(row, target_row)
+            path = out / safe_file_name(row["target"]) / \
+                f"{safe_file_name(row['source_character'])}__{safe_file_name(row['clip'])}.bvh"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_bvh(path, skeleton, motion)
+            written.append(path)
+    return written
