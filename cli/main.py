@@ -28,8 +28,14 @@ def _register() -> None:
     from .ingest import ingest_command, inspect_command
     from .embed_names import embed_names_command
     from .splits import splits_command
+    from .train import train_command
+    from .retarget import retarget_command
+    from .export_bvh import export_bvh_command
+    from .evaluate import evaluate_command
+    from .render import render_command
 
-    for command in (ingest_command, inspect_command, embed_names_command, splits_command):
+    for command in (ingest_command, inspect_command, embed_names_command, splits_command, train_command,
+                    retarget_command, export_bvh_command, evaluate_command, render_command):
         cli.add_command(command)
 
 

@@ -424,7 +424,8 @@ def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
     out.write("HIERARCHY\n")
     children = skeleton.children()
     written: list[int] = []  # joints in file (pre-order) order
-    # Iterative pre-order walk; ("close", depth) entries emit the closing brace.
+    # Iterative pre-order walk; "end" entries emit an End Site after the joint's
+    # children and "close" entries the closing brace.
     # Indentation stops growing at _MAX_INDENT levels, so a very deep hierarchy
     # does not cost depth**2 tab characters.
     todo: list[tuple[str, int, int]] = [("open", 0, 0)]
@@ -434,6 +435,11 @@ def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
         if action == "close":
             out.write(f"{tab}}}\n")
             continue
+        if action == "end":  # after the children, as exporters write it
+            inner = tab + "\t"
+            out.write(f"{inner}End Site\n{inner}{{\n{inner}\tOFFSET {_format(skeleton.end_sites[j], decimals)}\n"
+                      f"{inner}}}\n")
+            continue
         written.append(j)
         keyword = "ROOT" if j == 0 else "JOINT"
         out.write(f"{tab}{keyword} {skeleton.names[j]}\n{tab}{{\n")
@@ -441,11 +447,10 @@ def format_bvh(skeleton: Skeleton, motion: Motion, decimals: int = 6) -> str:
         chans = skeleton.channels[j]
         out.write(f"{tab}\tCHANNELS {len(chans)}{(' ' + ' '.join(chans)) if chans else ''}\n")
         todo.append(("close", j, depth))
+        if j in skeleton.end_sites:
+            todo.append(("end", j, depth))
         for child in reversed(children[j]):
             todo.append(("open", child, depth + 1))
-        if j in skeleton.end_sites:
-            inner = tab + "\t"
-            out.write(f"{inner}End Site\n{inner}{{\n{inner}\tOFFSET {_format(skeleton.end_sites[j], decimals)}\n{inner}}}\n")
     if written != list(range(skeleton.num_joints)):
         first = np.cumsum([0] + [len(c) for c in skeleton.channels])
         columns = [np.arange(first[j], first[j + 1]) for j in written]

@@ -672,6 +672,7 @@ def write_manifest(manifest: Mapping[str, Any], path: str | os.PathLike) -> None
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a manifest is meant to be shared
         os.replace(tmp, target)
     except BaseException:
         try:
@@ -761,6 +762,9 @@ def split_dataset(dataset_dir: str | os.PathLike, spec_path: str | os.PathLike) 
     spec = load_split_spec(spec_path)
     clips, topology, dataset_id = read_split_inputs(dataset_dir)
     try:
-        return build_split_manifest(clips, topology, spec, dataset_id)
+        manifest = build_split_manifest(clips, topology, spec, dataset_id)
     except SplitDatasetError as exc:
         raise SplitDatasetError(f"{os.fspath(dataset_dir)}: {exc}") from None
+    # Where the dataset was, as given (so evaluate can find it); not part of any invariant.
+    manifest["header"]["dataset_path"] = os.fspath(dataset_dir)
+    return manifest

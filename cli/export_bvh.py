@@ -1,0 +1,31 @@
+"""`palum-batch export-bvh`: retargeting results -> BVH files on the targets' full rigs."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("export-bvh")
+@click.argument("results", type=click.Path(file_okay=False))
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Folder for the BVH files.")
+def export_bvh_command(results, out):
+    """Write one BVH per retargeted clip, OUT/<target>/<source_character>__<clip>.bvh.
+
+    Each file uses the target character's full original rig: joints the joint policy
+    removed (fingers, accessories) are at their rest pose, every joint keeps its name,
+    channel layout and Euler order, and the frame time is the clip's as ingested.
+    Error rows of RESULTS are skipped and listed.
+    """
+    from pipeline.export import ExportError, export_results
+
+    skipped: list[dict] = []
+    try:
+        written = export_results(results, out, skipped=skipped)
+    except (ExportError, OSError) as error:
+        raise click.ClickException(str(error)) from None
+    click.echo(f"{out}: {len(written)} BVH files written from {results}"
+               + (f", {len(skipped)} error rows skipped" if skipped else ""))
+    for row in skipped[:20]:
+        click.echo(f"  skipped: {row['source_character']}/{row['clip']} -> {row['target']}: {row['reason']}", err=True)
+    if len(skipped) > 20:
+        click.echo(f"  ... and {len(skipped) - 20} more", err=True)

@@ -1,0 +1,94 @@
+"""`palum-batch retarget`: a whole dataset's clips onto target skeletons."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+EXIT_ERROR_ROWS = 3  # the run finished, some clips became error rows
+
+
+def _split_names(values) -> list[str] | None:
+    names = [n.strip() for v in values for n in v.split(",") if n.strip()]
+    return names or None
+
+
+@click.command("retarget")
+@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+              help="PALUM checkpoint (from `palum-batch train`); not needed with --method copy.")
+@click.option("--motions", required=True, type=click.Path(file_okay=False),
+              help="Ingested dataset whose clips are retargeted.")
+@click.option("--characters", multiple=True, metavar="NAME[,NAME...]",
+              help="Only clips of these source characters (repeatable or comma-separated).")
+@click.option("--clips", "clips_glob", default=None, metavar="GLOB", help="Only clips whose name matches GLOB.")
+@click.option("--to", "targets", multiple=True, required=True, metavar="TARGET",
+              help="Target: a character of --motions, a BVH file (its hierarchy; one T-pose frame is enough) "
+                   "or a folder of BVH files (one target per file). Repeatable.")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Results directory.")
+@click.option("--method", type=click.Choice(["palum", "copy"]), default="palum", show_default=True,
+              help="'copy' runs the copy-rotation baseline through the same machinery.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes of a local Dask cluster; 1 runs in this process.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Address of an existing Dask scheduler (tcp://host:8786); overrides --workers.")
+@click.option("--batch-clips", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Clips per task (a task = these clips x all targets; one result part; the unit of resume).")
+@click.option("--device", default="cpu", show_default=True, help="Torch device for inference (cpu, cuda).")
+@click.option("--encoder", default=None, metavar="SPEC",
+              help="Name encoder spec, only needed when the checkpoint's encoder was a local T5 directory "
+                   "(t5:/path/to/dir) and target joint names are not in the dataset's name cache.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, workers, scheduler,
+                     batch_clips, device, encoder, quiet):
+    """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
+
+    Results are Parquet parts (one per task, written atomically) plus targets.parquet and
+    manifest.json (docs/CONVENTIONS.md). Re-running the same command completes a killed
+    run; parts already written are skipped. A clip that cannot be retargeted becomes an
+    error row with the reason; `palum-batch export-bvh RESULTS --out DIR` writes BVH files.
+
+    \b
+    Exit status: 0 every row ok; 3 some rows are errors (listed); 1 the run could not
+    start (missing checkpoint, unknown target, results folder of another run).
+    """
+    from tqdm import tqdm
+
+    from palum.retarget import RetargetError, retarget_library
+    from pipeline.dataset import DatasetError
+    from pipeline.names import NameEmbeddingError
+
+    bar = None
+
+    def progress(report, state):
+        nonlocal bar
+        if quiet:
+            return
+        if bar is None:
+            bar = tqdm(total=state.clips_total, unit="clip", desc="retarget", file=sys.stderr, dynamic_ncols=True)
+        if report is not None:
+            bar.update(report.clips)  # tqdm shows clips/s
+            bar.set_postfix(errors=state.errors)
+
+    try:
+        summary = retarget_library(motions, list(targets), out, checkpoint=checkpoint, method=method,
+                                   characters=_split_names(characters), clips_glob=clips_glob, workers=workers,
+                                   scheduler=scheduler, batch_clips=batch_clips, device=device,
+                                   progress=progress, encoder=encoder)
+    except (RetargetError, DatasetError, NameEmbeddingError) as error:
+        raise click.ClickException(str(error)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+
+    click.echo(f"{summary['results']}: {summary['rows']} rows ({summary['ok']} ok, {summary['errors']} errors) "
+               f"for {summary['clips']} clips x {len(summary['targets'])} targets, method {summary['method']}; "
+               f"{summary['parts_written']} parts written, {summary['parts_skipped']} already there "
+               f"({summary['seconds']:.1f}s, {summary['clips_per_s']:.2f} clips/s)")
+    if summary["errors"]:
+        shown = summary["error_rows"][:20]
+        for row in shown:
+            click.echo(f"  error: {row['source_character']}/{row['clip']} -> {row['target']}: {row['error']}", err=True)
+        if len(summary["error_rows"]) > len(shown):
+            click.echo(f"  ... and {len(summary['error_rows']) - len(shown)} more", err=True)
+        sys.exit(EXIT_ERROR_ROWS)

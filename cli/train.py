@@ -1,0 +1,84 @@
+"""`palum-batch train`."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import click
+
+from palum.config import PalumConfig
+from palum.train import TrainingError, TrainOptions, train
+from pipeline.dataset import DatasetError
+from pipeline.names import NameEmbeddingError
+from pipeline.splits import SplitError
+
+
+def _parse_override(text: str):
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise click.BadParameter(f"{text!r}: expected KEY=VALUE (e.g. d_model=64)")
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+@click.command("train")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False))
+@click.option("--splits", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="Split manifest from `palum-batch splits`; training uses its training clips only.")
+@click.option("--preset", type=click.Choice(["tiny", "small", "paper"]), default="small", show_default=True,
+              help="Model/optimiser preset: small trains on 2 CPU cores, paper is for GPUs.")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
+              help="A TOML or JSON file of PalumConfig fields applied on top of the preset.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override one config field, e.g. --set weight_decay=0.01 --set attention=joint.")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory.")
+@click.option("--steps", type=click.IntRange(min=1), default=3000, show_default=True, help="Total optimiser steps.")
+@click.option("--encoder", default="builtin", show_default=True,
+              help="Joint-name encoder: builtin, t5:HUB_ID or t5:/path/to/local/model.")
+@click.option("--allow-download", is_flag=True, help="Let a t5:HUB_ID encoder download its weights.")
+@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda or cuda:N.")
+@click.option("--resume", is_flag=True, help="Continue OUT/checkpoint.pt exactly where it stopped.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=250, show_default=True)
+@click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads for torch.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
+                  resume, seed, checkpoint_every, log_every, threads, quiet):
+    """Train PALUM on DATASET's training clips (L = L_rec + 20 L_cyc + 7 L_root, a random
+    training character as target skeleton per sample, no paired data).
+
+    Writes OUT/checkpoint.pt (config, encoder id, dataset and split hashes, step,
+    optimiser state), OUT/losses.csv, OUT/losses.png and OUT/run.json.
+    For several GPUs (or CPU processes) launch it with torchrun:
+
+    \b
+      torchrun --nproc-per-node 8 -m cli.main train DATA --splits S.json --preset paper --out runs/paper
+    """
+    values: dict = {}
+    if config_file:
+        text = open(config_file, "rb").read()
+        try:
+            values = tomllib.loads(text.decode()) if config_file.endswith(".toml") else json.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise click.ClickException(f"{config_file}: not a valid config file: {error}") from None
+    values.update(dict(_parse_override(o) for o in overrides))
+    try:
+        config = PalumConfig.preset(preset, **values)
+    except (TypeError, ValueError) as error:
+        raise click.ClickException(f"config: {error}") from None
+    options = TrainOptions(dataset=dataset, splits=splits, out=out, steps=steps, encoder=encoder,
+                           allow_download=allow_download, device=device, seed=seed,
+                           checkpoint_every=checkpoint_every, log_every=log_every, resume=resume,
+                           threads=threads, progress=not quiet)
+    try:
+        summary = train(options, config)
+    except (TrainingError, DatasetError, SplitError, NameEmbeddingError, ValueError) as error:
+        raise click.ClickException(str(error)) from None
+    final = summary["final_losses"]
+    click.echo(f"{out}: trained to step {summary['steps']} ({summary['parameters']:,} parameters); "
+               + ", ".join(f"{k} {v:.4g}" for k, v in final.items()))

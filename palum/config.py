@@ -1,0 +1,117 @@
+"""The one configuration of a PALUM model and its training objective.
+
+Every checkpoint stores ``PalumConfig.to_dict()`` so it can say how it was made;
+``PalumConfig.from_dict`` rebuilds the model from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+ATTENTION_MODES = ("joint", "factorised")
+
+
+@dataclass(frozen=True)
+class PalumConfig:
+    # --- architecture -----------------------------------------------------------
+    # The paper prints none of the widths below; the defaults (= the "paper" preset)
+    # are a GPU-sized guess, the CPU presets shrink them.
+    # Width of every token (joint, group slot, part query).
+    d_model: int = 256
+    # m: learnable queries per body-part group, so M = 6 * m part tokens per frame.
+    queries_per_group: int = 4
+    n_heads: int = 8
+    # Temporal transformer blocks in E and decoder blocks in D.
+    encoder_layers: int = 4
+    decoder_layers: int = 4
+    # Hidden width of the feed-forward sublayers (4 * d_model, as in most transformers).
+    ff_dim: int = 1024
+    dropout: float = 0.1
+    # Size of one joint-name embedding; must equal the name encoder's output size
+    # (T5-small 512, T5-base 768, the offline built-in encoder 64). Checkpoints
+    # record it next to the encoder id.
+    name_emb_dim: int = 512
+    # Frames per training window (paper: 64 frames at 30 fps).
+    window: int = 64
+    # How E's temporal transformer attends:
+    #   "joint":      every block attends over all T*M tokens at once (the paper);
+    #   "factorised": time attention per part token, then part attention per frame.
+    #                 O(T^2 + M^2) instead of O((T*M)^2): the practical choice on CPU.
+    attention: str = "joint"
+
+    # --- ablation switches (paper, Ablation Study) -------------------------------
+    # False = disjoint groups: a joint shared by several groups (root, spine top)
+    # stays only in the first group that holds it, which is the torso.
+    shared_joints: bool = True
+    # False zeroes the root-relative joint positions in E's input (the root's own
+    # trajectory stays, or the root motion could not be reconstructed at all).
+    use_position_features: bool = True
+    # Probability of zeroing a (non-root) joint's motion token before pooling, per
+    # sample and joint, in training mode only (MoMa-style masking; the paper found it hurts).
+    joint_mask_prob: float = 0.0
+
+    # --- objective: L = L_rec + lambda_cyc * L_cyc + lambda_root * L_root --------
+    lambda_cyc: float = 20.0
+    lambda_root: float = 7.0
+
+    # --- optimisation (AdamW) ----------------------------------------------------
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.99)
+    # The paper prints a weight decay of 0.999, which reads like a typo (a decay
+    # coefficient close to 1 next to betas (0.9, 0.99)); AdamW's usual 0.01 is the
+    # default here. Record the value used with every run.
+    weight_decay: float = 0.01
+    batch_size: int = 16
+
+    def __post_init__(self) -> None:
+        if self.attention not in ATTENTION_MODES:
+            raise ValueError(f"attention must be one of {ATTENTION_MODES}, got {self.attention!r}")
+        if self.d_model % self.n_heads != 0:
+            raise ValueError(f"d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
+        if self.d_model % 2 != 0:
+            raise ValueError(f"d_model must be even for sinusoidal encodings, got {self.d_model}")
+        if not 0.0 <= self.joint_mask_prob < 1.0:
+            raise ValueError(f"joint_mask_prob must be in [0, 1), got {self.joint_mask_prob}")
+        object.__setattr__(self, "betas", tuple(self.betas))
+
+    @property
+    def part_tokens(self) -> int:
+        """M = 6 * m: part tokens per frame in the motion representation H."""
+        return 6 * self.queries_per_group
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "PalumConfig":
+        """A named configuration, optionally with some fields overridden.
+
+        - ``"tiny"``: unit tests (about 45k parameters, 16-D name embeddings).
+        - ``"small"``: about 3,500 steps in an hour on 2 CPU cores (about 1 s per step of
+          8 windows of 64 frames, ~30 joints). Factorised attention, since joint attention
+          over 64 * 24 tokens is too slow there; no dropout, since such short runs do not
+          overfit and dropout costs CPU time.
+        - ``"paper"``: the paper's setting (batch 16, joint attention), for GPUs.
+        """
+        presets = {
+            "tiny": dict(d_model=32, queries_per_group=2, n_heads=2, encoder_layers=1, decoder_layers=1,
+                         ff_dim=64, dropout=0.0, name_emb_dim=16, attention="factorised"),
+            "small": dict(d_model=64, queries_per_group=4, n_heads=4, encoder_layers=2, decoder_layers=2,
+                          ff_dim=128, dropout=0.0, attention="factorised", batch_size=8),
+            "paper": dict(),
+        }
+        if name not in presets:
+            raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
+        return replace(cls(), **{**presets[name], **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values (betas as a list)."""
+        values = asdict(self)
+        values["betas"] = list(self.betas)
+        return values
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "PalumConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown PalumConfig fields {unknown}; known fields are {sorted(known)}")
+        return cls(**values)

@@ -1,0 +1,1012 @@
+"""Evaluation on the sc/uc x sm/um splits (SPEC.md, Evaluation; paper Table 1).
+
+Flow (``palum-batch evaluate``)::
+
+    manifest pairs --retarget_library--> OUT/results-<method>/ --score_results--> per-clip scores
+        --aggregate--> per character pair --> per (scenario, kind) cell --> Table 1
+
+**The error** (SAN-compatible, so numbers compare with the paper). For one
+evaluation pair (source character S, clip c, target character T) with
+predicted global joint positions ``P`` (F, J, 3) on T's kept skeleton and the
+ground truth ``G`` = T's own export of clip c (dataset clip (T, c), same
+joints), and ``h`` = T's SAN height::
+
+    clip_error = mean_{f, j, xyz} ((P[f, j, x] - G[f, j, x]) / h) ** 2
+
+then ``pair_error(S, T) = mean over the clips of (S, T)`` within one cell, and
+``cell = mean over the character pairs of the cell`` (a cell is a scenario
+x kind: intra/cross). The ``mean`` column is the mean of the four scenario
+cells that are not empty (all four on a full split; the report marks a mean
+over fewer). An empty cell is NaN, shown as "–", never 0.
+
+What the error table hides, reported beside it with the same averaging order:
+
+- **end-effector error**: the same formula restricted to the end effectors,
+  the leaf joints (of the target's kept skeleton) of the left/right leg and
+  arm groups and of the head group (toes/feet, hands, head end);
+- **foot sliding**: for each foot joint (the leg-group joints named foot,
+  ankle, toe or ball; the leaf and its parent when none is so named), a frame
+  ``t`` is a *contact* frame when in the ground truth the joint's height is
+  within ``contact_height * h`` of its lowest height in the clip AND its speed
+  ``|G[t+1] - G[t]| * fps / h`` is below ``contact_speed`` (heights per
+  second). Sliding = mean over the contact frames (and foot joints) of the
+  *predicted* foot's horizontal speed ``|P[t+1] - P[t]|_xz * fps / h``, in
+  target heights per second. The ground truth's own sliding on the same
+  frames is reported as the floor a perfect prediction reaches.
+- the **worst clips** (top 10 by error).
+
+Pairs that cannot be scored (the retargeting failed, the row is missing, the
+frame or joint counts differ from the ground truth, non-finite positions) are
+listed in pairs.parquet with their reason and left out of every mean; the
+report counts them next to the manifest's excluded pairs (frame mismatches).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset
+from pipeline.groups import GROUP_NAMES, name_tokens
+from pipeline.rotations import rotation_6d_to_matrix
+from pipeline.skeleton import Skeleton, forward_kinematics
+from pipeline.splits import KINDS, SCENARIOS, SplitError, read_manifest
+
+__all__ = [
+    "METHODS", "PAPER_TABLE1", "EvaluationError", "EvalOptions", "EvaluationReport",
+    "clip_error", "end_effector_joints", "foot_joints", "foot_contacts", "foot_sliding",
+    "fk_positions", "manifest_pairs", "manifest_excluded", "limit_pairs", "resolve_dataset",
+    "read_result_rows", "score_results", "aggregate_character_pairs", "aggregate_cells", "error_table",
+    "count_table", "worst_clips", "run_retarget", "evaluate", "checkpoint_id", "RESULT_SCHEMA",
+    "write_result_rows",
+]
+
+METHODS = ("palum", "copy")
+COLUMNS = tuple(SCENARIOS) + ("mean",)
+
+# Paper Table 1, PALUM row (for reference in the report).
+PAPER_TABLE1 = {
+    "intra": {"sc+sm": 0.00214, "sc+um": 0.00343, "uc+sm": 0.00341, "uc+um": 0.00188, "mean": 0.00272},
+    "cross": {"sc+sm": 0.00225, "sc+um": 0.00755, "uc+sm": 0.00492, "uc+um": 0.00795, "mean": 0.00567},
+}
+
+PAIR_KEY = ["source_character", "clip", "target_character"]
+SCORE_COLUMNS = ["method", "scenario", "kind", "source_character", "clip", "target_character", "status", "reason",
+                 "checkpoint_id", "frames", "fps", "error", "end_effector_error", "foot_sliding",
+                 "gt_foot_sliding", "contact_frames"]
+VALUES = ("error", "end_effector_error", "foot_sliding", "gt_foot_sliding")
+
+_F32 = pa.list_(pa.field("element", pa.float32()))
+RESULT_SCHEMA = pa.schema([
+    ("source_character", pa.string()), ("clip", pa.string()), ("target", pa.string()),
+    ("method", pa.string()), ("checkpoint_id", pa.string()), ("status", pa.string()), ("error", pa.string()),
+    ("frames", pa.int32()), ("joints", pa.int32()), ("fps", pa.float64()), ("frame_time", pa.float64()),
+    ("root_position", _F32), ("rotation_6d", _F32), ("positions", _F32),
+])
+"""A results row as docs/CONVENTIONS.md ("Retargeting results on disk") describes it;
+:func:`read_result_rows` accepts any superset and integer/float widths other than these."""
+
+
+class EvaluationError(ValueError):
+    """Bad input to an evaluation (missing file, mismatched dataset, unknown method)."""
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """Thresholds of the secondary metrics (fractions of the target's height, heights per second)."""
+
+    contact_height: float = 0.02   # foot within 2 % of the height above its lowest point in the clip
+    contact_speed: float = 0.15    # and moving slower than 0.15 heights/s in the ground truth
+    up_axis: int = 1               # Y-up (Mixamo, BVH default)
+
+
+# ----------------------------------------------------------------------------
+# Metric kernels (pure numpy)
+
+
+def clip_error(pred: np.ndarray, gt: np.ndarray, height: float, joints: Sequence[int] | None = None) -> float:
+    """mean over frames, joints and xyz of ((pred - gt) / height)**2 (SAN's error)."""
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape:
+        raise ValueError(f"prediction {pred.shape} and ground truth {gt.shape} differ in shape")
+    if joints is not None:
+        pred, gt = pred[:, list(joints)], gt[:, list(joints)]
+    if pred.size == 0:
+        return float("nan")
+    return float(np.mean(((pred - gt) / float(height)) ** 2))
+
+
+def _children(parents: np.ndarray) -> list[list[int]]:
+    kids: list[list[int]] = [[] for _ in range(len(parents))]
+    for j in range(1, len(parents)):
+        kids[int(parents[j])].append(j)
+    return kids
+
+
+def end_effector_joints(parents: np.ndarray, groups: Sequence[Sequence[int]]) -> list[int]:
+    """Leaf joints of the leg, arm and head groups (feet/toes, hands, head end), sorted."""
+    kids = _children(np.asarray(parents))
+    out: set[int] = set()
+    for g in range(1, len(GROUP_NAMES)):
+        out.update(j for j in groups[g] if j > 0 and not kids[j])
+    return sorted(out)
+
+
+_FOOT_WORDS = {"foot", "ankle", "toe", "toebase", "ball", "toes"}
+
+
+def foot_joints(names: Sequence[str], parents: np.ndarray, groups: Sequence[Sequence[int]]) -> list[int]:
+    """Foot joints of both legs: leg-group joints named foot/ankle/toe/ball, else each leg's leaf and its parent."""
+    kids = _children(np.asarray(parents))
+    out: set[int] = set()
+    for g in (GROUP_NAMES.index("left_leg"), GROUP_NAMES.index("right_leg")):
+        named = [j for j in groups[g] if j > 0 and (set(name_tokens(names[j])) & _FOOT_WORDS
+                                                    or any(w in "".join(name_tokens(names[j]))
+                                                           for w in ("foot", "ankle", "toe")))]
+        if named:
+            out.update(named)
+        else:
+            for leaf in (j for j in groups[g] if j > 0 and not kids[j]):
+                out.add(leaf)
+                if int(parents[leaf]) > 0:
+                    out.add(int(parents[leaf]))
+    return sorted(out)
+
+
+def foot_contacts(gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
+                  options: EvalOptions = EvalOptions()) -> np.ndarray:
+    """(F - 1, len(feet)) bool: ground-truth contact of each foot joint on frame t (for the step t -> t+1)."""
+    gt = np.asarray(gt, dtype=np.float64)[:, list(feet)]
+    if gt.shape[0] < 2 or not len(feet):
+        return np.zeros((max(gt.shape[0] - 1, 0), len(feet)), dtype=bool)
+    up = gt[..., options.up_axis]
+    low = up.min(axis=0, keepdims=True)
+    near = (up[:-1] - low) <= options.contact_height * height
+    speed = np.linalg.norm(np.diff(gt, axis=0), axis=-1) * fps / height
+    return near & (speed <= options.contact_speed)
+
+
+def _horizontal_speed(positions: np.ndarray, fps: float, height: float, up_axis: int) -> np.ndarray:
+    step = np.diff(np.asarray(positions, dtype=np.float64), axis=0)
+    keep = [a for a in range(3) if a != up_axis]
+    return np.linalg.norm(step[..., keep], axis=-1) * fps / height
+
+
+def foot_sliding(pred: np.ndarray, gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
+                 options: EvalOptions = EvalOptions()) -> tuple[float, float, int]:
+    """(predicted sliding, ground-truth sliding, contact samples) in target heights per second.
+
+    NaN sliding when the ground truth has no contact frame.
+    """
+    contact = foot_contacts(gt, feet, fps, height, options)
+    n = int(contact.sum())
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    feet = list(feet)
+    pred_speed = _horizontal_speed(np.asarray(pred)[:, feet], fps, height, options.up_axis)
+    gt_speed = _horizontal_speed(np.asarray(gt)[:, feet], fps, height, options.up_axis)
+    return float(pred_speed[contact].mean()), float(gt_speed[contact].mean()), n
+
+
+def fk_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
+    """(F, J, 3) global positions from a root trajectory and local 6D rotations on ``skeleton``."""
+    rot = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
+    frames = rot.shape[0]
+    trans = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
+    trans[:, 0] = np.asarray(root_position, dtype=np.float64).reshape(frames, 3)
+    return forward_kinematics(skeleton.parents, rot, trans)[0]
+
+
+# ----------------------------------------------------------------------------
+# Manifest pairs
+
+
+def manifest_pairs(manifest: Mapping[str, Any]) -> pd.DataFrame:
+    """Evaluation pairs: scenario, kind, source_character, clip, target_character (manifest order)."""
+    rows = []
+    for scenario in SCENARIOS:
+        for p in manifest["scenarios"].get(scenario, []):
+            rows.append({"scenario": scenario, "kind": p["kind"], "source_character": p["source_character"],
+                         "clip": p["source_clip"], "target_character": p["target_character"]})
+    return pd.DataFrame(rows, columns=["scenario", "kind", *PAIR_KEY])
+
+
+def manifest_excluded(manifest: Mapping[str, Any]) -> pd.DataFrame:
+    """Pairs the manifest leaves out (frame counts differ), with scenario, kind and reason."""
+    rows = [{"scenario": e.get("scenario"), "kind": e.get("kind"), "source_character": e.get("source_character"),
+             "clip": e.get("source_clip"), "target_character": e.get("target_character"),
+             "reason": e.get("reason", "")} for e in manifest.get("excluded", [])]
+    return pd.DataFrame(rows, columns=["scenario", "kind", *PAIR_KEY, "reason"])
+
+
+def limit_pairs(pairs: pd.DataFrame, limit: int | None) -> pd.DataFrame:
+    """At most ``limit`` pairs, taken round-robin over the (scenario, kind) cells in manifest order,
+    so a small limit still touches every cell."""
+    if limit is None or limit >= len(pairs):
+        return pairs.reset_index(drop=True)
+    rank = pairs.groupby(["scenario", "kind"], sort=False).cumcount()
+    cell = pairs["scenario"].map(SCENARIOS.index) * len(KINDS) + pairs["kind"].map(
+        lambda k: KINDS.index(k) if k in KINDS else len(KINDS))
+    order = pd.DataFrame({"rank": rank, "cell": cell}).sort_values(["rank", "cell"], kind="stable").index
+    return pairs.loc[order[:limit]].sort_index().reset_index(drop=True)
+
+
+def resolve_dataset(manifest: Mapping[str, Any], dataset: str | os.PathLike | None,
+                    manifest_path: str | os.PathLike | None = None) -> Path:
+    """The dataset to score against: ``dataset`` if given, else the path the manifest records."""
+    if dataset is not None:
+        return Path(dataset)
+    header = manifest.get("header", {}) or {}
+    for recorded in (header.get("dataset_path"), header.get("dataset"), manifest.get("dataset")):
+        if isinstance(recorded, str) and recorded:
+            path = Path(recorded)
+            if not path.is_absolute() and manifest_path is not None and not path.exists():
+                path = Path(manifest_path).parent / path
+            return path
+    shown = os.fspath(manifest_path) if manifest_path is not None else "the split manifest"
+    raise EvaluationError(f"{shown} does not record the dataset it was built from: pass --dataset DATASET")
+
+
+def checkpoint_id(path: str | os.PathLike) -> str:
+    """sha256[:16] of a checkpoint file (the id retargeting results record)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------
+# Results on disk
+
+
+def _result_parts(results_dir: Path) -> list[Path]:
+    return sorted((results_dir / "parts").glob("*.parquet"))
+
+
+def write_result_rows(results_dir: str | os.PathLike, rows: list[dict], name: str | None = None) -> Path:
+    """Write results rows (CONVENTIONS schema) as one part file, atomically. Arrays may be numpy
+    arrays of any shape (flattened). Used by tests and tools that produce results outside
+    ``retarget_library``."""
+    parts = Path(results_dir) / "parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    clean = []
+    for row in rows:
+        r = dict(row)
+        for col in ("root_position", "rotation_6d", "positions"):
+            value = r.get(col)
+            r[col] = [] if value is None else np.asarray(value, dtype=np.float32).reshape(-1)
+        r.setdefault("checkpoint_id", "")
+        r.setdefault("status", "ok")
+        r.setdefault("error", "")
+        clean.append(r)
+    table = pa.Table.from_pylist(clean, schema=RESULT_SCHEMA)
+    path = parts / (name or f"part-{len(list(parts.glob('*.parquet'))):06d}.parquet")
+    tmp = path.with_name(f".{path.name}.tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+    return path
+
+
+def _results_method(results_dir: Path) -> str | None:
+    manifest = results_dir / "manifest.json"
+    if not manifest.is_file():
+        return None
+    try:
+        info = json.loads(manifest.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    method = info.get("method")
+    if isinstance(method, str):
+        return method
+    if info.get("checkpoint") == "copy" or info.get("checkpoint_id") == "copy":
+        return "copy"
+    return None
+
+
+def _index_results(results_dir: Path, wanted: set[tuple[str, str, str]] | None, method: str | None,
+                   checkpoint: str | None) -> tuple[dict, int]:
+    """{(src, clip, tgt): (part, row, method, status, reason, checkpoint_id)} choosing, per key, the
+    last ok row (else the last row) of the right method/checkpoint; and how many rows were skipped
+    for another checkpoint."""
+    chosen: dict[tuple[str, str, str], tuple] = {}
+    skipped = 0
+    for part in _result_parts(results_dir):
+        schema = pq.read_schema(part)
+        cols = [c for c in ("source_character", "clip", "target", "method", "checkpoint_id", "status", "error")
+                if c in schema.names]
+        missing = {"source_character", "clip", "target"} - set(cols)
+        if missing:
+            raise EvaluationError(f"{part}: not a results part (lacks column(s) {', '.join(sorted(missing))})")
+        table = pq.read_table(part, columns=cols).to_pydict()
+        n = len(table["clip"])
+        for i in range(n):
+            key = (table["source_character"][i], table["clip"][i], table["target"][i])
+            if wanted is not None and key not in wanted:
+                continue
+            row_method = table["method"][i] if "method" in table else (method or "")
+            if method is not None and row_method and row_method != method:
+                continue
+            ckpt = table["checkpoint_id"][i] if "checkpoint_id" in table else ""
+            if checkpoint is not None and ckpt and ckpt != checkpoint:
+                skipped += 1
+                continue
+            status = table["status"][i] if "status" in table else "ok"
+            reason = table["error"][i] if "error" in table else ""
+            entry = (part, i, row_method, status or "ok", reason or "", ckpt or "")
+            previous = chosen.get(key)
+            if previous is None or entry[3] == "ok" or previous[3] != "ok":
+                chosen[key] = entry
+    return chosen, skipped
+
+
+def read_result_rows(results_dir: str | os.PathLike, keys: Iterable[tuple[str, str, str]] | None = None,
+                     method: str | None = None, columns: Sequence[str] = ("positions",)) -> dict:
+    """{(source_character, clip, target): row dict} for the chosen row of each key (last ok row wins).
+
+    Row dicts hold the metadata columns plus ``columns`` (as flat float32 arrays)."""
+    results_dir = Path(results_dir)
+    wanted = set(keys) if keys is not None else None
+    chosen, _ = _index_results(results_dir, wanted, method, None)
+    return _load_rows(chosen, columns)
+
+
+def _load_rows(chosen: dict, columns: Sequence[str]) -> dict:
+    by_part: dict[Path, list[tuple]] = {}
+    for key, entry in chosen.items():
+        by_part.setdefault(entry[0], []).append((key, entry))
+    out = {}
+    for part, entries in by_part.items():
+        schema = pq.read_schema(part)
+        cols = [c for c in ("frames", "joints", "fps", "frame_time", *columns) if c in schema.names]
+        table = pq.read_table(part, columns=cols)
+        taken = table.take(pa.array([e[1] for _, e in entries], type=pa.int64())).to_pydict()
+        for k, (key, entry) in enumerate(entries):
+            row = {"source_character": key[0], "clip": key[1], "target": key[2], "method": entry[2],
+                   "status": entry[3], "error": entry[4], "checkpoint_id": entry[5]}
+            for c in cols:
+                value = taken[c][k]
+                row[c] = np.asarray(value if value is not None else [], dtype=np.float32) if c in columns else value
+            out[key] = row
+    return out
+
+
+def _frames_of(row: dict, arr: np.ndarray, width: int) -> int:
+    frames = row.get("frames")
+    return int(frames) if frames is not None else arr.size // width
+
+
+# ----------------------------------------------------------------------------
+# Scoring
+
+
+def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.PathLike,
+                  manifest: Mapping[str, Any] | str | os.PathLike, *, pairs: pd.DataFrame | None = None,
+                  method: str | None = None, checkpoint: str | None = None,
+                  options: EvalOptions = EvalOptions()) -> pd.DataFrame:
+    """Score a results directory against the dataset's ground truth on the manifest's pairs.
+
+    One row per evaluation pair (``pairs`` or every manifest pair), columns :data:`SCORE_COLUMNS`:
+    ``status`` is "ok", "error" (the retargeting failed, or the row cannot be scored: see
+    ``reason``) or "missing" (no results row). ``method`` filters the rows (default: the method
+    the results record); ``checkpoint`` (an id) ignores rows of another checkpoint.
+    """
+    results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        raise EvaluationError(f"{results_dir}: results directory not found")
+    ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+    if not isinstance(manifest, Mapping):
+        manifest = read_manifest(manifest)
+    if pairs is None:
+        pairs = manifest_pairs(manifest)
+    method = method or _results_method(results_dir)
+    keys = [tuple(k) for k in pairs[PAIR_KEY].itertuples(index=False, name=None)]
+    chosen, _ = _index_results(results_dir, set(keys), method, checkpoint)
+    if method is None:
+        found = sorted({e[2] for e in chosen.values() if e[2]})
+        method = found[0] if len(found) == 1 else ("+".join(found) or "unknown")
+
+    ok = {k: e for k, e in chosen.items() if e[3] == "ok"}
+    rows_data = _load_rows(ok, ("positions", "root_position", "rotation_6d"))
+
+    # Ground truth: the target's own clip, loaded once per (target, clip).
+    needed = {(k[2], k[1]) for k in ok}
+    gt: dict[tuple[str, str], Any] = {}
+    if needed:
+        for clip in ds.iter_clips(characters=sorted({t for t, _ in needed}), clips=sorted({c for _, c in needed}),
+                                  columns=("positions",)):
+            if (clip.character, clip.clip) in needed:
+                gt[(clip.character, clip.clip)] = clip
+    infos: dict[str, CharacterInfo | str] = {}
+
+    def info_of(name: str):
+        if name not in infos:
+            try:
+                infos[name] = ds.character(name)
+            except DatasetError as exc:
+                infos[name] = str(exc)
+        return infos[name]
+
+    out = []
+    for (scenario, kind, src, clip, tgt) in pairs[["scenario", "kind", *PAIR_KEY]].itertuples(index=False, name=None):
+        key = (src, clip, tgt)
+        rec = {"method": method, "scenario": scenario, "kind": kind, "source_character": src, "clip": clip,
+               "target_character": tgt, "status": "ok", "reason": "", "checkpoint_id": "", "frames": 0,
+               "fps": float("nan"), "error": float("nan"), "end_effector_error": float("nan"),
+               "foot_sliding": float("nan"), "gt_foot_sliding": float("nan"), "contact_frames": 0}
+        entry = chosen.get(key)
+        if entry is None:
+            rec.update(status="missing", reason=f"no results row for {src} -> {tgt} {clip!r} in {results_dir}")
+            out.append(rec)
+            continue
+        rec["checkpoint_id"] = entry[5]
+        if entry[2]:
+            rec["method"] = entry[2]
+        if entry[3] != "ok":
+            rec.update(status="error", reason=f"retargeting failed: {entry[4] or entry[3]}")
+            out.append(rec)
+            continue
+        try:
+            rec.update(_score_row(rows_data[key], gt.get((tgt, clip)), info_of(tgt), options))
+        except _Unscorable as exc:
+            rec.update(status="error", reason=str(exc))
+        out.append(rec)
+    return pd.DataFrame(out, columns=SCORE_COLUMNS)
+
+
+class _Unscorable(Exception):
+    pass
+
+
+def _score_row(row: dict, truth, info, options: EvalOptions) -> dict:
+    if isinstance(info, str):
+        raise _Unscorable(f"target not in the dataset: {info}")
+    if truth is None:
+        raise _Unscorable(f"the dataset has no ground-truth clip {row['clip']!r} of {row['target']!r}")
+    gt = truth.positions
+    frames, joints = gt.shape[0], gt.shape[1]
+    pred = row.get("positions")
+    if pred is None or pred.size == 0:
+        root, rot = row.get("root_position"), row.get("rotation_6d")
+        if root is None or rot is None or root.size == 0 or rot.size == 0:
+            raise _Unscorable("results row has neither positions nor root_position + rotation_6d")
+        f = _frames_of(row, root, 3)
+        try:
+            pred = fk_positions(info.skeleton, root.reshape(f, 3), rot.reshape(f, -1, 6))
+        except ValueError as exc:
+            raise _Unscorable(f"cannot run FK on the results row: {exc}") from None
+    else:
+        f = _frames_of(row, pred, 3 * joints)
+        j = int(row["joints"]) if row.get("joints") is not None else pred.size // (3 * max(f, 1))
+        if f * j * 3 != pred.size:
+            raise _Unscorable(f"positions hold {pred.size} values, not frames x joints x 3 = {f} x {j} x 3")
+        pred = pred.reshape(f, j, 3)
+    if pred.shape[0] != frames:
+        raise _Unscorable(f"frame counts differ: result has {pred.shape[0]}, ground truth {frames}")
+    if pred.shape[1] != joints:
+        raise _Unscorable(f"joint counts differ: result has {pred.shape[1]}, ground truth {joints} "
+                          f"(the target's kept skeleton)")
+    if not np.all(np.isfinite(pred)):
+        raise _Unscorable("non-finite positions in the result")
+    height = float(info.height)
+    fps = float(truth.fps)
+    skel = info.skeleton
+    ee = end_effector_joints(skel.parents, info.groups)
+    feet = foot_joints(skel.names, skel.parents, info.groups)
+    slide, gt_slide, contacts = foot_sliding(pred, gt, feet, fps, height, options)
+    return {"frames": frames, "fps": fps, "error": clip_error(pred, gt, height),
+            "end_effector_error": clip_error(pred, gt, height, ee),
+            "foot_sliding": slide, "gt_foot_sliding": gt_slide, "contact_frames": contacts}
+
+
+# ----------------------------------------------------------------------------
+# Averaging: per clip -> per character pair -> per cell
+
+
+def aggregate_character_pairs(scores: pd.DataFrame) -> pd.DataFrame:
+    """Mean of each value over the clips of a (method, scenario, kind, source, target) group (ok rows only;
+    NaN values, e.g. sliding of clips without contact, are skipped)."""
+    keys = ["method", "scenario", "kind", "source_character", "target_character"]
+    values = [v for v in VALUES if v in scores.columns]
+    ok = scores[scores["status"] == "ok"] if "status" in scores.columns else scores
+    if ok.empty:
+        return pd.DataFrame(columns=keys + ["clips"] + values)
+    grouped = ok.groupby(keys, sort=True, dropna=False)
+    out = grouped[values].mean()
+    out.insert(0, "clips", grouped.size())
+    return out.reset_index()
+
+
+def aggregate_cells(character_pairs: pd.DataFrame) -> pd.DataFrame:
+    """Mean over the character pairs of each (method, scenario, kind) cell, with how many
+    character pairs and clips it averages."""
+    keys = ["method", "scenario", "kind"]
+    values = [v for v in VALUES if v in character_pairs.columns]
+    if character_pairs.empty:
+        return pd.DataFrame(columns=keys + ["character_pairs", "clips"] + values)
+    grouped = character_pairs.groupby(keys, sort=True)
+    out = grouped[values].mean()
+    out.insert(0, "clips", grouped["clips"].sum())
+    out.insert(0, "character_pairs", grouped.size())
+    return out.reset_index()
+
+
+def _methods_in(frame: pd.DataFrame, methods: Sequence[str] | None) -> list[str]:
+    if methods is not None:
+        return list(methods)
+    found = list(dict.fromkeys(frame["method"])) if "method" in frame.columns else []
+    return sorted(found, key=lambda m: (METHODS.index(m) if m in METHODS else len(METHODS), m))
+
+
+def error_table(cells: pd.DataFrame, value: str = "error", methods: Sequence[str] | None = None) -> pd.DataFrame:
+    """Table 1 layout: index = method, columns = (kind, scenario | "mean"), NaN for empty cells.
+
+    ``mean`` is the mean of the non-empty scenario cells of the kind (NaN when all are empty)."""
+    methods = _methods_in(cells, methods)
+    columns = pd.MultiIndex.from_tuples([(k, c) for k in KINDS for c in COLUMNS], names=["kind", "scenario"])
+    table = pd.DataFrame(np.nan, index=pd.Index(methods, name="method"), columns=columns, dtype=float)
+    for rec in cells.itertuples(index=False):
+        if rec.method in table.index and rec.kind in KINDS:
+            table.loc[rec.method, (rec.kind, rec.scenario)] = getattr(rec, value, np.nan)
+    for k in KINDS:
+        values = table.loc[:, [(k, s) for s in SCENARIOS]]
+        table[(k, "mean")] = values.mean(axis=1, skipna=True)
+    return table
+
+
+def count_table(cells: pd.DataFrame, what: str = "character_pairs",
+                methods: Sequence[str] | None = None) -> pd.DataFrame:
+    """How many character pairs (or clips) each cell of :func:`error_table` averages (0 = empty);
+    the mean column counts the non-empty scenario cells."""
+    methods = _methods_in(cells, methods)
+    columns = pd.MultiIndex.from_tuples([(k, c) for k in KINDS for c in COLUMNS], names=["kind", "scenario"])
+    table = pd.DataFrame(0, index=pd.Index(methods, name="method"), columns=columns, dtype=int)
+    for rec in cells.itertuples(index=False):
+        if rec.method in table.index and rec.kind in KINDS:
+            table.loc[rec.method, (rec.kind, rec.scenario)] = int(getattr(rec, what))
+    for k in KINDS:
+        table[(k, "mean")] = (table.loc[:, [(k, s) for s in SCENARIOS]] > 0).sum(axis=1)
+    return table
+
+
+def worst_clips(scores: pd.DataFrame, n: int = 10, best: bool = False) -> pd.DataFrame:
+    ok = scores[scores["status"] == "ok"]
+    cols = ["method", "scenario", "kind", "source_character", "target_character", "clip", "error",
+            "end_effector_error", "foot_sliding"]
+    ordered = ok.sort_values(["error", "method", "target_character", "clip", "source_character"],
+                             ascending=[best, True, True, True, True], kind="stable")
+    return ordered[cols].head(n).reset_index(drop=True)
+
+
+# ----------------------------------------------------------------------------
+# Running the retargeting
+
+
+def run_retarget(method: str, dataset: Path, out: Path, pairs: pd.DataFrame, *, checkpoint: str | None,
+                 workers: int = 1, **kwargs) -> Any:
+    """Retarget ``pairs`` with ``palum.retarget.retarget_library`` into ``out`` (resumable)."""
+    try:
+        from palum.retarget import retarget_library
+    except ImportError as exc:
+        raise EvaluationError(
+            f"cannot run the retargeting step: palum.retarget.retarget_library is not available ({exc}). "
+            "Score an existing results directory with palum.evaluate.score_results instead.") from None
+    try:
+        from palum.retarget import RetargetError
+    except ImportError:  # pragma: no cover - older retarget modules
+        RetargetError = RuntimeError  # noqa: N806
+    pair_list = [tuple(p) for p in pairs[PAIR_KEY].itertuples(index=False, name=None)]
+    targets = sorted({p[2] for p in pair_list})
+    try:
+        return retarget_library(os.fspath(dataset), targets, os.fspath(out), checkpoint=checkpoint, method=method,
+                                pairs=pair_list, workers=workers, **kwargs)
+    except RetargetError as exc:
+        raise EvaluationError(
+            f"retargeting with {method} into {out} failed: {exc} (an evaluate --out resumes only the same run: "
+            "same checkpoint, splits and --limit-pairs; use a new --out otherwise)") from None
+
+
+# ----------------------------------------------------------------------------
+# The whole evaluation
+
+
+@dataclass
+class EvaluationReport:
+    out: Path
+    scores: pd.DataFrame            # one row per (method, pair)
+    character_pairs: pd.DataFrame
+    cells: pd.DataFrame
+    table: pd.DataFrame             # error_table(cells)
+    metrics: dict
+    files: dict[str, Path] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str | os.PathLike | None = None,
+             checkpoint: str | os.PathLike | None = None, method: str = "both", workers: int = 1,
+             limit: int | None = None, renders: int = 2, render_frames: int | None = 120,
+             options: EvalOptions = EvalOptions(), retarget: Callable[..., Any] | None = None,
+             retarget_kwargs: Mapping[str, Any] | None = None,
+             progress: Callable[[str], None] | None = None) -> EvaluationReport:
+    """Retarget the manifest's pairs (model and/or copy baseline), score them and write the report.
+
+    Writes OUT/results-<method>/ (resumable), OUT/pairs.parquet, OUT/character_pairs.parquet,
+    OUT/metrics.json, OUT/report.md, OUT/table.png and ``renders`` GIFs (worst and best clips).
+    ``retarget`` replaces :func:`run_retarget` (same signature), e.g. in tests.
+    """
+    say = progress or (lambda _msg: None)
+    methods = {"both": ["palum", "copy"], "palum": ["palum"], "copy": ["copy"]}.get(method)
+    if methods is None:
+        raise EvaluationError(f"--method must be palum, copy or both, got {method!r}")
+    splits = Path(splits)
+    if not splits.is_file():
+        raise EvaluationError(f"{splits}: split manifest not found")
+    try:
+        manifest = read_manifest(splits)
+    except SplitError as exc:
+        raise EvaluationError(str(exc)) from None
+    ckpt_id = None
+    if "palum" in methods:
+        if checkpoint is None:
+            raise EvaluationError("--checkpoint is required for --method palum/both "
+                                  "(use --method copy to evaluate only the copy-rotation baseline)")
+        if not Path(checkpoint).is_file():
+            raise EvaluationError(f"{checkpoint}: checkpoint not found")
+        ckpt_id = checkpoint_id(checkpoint)
+    dataset_path = resolve_dataset(manifest, dataset, splits)
+    if not (dataset_path / "manifest.json").is_file():
+        raise EvaluationError(f"{dataset_path}: dataset not found (no {dataset_path / 'manifest.json'}); "
+                              "pass --dataset DATASET (a `palum-batch ingest` output)")
+    ds = open_dataset(dataset_path)
+    notes: list[str] = []
+    recorded_id = manifest.get("header", {}).get("dataset_id", "")
+    if recorded_id and ds.dataset_id and recorded_id != ds.dataset_id:
+        notes.append(f"the split manifest was built from dataset id {recorded_id}, {dataset_path} has id "
+                     f"{ds.dataset_id} (re-ingested?); pairs are scored by name")
+    all_pairs = manifest_pairs(manifest)
+    pairs = limit_pairs(all_pairs, limit)
+    if limit is not None and len(pairs) < len(all_pairs):
+        notes.append(f"--limit-pairs {limit}: {len(pairs)} of {len(all_pairs)} pairs evaluated")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    runner = retarget or run_retarget
+    frames = []
+    for m in methods:
+        results_dir = out / f"results-{m}"
+        if len(pairs):
+            say(f"retargeting {len(pairs)} pairs with {m} into {results_dir}")
+            runner(m, dataset_path, results_dir, pairs, checkpoint=os.fspath(checkpoint) if m == "palum" else None,
+                   workers=workers, **dict(retarget_kwargs or {}))
+        if not results_dir.is_dir():
+            results_dir.mkdir(parents=True)
+        say(f"scoring {m}")
+        scored = score_results(results_dir, ds, manifest, pairs=pairs, method=m,
+                               checkpoint=ckpt_id if m == "palum" else None, options=options)
+        scored["method"] = m
+        frames.append(scored)
+    scores = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=SCORE_COLUMNS)
+    return write_report(out, scores, manifest, methods=methods, excluded=manifest_excluded(manifest),
+                        dataset=ds, info={"splits": os.fspath(splits), "dataset": os.fspath(dataset_path),
+                                          "checkpoint": os.fspath(checkpoint) if checkpoint else None,
+                                          "checkpoint_id": ckpt_id, "limit_pairs": limit},
+                        options=options, renders=renders, render_frames=render_frames, notes=notes)
+
+
+def _nan_to_none(value):
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, (np.floating,)):
+        return None if np.isnan(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def _table_json(table: pd.DataFrame) -> dict:
+    return {m: {k: {c: _nan_to_none(float(table.loc[m, (k, c)])) for c in COLUMNS} for k in KINDS}
+            for m in table.index}
+
+
+def _count_json(table: pd.DataFrame) -> dict:
+    return {m: {k: {c: int(table.loc[m, (k, c)]) for c in COLUMNS} for k in KINDS} for m in table.index}
+
+
+def format_value(value, digits: int = 5) -> str:
+    """'–' for NaN/None; fixed ``digits`` decimals like the paper; scientific for tiny non-zero values."""
+    if value is None or (isinstance(value, (float, np.floating)) and np.isnan(value)):
+        return "–"
+    value = float(value)
+    if value != 0 and abs(value) < 0.5 * 10 ** -digits:
+        return f"{value:.2e}"
+    return f"{value:.{digits}f}"
+
+
+def _markdown_table(table: pd.DataFrame, counts: pd.DataFrame | None, paper: bool, digits: int = 5,
+                    extra_rows: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None) -> str:
+    head = "| method | " + " | ".join(f"{k} {c}" for k in KINDS for c in COLUMNS) + " |"
+    sep = "|---|" + "---:|" * (len(KINDS) * len(COLUMNS))
+    lines = [head, sep]
+    for m in table.index:
+        cells = []
+        for k in KINDS:
+            for c in COLUMNS:
+                text = format_value(table.loc[m, (k, c)], digits)
+                if counts is not None and c == "mean":
+                    n = int(counts.loc[m, (k, c)])
+                    if 0 < n < len(SCENARIOS):
+                        text += f" ({n}/{len(SCENARIOS)})"
+                cells.append(text)
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    for name, values in (extra_rows or {}).items():
+        lines.append(f"| {name} | " + " | ".join(format_value(values[k][c], digits) for k in KINDS for c in COLUMNS)
+                     + " |")
+    if paper:
+        lines.append("| PALUM (paper, Table 1) | "
+                     + " | ".join(f"{PAPER_TABLE1[k][c]:.5f}" for k in KINDS for c in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def _count_markdown(pairs: pd.DataFrame, clips: pd.DataFrame) -> str:
+    head = "| method | " + " | ".join(f"{k} {s}" for k in KINDS for s in SCENARIOS) + " |"
+    sep = "|---|" + "---:|" * (len(KINDS) * len(SCENARIOS))
+    lines = [head, sep]
+    for m in pairs.index:
+        lines.append(f"| {m} | " + " | ".join(f"{int(pairs.loc[m, (k, s)])} / {int(clips.loc[m, (k, s)])}"
+                                              for k in KINDS for s in SCENARIOS) + " |")
+    return "\n".join(lines)
+
+
+def plot_table(table: pd.DataFrame, path: str | os.PathLike, title: str = "Retargeting error (Table 1 layout)",
+               paper: bool = True) -> Path:
+    """Grouped bar chart of an :func:`error_table` (plus the paper's PALUM row); empty cells get no bar
+    and a '–' mark."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    labels = [f"{k}\n{c}" for k in KINDS for c in COLUMNS]
+    rows = [(m, [table.loc[m, (k, c)] for k in KINDS for c in COLUMNS]) for m in table.index]
+    if paper:
+        rows.append(("PALUM (paper)", [PAPER_TABLE1[k][c] for k in KINDS for c in COLUMNS]))
+    x = np.arange(len(labels))
+    width = 0.8 / max(len(rows), 1)
+    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=100)
+    fixed = {"palum": "#1f77b4", "copy": "#ff7f0e", "PALUM (paper)": "#b0b0b0"}
+    spare = iter(["#2ca02c", "#d62728", "#9467bd", "#8c564b"] * 4)
+    colours = [fixed.get(name) or next(spare) for name, _ in rows]
+    for i, (name, values) in enumerate(rows):
+        vals = np.array(values, dtype=float)
+        pos = x - 0.4 + width * (i + 0.5)
+        ax.bar(pos[~np.isnan(vals)], vals[~np.isnan(vals)], width, label=name, color=colours[i],
+               hatch="//" if name.endswith("(paper)") else None, edgecolor="white", linewidth=0.5)
+        for p in pos[np.isnan(vals)]:
+            ax.text(p, 0, "–", ha="center", va="bottom", fontsize=9, color=colours[i])
+    ax.axvline(len(COLUMNS) - 0.5, color="#bbbbbb", linewidth=1)
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, fontsize=8)
+    ax.set_ylabel("mean squared error / height²")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    pq.write_table(pa.Table.from_pandas(frame.reset_index(drop=True), preserve_index=False), tmp)
+    os.replace(tmp, path)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping[str, Any] | None = None, *,
+                 methods: Sequence[str] | None = None, excluded: pd.DataFrame | None = None,
+                 dataset: Dataset | None = None, info: Mapping[str, Any] | None = None,
+                 options: EvalOptions = EvalOptions(), renders: int = 0, render_frames: int | None = 120,
+                 notes: Sequence[str] = ()) -> EvaluationReport:
+    """Aggregate per-clip ``scores`` and write every output file into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scores = scores.copy()
+    for col in SCORE_COLUMNS:
+        if col not in scores.columns:
+            scores[col] = {"status": "ok", "reason": "", "checkpoint_id": ""}.get(
+                col, 0 if col in ("frames", "contact_frames") else float("nan"))
+    scores = scores[SCORE_COLUMNS]
+    methods = _methods_in(scores, methods)
+    excluded = excluded if excluded is not None else (manifest_excluded(manifest) if manifest else
+                                                      pd.DataFrame(columns=["scenario"]))
+    notes = list(notes)
+    char_pairs = aggregate_character_pairs(scores)
+    cells = aggregate_cells(char_pairs)
+    tables = {v: error_table(cells, v, methods) for v in VALUES}
+    pair_counts = count_table(cells, "character_pairs", methods)
+    clip_counts = count_table(cells, "clips", methods)
+    failed = {m: int(((scores["method"] == m) & (scores["status"] != "ok")).sum()) for m in methods}
+    evaluated = {m: int(((scores["method"] == m) & (scores["status"] == "ok")).sum()) for m in methods}
+    worst = worst_clips(scores, 10)
+    best = worst_clips(scores, 10, best=True)
+
+    files: dict[str, Path] = {}
+    files["pairs"] = out / "pairs.parquet"
+    _write_parquet(scores, files["pairs"])
+    files["character_pairs"] = out / "character_pairs.parquet"
+    _write_parquet(char_pairs, files["character_pairs"])
+    files["table_png"] = plot_table(tables["error"], out / "table.png")
+
+    render_files: list[tuple[str, Path, dict]] = []
+    if renders and dataset is not None and not scores.empty:
+        try:
+            render_files = _render_examples(out, scores, dataset, methods, renders, render_frames)
+        except Exception as exc:  # a render must never lose the numbers
+            notes.append(f"renders failed: {type(exc).__name__}: {exc}")
+    for label, path, _ in render_files:
+        files[label] = path
+
+    metrics = {
+        "format": "palum-batch/evaluation/1",
+        "metric": ("mean over frames, joints and xyz of ((predicted - ground truth global position) / target "
+                   "height)^2, averaged per clip, then per character pair, then over character pairs; mean column "
+                   "= mean of the non-empty scenario cells"),
+        "inputs": {k: _nan_to_none(v) for k, v in (info or {}).items()},
+        "methods": list(methods),
+        "table": _table_json(tables["error"]),
+        "end_effector_error": _table_json(tables["end_effector_error"]),
+        "foot_sliding": _table_json(tables["foot_sliding"]),
+        "gt_foot_sliding": _table_json(tables["gt_foot_sliding"]),
+        "character_pairs": _count_json(pair_counts),
+        "clips": _count_json(clip_counts),
+        "paper_table1_palum": PAPER_TABLE1,
+        "evaluated_pairs": evaluated,
+        "failed_pairs": failed,
+        "excluded_pairs": int(len(excluded)),
+        "excluded_pairs_by_scenario": {s: int((excluded["scenario"] == s).sum()) for s in SCENARIOS}
+        if len(excluded) else {s: 0 for s in SCENARIOS},
+        "options": {"contact_height": options.contact_height, "contact_speed": options.contact_speed,
+                    "up_axis": options.up_axis},
+        "worst_clips": [{k: _nan_to_none(v) for k, v in r.items()} for r in worst.to_dict("records")],
+        "renders": [{"file": p.name, **meta} for _, p, meta in render_files],
+        "notes": notes,
+    }
+    files["metrics"] = out / "metrics.json"
+    _atomic_text(files["metrics"], json.dumps(metrics, indent=1, sort_keys=False, allow_nan=False) + "\n")
+
+    md = _report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files,
+                          options, notes)
+    files["report"] = out / "report.md"
+    _atomic_text(files["report"], md)
+    return EvaluationReport(out=out, scores=scores, character_pairs=char_pairs, cells=cells, table=tables["error"],
+                            metrics=metrics, files=files, warnings=notes)
+
+
+def _report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files, options,
+                     notes) -> str:
+    inputs = metrics["inputs"]
+    lines = ["# Retargeting evaluation", ""]
+    for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs"):
+        if inputs.get(key) is not None:
+            lines.append(f"- {key.replace('_', ' ')}: `{inputs[key]}`")
+    lines.append(f"- methods: {', '.join(metrics['methods'])} (copy = copy-rotation baseline)")
+    lines += ["", "## Error (Table 1 layout)", "",
+              "Mean over frames, joints and xyz of the squared difference between retargeted and "
+              "ground-truth global joint positions, each divided by the target's height; averaged per clip, "
+              "then per character pair (source, target), then over the character pairs of the cell. "
+              "`mean` = mean of the scenario cells (a suffix (n/4) marks a mean over fewer non-empty cells). "
+              "– = no pairs.", "",
+              _markdown_table(tables["error"], pair_counts, paper=True), "",
+              "Character pairs / clips each cell averages:", "",
+              _count_markdown(pair_counts, clip_counts), ""]
+    exc_by = metrics["excluded_pairs_by_scenario"]
+    lines.append(f"Excluded pairs (frame counts differ, from the split manifest): {metrics['excluded_pairs']} "
+                 f"({', '.join(f'{s}: {n}' for s, n in exc_by.items())}).")
+    for m in metrics["methods"]:
+        lines.append(f"- {m}: {metrics['evaluated_pairs'][m]} pairs scored, {metrics['failed_pairs'][m]} failed "
+                     "or missing (left out of the means; reasons in pairs.parquet)")
+    failed = scores[scores["status"] != "ok"]
+    if len(failed):
+        lines += ["", "First failures:", ""]
+        for r in failed.head(5).itertuples(index=False):
+            lines.append(f"- {r.method}: {r.source_character} -> {r.target_character} `{r.clip}`: {r.reason}")
+    lines += ["", "![error table](table.png)", "",
+              "## What the error hides", "",
+              "### End-effector error", "",
+              "Same formula on the end effectors only (leaf joints of the leg, arm and head groups: "
+              "toes/feet, hands, head end).", "",
+              _markdown_table(tables["end_effector_error"], pair_counts, paper=False), "",
+              "### Foot sliding (target heights per second)", "",
+              f"Contact: in the ground truth the foot joint is within {options.contact_height:g} x height of its "
+              f"lowest height in the clip and moves slower than {options.contact_speed:g} heights/s. Sliding: mean "
+              "horizontal speed of the predicted foot on those frames. The `ground truth` row is the ground truth's "
+              "own sliding on the same frames (what a perfect prediction scores).", "",
+              _markdown_table(tables["foot_sliding"], pair_counts, paper=False, digits=4,
+                              extra_rows={"ground truth": _table_json(tables["gt_foot_sliding"])[m]
+                                          for m in tables["gt_foot_sliding"].index[:1]}), "",
+              "### Worst clips (top 10 by error)", ""]
+    if len(worst):
+        lines += ["| # | method | scenario | kind | source | target | clip | error | end-effector | foot sliding |",
+                  "|---:|---|---|---|---|---|---|---:|---:|---:|"]
+        for i, r in enumerate(worst.itertuples(index=False), 1):
+            lines.append(f"| {i} | {r.method} | {r.scenario} | {r.kind} | {r.source_character} | "
+                         f"{r.target_character} | {r.clip} | {format_value(r.error)} | "
+                         f"{format_value(r.end_effector_error)} | {format_value(r.foot_sliding, 4)} |")
+    else:
+        lines.append("No scored clips.")
+    if render_files:
+        lines += ["", "## Renders", ""]
+        for _, path, meta in render_files:
+            lines.append(f"- {meta['label']}: {meta['source_character']} -> {meta['target_character']} "
+                         f"`{meta['clip']}` (error {format_value(meta['error'])}): [{path.name}]({path.name})")
+            lines.append(f"  ![{meta['label']}]({path.name})")
+    if notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+    return "\n".join(lines) + "\n"
+
+
+def _render_examples(out: Path, scores: pd.DataFrame, dataset: Dataset, methods: Sequence[str], n: int,
+                     max_frames: int | None) -> list[tuple[str, Path, dict]]:
+    """GIFs of the worst and best clips of the first method (alternating worst, best, 2nd worst, ...);
+    panels: source, each method's result, ground truth."""
+    from .render import character_panel, render_panels
+
+    primary = methods[0]
+    ok = scores[(scores["status"] == "ok") & (scores["method"] == primary)]
+    if ok.empty:
+        return []
+    ordered = ok.sort_values(["error", "target_character", "clip", "source_character"], kind="stable")
+    picks: list[tuple[str, pd.Series]] = []
+    worst_rows = list(ordered.iloc[::-1].itertuples(index=False))
+    best_rows = list(ordered.itertuples(index=False))
+    used = set()
+    for i in range(n):
+        rank = i // 2
+        rows, label = (worst_rows, "worst") if i % 2 == 0 else (best_rows, "best")
+        if rank >= len(rows):
+            continue
+        r = rows[rank]
+        key = (r.source_character, r.clip, r.target_character)
+        if key in used:
+            continue
+        used.add(key)
+        picks.append((f"{label}-{rank + 1}", r))
+    files = []
+    for label, r in picks:
+        key = (r.source_character, r.clip, r.target_character)
+        src_info = dataset.character(r.source_character)
+        tgt_info = dataset.character(r.target_character)
+        src_clip = dataset.load_clip(r.source_character, r.clip)
+        gt_clip = dataset.load_clip(r.target_character, r.clip)
+        panels = [character_panel(f"source: {r.source_character}", src_clip.positions, src_info)]
+        for m in methods:
+            rows = read_result_rows(out / f"results-{m}", [key], method=m)
+            row = rows.get(key)
+            if row is None or row["status"] != "ok" or row["positions"].size != gt_clip.positions.size:
+                continue
+            panels.append(character_panel(f"{m}: {r.source_character} -> {r.target_character}",
+                                          row["positions"].reshape(gt_clip.positions.shape), tgt_info))
+        panels.append(character_panel(f"ground truth: {r.target_character}", gt_clip.positions, tgt_info))
+        path = out / f"{label}.gif"
+        render_panels(panels, path, fps=float(gt_clip.fps), max_frames=max_frames)
+        files.append((label, path, {"label": label, "method": primary, "source_character": r.source_character,
+                                    "target_character": r.target_character, "clip": r.clip,
+                                    "error": float(r.error)}))
+    return files

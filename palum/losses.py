@@ -1,0 +1,65 @@
+"""Training objective (paper, Training objective): L = L_rec + lambda_cyc L_cyc + lambda_root L_root.
+
+Motions are compared as per-joint features (kinematics.py layout, positions in units of
+the rest root height), so L_rec sees rotations and FK positions together.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .config import PalumConfig
+from .kinematics import FEATURE_DIM, JOINT_FEATURE_DIM, POSITION, ROTATION
+
+
+def masked_mse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the elements where ``mask`` (bool, broadcastable) is True."""
+    mask = mask.expand_as(prediction)
+    squared = torch.where(mask, (prediction - target) ** 2, torch.zeros_like(prediction))
+    return squared.sum() / mask.sum().clamp(min=1)
+
+
+def feature_mask(joint_mask: torch.Tensor) -> torch.Tensor:
+    """(b, j) real joints -> (b, 1, j, 12) real feature elements: all 12 at the root, 9 elsewhere."""
+    per_joint_dims = torch.full((joint_mask.shape[1],), JOINT_FEATURE_DIM, device=joint_mask.device)
+    per_joint_dims[0] = FEATURE_DIM
+    used = torch.arange(FEATURE_DIM, device=joint_mask.device) < per_joint_dims[:, None]  # (j, 12)
+    return (joint_mask[:, :, None] & used)[:, None]
+
+
+def reconstruction_loss(features_rec: torch.Tensor, features: torch.Tensor, joint_mask: torch.Tensor) -> torch.Tensor:
+    """L_rec: MSE between M_A' and M_A over every real feature element, features (b, t, j, 12)."""
+    return masked_mse(features_rec, features, feature_mask(joint_mask))
+
+
+def cycle_loss(H_A: torch.Tensor, H_B: torch.Tensor) -> torch.Tensor:
+    """L_cyc: MSE between the representations (b, t, M, d) of A and of its retargeting to B."""
+    return F.mse_loss(H_B, H_A)
+
+
+def root_loss(features_rec: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+    """L_root: MSE of the root position plus MSE of the root 6D rotation, features (b, t, j, 12)."""
+    root_rec, root = features_rec[:, :, 0], features[:, :, 0]  # (b, t, 12)
+    position = F.mse_loss(root_rec[..., POSITION], root[..., POSITION])
+    rotation = F.mse_loss(root_rec[..., ROTATION], root[..., ROTATION])
+    return position + rotation
+
+
+def palum_losses(features_rec: torch.Tensor, features: torch.Tensor, joint_mask: torch.Tensor,
+                 H_A: torch.Tensor, H_B: torch.Tensor, config: PalumConfig) -> dict[str, torch.Tensor]:
+    """All terms and their weighted ``total``.
+
+    Args:
+        features_rec: (b, t, j, 12) features of the reconstruction M_A' = D(H_A, S_A).
+        features: (b, t, j, 12) features of the source motion M_A.
+        joint_mask: (b, j) real joints of S_A.
+        H_A, H_B: (b, t, M, d) representations of M_A and of M_B = D(H_A, S_B).
+    """
+    terms = {
+        "rec": reconstruction_loss(features_rec, features, joint_mask),
+        "cyc": cycle_loss(H_A, H_B),
+        "root": root_loss(features_rec, features),
+    }
+    terms["total"] = terms["rec"] + config.lambda_cyc * terms["cyc"] + config.lambda_root * terms["root"]
+    return terms

@@ -1,0 +1,227 @@
+"""PALUM: part-based attention for unified motion retargeting (paper, Figure 2).
+
+Dimension key:
+    b  batch                    t  time (frames)
+    j  joints (padded)          n  body-part groups (6)
+    g  slots per group (padded) s  decoder slots per frame (real group slots, packed)
+    m  queries per group        M  part tokens per frame, n * m
+    d  model width              12 per-joint feature size (kinematics.py layout)
+
+    E (MotionEncoder):       motion (b, t, j, 12) + skeleton A -> H (b, t, M, d)
+    D (RetargetingDecoder):  H (b, t, M, d) + skeleton B + noise (b, t, j, 12) -> motion on B
+
+Positions inside the model are in units of each skeleton's rest root height; motions
+enter and leave in BVH units (a root position is divided by the source's root height on
+the way in and multiplied by the target's on the way out).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from . import losses
+from .config import PalumConfig
+from .kinematics import FEATURE_DIM, POSITION, forward_kinematics, motion_features, rotation_6d_to_matrix
+from .modules import (
+    MLP,
+    AttentionPooling,
+    DecoderBlock,
+    FactorisedSpaceTimeBlock,
+    JointFeatureLift,
+    MotionHead,
+    PackedSlots,
+    SkeletonEmbedding,
+    SpaceTimeBlock,
+    gather_joints,
+    pack_slots,
+    scatter_to_joints,
+    sinusoidal_encoding,
+)
+from .skeleton_batch import NUM_GROUPS, SkeletonBatch, TrainingBatch
+
+
+def mask_random_joints(tokens: torch.Tensor, prob: float) -> torch.Tensor:
+    """Zeroes the tokens (b, t, j, d) of random non-root joints, one draw per sample and joint."""
+    b, _, j, _ = tokens.shape
+    keep = torch.rand(b, 1, j, 1, device=tokens.device) >= prob
+    keep[:, :, 0] = True  # the root carries the trajectory
+    return tokens * keep.to(tokens.dtype)
+
+
+def without_joint_positions(features: torch.Tensor) -> torch.Tensor:
+    """Features (b, t, j, 12) with the root-relative positions of non-root joints zeroed."""
+    features = features.clone()
+    features[:, :, 1:, POSITION] = 0.0
+    return features
+
+
+class MotionEncoder(nn.Module):
+    """E: skeleton-agnostic motion representation H (paper, Figure 2a left).
+
+    Spatial attention pools each body part's joints into m tokens per frame; a temporal
+    transformer then mixes the M = 6m part tokens over time and parts.
+    """
+
+    def __init__(self, config: PalumConfig):
+        super().__init__()
+        self.config = config
+        d = config.d_model
+        self.lift = JointFeatureLift(d)
+        self.skeleton_embedding = SkeletonEmbedding(config.name_emb_dim, d)
+        self.pooling = AttentionPooling(d, NUM_GROUPS, config.queries_per_group, config.n_heads)
+        # Tells the temporal transformer which part query a token came from.
+        self.part_embedding = nn.Parameter(torch.randn(config.part_tokens, d) * 0.02)
+        block = SpaceTimeBlock if config.attention == "joint" else FactorisedSpaceTimeBlock
+        self.blocks = nn.ModuleList(
+            block(d, config.n_heads, config.ff_dim, config.dropout) for _ in range(config.encoder_layers))
+        self.norm = nn.LayerNorm(d)
+
+    def forward(self, features: torch.Tensor, skeleton: SkeletonBatch) -> torch.Tensor:
+        """Features (b, t, j, 12) of a motion on ``skeleton`` -> H (b, t, M, d)."""
+        tokens = self.joint_tokens(features, skeleton)  # (b, t, j, d)
+        x = self.pool_parts(tokens, skeleton)  # (b, t, M, d)
+        time = sinusoidal_encoding(torch.arange(x.shape[1], device=x.device), x.shape[3], x.dtype)  # (t, d)
+        x = x + time[:, None]
+        for block in self.blocks:
+            x = block(x)
+        return self.norm(x)  # (b, t, M, d)
+
+    def joint_tokens(self, features: torch.Tensor, skeleton: SkeletonBatch) -> torch.Tensor:
+        """Lifted motion (with the ablations applied) + name and T-pose embeddings, (b, t, j, d)."""
+        if not self.config.use_position_features:
+            features = without_joint_positions(features)
+        motion = self.lift(features)  # (b, t, j, d)
+        if self.training and self.config.joint_mask_prob > 0:
+            motion = mask_random_joints(motion, self.config.joint_mask_prob)
+        return motion + self.skeleton_embedding(skeleton)[:, None]
+
+    def pool_parts(self, tokens: torch.Tensor, skeleton: SkeletonBatch) -> torch.Tensor:
+        """Joint tokens (b, t, j, d) -> M = 6m part tokens per frame (b, t, M, d)."""
+        group_index, group_mask = skeleton.group_slots(self.config.shared_joints)  # (b, n, g)
+        b, t, _, d = tokens.shape
+        n, g = group_index.shape[1:]
+        slots = gather_joints(tokens, group_index.flatten(1)).view(b, t, n, g, d)  # (b, t, n, g, d)
+        slots = slots + sinusoidal_encoding(torch.arange(g, device=slots.device), d, slots.dtype)  # position in group
+        parts = self.pooling(slots, group_mask)  # (b, t, n, m, d)
+        return parts.flatten(2, 3) + self.part_embedding
+
+
+class RetargetingDecoder(nn.Module):
+    """D: motion on a target skeleton from H and uniform noise (paper, Figure 2a right).
+
+    Each target joint starts as uniform noise in [0, 1) plus what it is (name, T-pose);
+    tokens are the real slots of all six groups (a shared joint has one per group), plus
+    where the slot sits in its group and which group it is. Each block lets a frame's slots
+    attend to each other and cross-attend to the same frame's M memory tokens MLP(H).
+    Attention stays within a frame (t * s queries over t * M keys would be too slow on
+    CPU); temporal context comes from H, whose encoder sees all frames. The slots of a
+    shared joint are averaged back into one joint before the output head.
+    """
+
+    def __init__(self, config: PalumConfig):
+        super().__init__()
+        self.config = config
+        d = config.d_model
+        self.lift = JointFeatureLift(d)
+        self.skeleton_embedding = SkeletonEmbedding(config.name_emb_dim, d)
+        # Tells slots of different groups apart (a shared joint has a slot in each).
+        self.group_embedding = nn.Parameter(torch.randn(NUM_GROUPS, d) * 0.02)
+        self.memory = MLP(d, config.ff_dim, d)
+        self.blocks = nn.ModuleList(
+            DecoderBlock(d, config.n_heads, config.ff_dim, config.dropout) for _ in range(config.decoder_layers))
+        self.head = MotionHead(d)
+
+    def forward(self, H: torch.Tensor, skeleton: SkeletonBatch, noise: torch.Tensor | None = None,
+                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """H (b, t, M, d) -> root positions (b, t, 3) in BVH units of ``skeleton`` and 6D local rotations (b, t, j, 6).
+
+        ``noise`` (b, t, j, 12) replaces the uniform draw; otherwise it is drawn with
+        ``generator`` (seed one for deterministic inference). Like features, the root's
+        noise uses all 12 numbers and every other joint's the first 9.
+        """
+        b, t = H.shape[:2]
+        if noise is None:
+            noise = torch.rand(b, t, skeleton.max_joints, FEATURE_DIM, generator=generator,
+                               device=H.device, dtype=H.dtype)
+        tokens = self.lift(noise) + self.skeleton_embedding(skeleton)[:, None]  # (b, t, j, d)
+        slots = pack_slots(*skeleton.group_slots(self.config.shared_joints))  # (b, s) slot layout
+        x = gather_joints(tokens, slots.joint) + self.slot_embedding(slots)[:, None]  # (b, t, s, d)
+        x = self.attend(x, slots.mask, self.memory(H))  # (b, t, s, d)
+        joints = scatter_to_joints(x, slots.joint, slots.mask, skeleton.max_joints)  # (b, t, j, d)
+        root_pos, rot6d = self.head(joints, skeleton.joint_mask)
+        return root_pos * skeleton.root_height[:, None, None], rot6d
+
+    def slot_embedding(self, slots: PackedSlots) -> torch.Tensor:
+        """(b, s, d): sinusoidal position within the group + learned group embedding."""
+        group = self.group_embedding[slots.group]
+        return sinusoidal_encoding(slots.position, group.shape[-1], group.dtype) + group
+
+    def attend(self, x: torch.Tensor, slot_mask: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """Decoder blocks, frame by frame: slots x (b, t, s, d), slot_mask (b, s), memory (b, t, M, d)."""
+        b, t, s, d = x.shape
+        frame_mask = slot_mask[:, None].expand(b, t, s).reshape(b * t, s)
+        frame_memory = memory.reshape(b * t, memory.shape[2], d)
+        x = x.reshape(b * t, s, d)
+        for block in self.blocks:
+            x = block(x, frame_mask, frame_memory)
+        return x.view(b, t, s, d)
+
+
+class PalumModel(nn.Module):
+    """E and D with the training objective of Figure 2b and the inference path of Figure 2c."""
+
+    def __init__(self, config: PalumConfig):
+        super().__init__()
+        self.config = config
+        self.encoder = MotionEncoder(config)
+        self.decoder = RetargetingDecoder(config)
+
+    def forward(self, src_root_pos: torch.Tensor, src_rot6d: torch.Tensor, src_skel: SkeletonBatch,
+                tgt_skel: SkeletonBatch, noise: torch.Tensor | None = None,
+                generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """Retargets motions on ``src_skel`` to ``tgt_skel`` (Figure 2c).
+
+        Args:
+            src_root_pos: (b, t, 3) root positions, BVH units of the source.
+            src_rot6d: (b, t, j_A, 6) 6D local rotations on the source.
+            noise, generator: see :meth:`RetargetingDecoder.forward`; noise is (b, t, j_B, 12).
+
+        Returns:
+            ``H_A`` (b, t, M, d); ``root_pos`` (b, t, 3) and ``global_pos`` (b, t, j_B, 3) in
+            BVH units of the target; ``rot6d`` (b, t, j_B, 6) 6D local rotations.
+        """
+        H_A = self.encoder(motion_features(src_root_pos, src_rot6d, src_skel), src_skel)
+        root_pos, rot6d = self.decoder(H_A, tgt_skel, noise=noise, generator=generator)
+        global_pos, _ = forward_kinematics(rotation_6d_to_matrix(rot6d), root_pos, tgt_skel.offsets_bvh(),
+                                           tgt_skel.parents)
+        return {"H_A": H_A, "root_pos": root_pos, "rot6d": rot6d, "global_pos": global_pos}
+
+    @torch.no_grad()
+    def retarget(self, src_root_pos: torch.Tensor, src_rot6d: torch.Tensor, src_skel: SkeletonBatch,
+                 tgt_skel: SkeletonBatch, seed: int = 0) -> dict[str, torch.Tensor]:
+        """Deterministic inference: eval mode, no gradients, decoder noise drawn from ``seed``.
+
+        Returns the same dictionary as :meth:`forward`; the module's train/eval mode is restored.
+        """
+        was_training = self.training
+        self.eval()
+        try:
+            generator = torch.Generator(device=src_root_pos.device).manual_seed(seed)
+            return self(src_root_pos, src_rot6d, src_skel, tgt_skel, generator=generator)
+        finally:
+            self.train(was_training)
+
+    def training_step(self, batch: TrainingBatch) -> dict[str, torch.Tensor]:
+        """Losses of Figure 2b: ``total``, ``rec``, ``cyc``, ``root`` (scalars).
+
+        H_A = E(M_A, S_A); M_B = D(H_A, S_B); H_B = E(M_B, S_B); M_A' = D(H_A, S_A).
+        """
+        source, target = batch.source, batch.target
+        features_A = motion_features(batch.root_pos, batch.rot6d, source)  # (b, t, j_A, 12)
+        H_A = self.encoder(features_A, source)
+        root_pos_B, rot6d_B = self.decoder(H_A, target)  # retarget A -> B
+        H_B = self.encoder(motion_features(root_pos_B, rot6d_B, target), target)
+        root_pos_A, rot6d_A = self.decoder(H_A, source)  # reconstruct A
+        features_A_rec = motion_features(root_pos_A, rot6d_A, source)
+        return losses.palum_losses(features_A_rec, features_A, source.joint_mask, H_A, H_B, self.config)

@@ -1,0 +1,200 @@
+"""Padded batches of skeletons and motions, the model's inputs.
+
+A batch holds skeletons with different joint counts. Joints are padded to the largest
+count J; a padded joint has parent 0, a zero offset, a zero name embedding and
+``joint_mask`` False. Each of the six body-part groups is a list of joint indices padded
+to the largest group size G with index 0 and ``group_mask`` False. Padding never changes
+what the model computes for the real joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Sequence
+
+import numpy as np
+import torch
+
+# Body-part groups, always in this order (docs/CONVENTIONS.md).
+GROUP_NAMES = ("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head")
+NUM_GROUPS = len(GROUP_NAMES)
+
+
+@dataclass
+class SkeletonInput:
+    """One skeleton as the data pipeline describes it.
+
+    Attributes:
+        parents: (J,) int parent indices, parents before children, ``parents[0] == -1``.
+        offsets: (J, 3) float rest offsets to the parent, BVH units (the root's is unused).
+        name_emb: (J, E) float joint-name embeddings.
+        groups: six lists of joint indices in GROUP_NAMES order; shared joints (root,
+            topmost spine joint) appear in several groups. Every joint is in some group.
+        root_height: rest height of the root above the lowest joint, BVH units.
+    """
+
+    parents: np.ndarray
+    offsets: np.ndarray
+    name_emb: np.ndarray
+    groups: Sequence[Sequence[int]]
+    root_height: float
+
+    def __post_init__(self) -> None:
+        self.parents = np.asarray(self.parents, dtype=np.int64)
+        self.offsets = np.asarray(self.offsets, dtype=np.float64)
+        self.name_emb = np.asarray(self.name_emb, dtype=np.float32)
+        num_joints = len(self.parents)
+        if num_joints == 0 or self.parents[0] != -1:
+            raise ValueError("parents[0] must be -1 (the root)")
+        bad = [j for j in range(1, num_joints) if not 0 <= self.parents[j] < j]
+        if bad:
+            raise ValueError(f"joints {bad} do not have a parent listed before them")
+        if self.offsets.shape != (num_joints, 3):
+            raise ValueError(f"offsets must have shape ({num_joints}, 3), got {self.offsets.shape}")
+        if self.name_emb.ndim != 2 or len(self.name_emb) != num_joints:
+            raise ValueError(f"name_emb must have shape ({num_joints}, E), got {self.name_emb.shape}")
+        if len(self.groups) != NUM_GROUPS:
+            raise ValueError(f"expected {NUM_GROUPS} groups {GROUP_NAMES}, got {len(self.groups)}")
+        for name, group in zip(GROUP_NAMES, self.groups):
+            if not group:
+                raise ValueError(f"group {name!r} is empty")
+            outside = [j for j in group if not 0 <= j < num_joints]
+            if outside:
+                raise ValueError(f"group {name!r} holds joint indices {outside} outside 0..{num_joints - 1}")
+        ungrouped = sorted(set(range(num_joints)) - {j for group in self.groups for j in group})
+        if ungrouped:
+            raise ValueError(f"joints {ungrouped} belong to no group")
+        if not self.root_height > 0:
+            raise ValueError(f"root_height must be positive, got {self.root_height}")
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.parents)
+
+    def rest_positions(self) -> np.ndarray:
+        """(J, 3) root-relative joint positions of the rest pose (FK of identity rotations), BVH units."""
+        positions = np.zeros((self.num_joints, 3))
+        for j in range(1, self.num_joints):
+            positions[j] = positions[self.parents[j]] + self.offsets[j]
+        return positions
+
+
+@dataclass
+class SkeletonBatch:
+    """B padded skeletons (J joints, G slots per group, E-dimensional name embeddings).
+
+    Attributes:
+        parents: (B, J) long, -1 at the root, 0 at padded joints.
+        offsets: (B, J, 3) rest offsets in units of the rest root height.
+        tpose: (B, J, 3) root-relative rest positions in units of the rest root height.
+        name_emb: (B, J, E) joint-name embeddings, zero at padded joints.
+        joint_mask: (B, J) bool, True at real joints.
+        group_index: (B, 6, G) long joint index of each group slot, 0 at padded slots.
+        group_mask: (B, 6, G) bool, True at real slots.
+        root_height: (B,) rest root height in BVH units.
+    """
+
+    parents: torch.Tensor
+    offsets: torch.Tensor
+    tpose: torch.Tensor
+    name_emb: torch.Tensor
+    joint_mask: torch.Tensor
+    group_index: torch.Tensor
+    group_mask: torch.Tensor
+    root_height: torch.Tensor
+
+    @classmethod
+    def from_skeletons(cls, skeletons: Sequence[SkeletonInput]) -> "SkeletonBatch":
+        """Pads and stacks skeletons; offsets and T-pose are divided by each root height."""
+        if not skeletons:
+            raise ValueError("cannot batch an empty list of skeletons")
+        emb_dims = {s.name_emb.shape[1] for s in skeletons}
+        if len(emb_dims) != 1:
+            raise ValueError(f"all skeletons need name embeddings of one size, got sizes {sorted(emb_dims)}")
+        batch, emb_dim = len(skeletons), emb_dims.pop()
+        num_joints = max(s.num_joints for s in skeletons)
+        group_size = max(len(group) for s in skeletons for group in s.groups)
+
+        parents = np.zeros((batch, num_joints), dtype=np.int64)
+        offsets = np.zeros((batch, num_joints, 3), dtype=np.float32)
+        tpose = np.zeros((batch, num_joints, 3), dtype=np.float32)
+        name_emb = np.zeros((batch, num_joints, emb_dim), dtype=np.float32)
+        joint_mask = np.zeros((batch, num_joints), dtype=bool)
+        group_index = np.zeros((batch, NUM_GROUPS, group_size), dtype=np.int64)
+        group_mask = np.zeros((batch, NUM_GROUPS, group_size), dtype=bool)
+        root_height = np.array([s.root_height for s in skeletons], dtype=np.float32)
+        for b, skeleton in enumerate(skeletons):
+            n = skeleton.num_joints
+            parents[b, :n] = skeleton.parents
+            offsets[b, :n] = skeleton.offsets / skeleton.root_height
+            tpose[b, :n] = skeleton.rest_positions() / skeleton.root_height
+            name_emb[b, :n] = skeleton.name_emb
+            joint_mask[b, :n] = True
+            for g, group in enumerate(skeleton.groups):
+                group_index[b, g, : len(group)] = group
+                group_mask[b, g, : len(group)] = True
+        return cls(*(torch.from_numpy(a) for a in
+                     (parents, offsets, tpose, name_emb, joint_mask, group_index, group_mask, root_height)))
+
+    @property
+    def batch_size(self) -> int:
+        return self.parents.shape[0]
+
+    @property
+    def max_joints(self) -> int:
+        return self.parents.shape[1]
+
+    def offsets_bvh(self) -> torch.Tensor:
+        """(B, J, 3) rest offsets in BVH units."""
+        return self.offsets * self.root_height[:, None, None]
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "SkeletonBatch":
+        """Moves every tensor to ``device``; ``dtype`` converts the floating-point ones only."""
+        return replace(self, **{f.name: _move(getattr(self, f.name), device, dtype) for f in fields(self)})
+
+    def index_select(self, index: torch.Tensor | Sequence[int]) -> "SkeletonBatch":
+        """The skeletons at ``index`` (K,), in that order (e.g. random targets from a pool)."""
+        index = torch.as_tensor(index, dtype=torch.long, device=self.parents.device)
+        return replace(self, **{f.name: getattr(self, f.name).index_select(0, index) for f in fields(self)})
+
+    def group_slots(self, shared_joints: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint index (B, 6, G) and validity (B, 6, G) of every group slot.
+
+        With ``shared_joints=False`` (the disjoint-groups ablation) a joint is kept only in
+        the first group that holds it, so the shared root and spine top stay in the torso.
+        """
+        if shared_joints:
+            return self.group_index, self.group_mask
+        batch, num_groups, group_size = self.group_index.shape
+        membership = torch.zeros(batch, num_groups, self.max_joints, device=self.group_index.device)
+        membership.scatter_add_(2, self.group_index, self.group_mask.float())  # (B, 6, J) slot counts
+        first_group = (membership > 0).float().argmax(dim=1)  # (B, J); argmax returns the first maximum
+        slot_first_group = first_group.gather(1, self.group_index.flatten(1)).view(batch, num_groups, group_size)
+        group_id = torch.arange(num_groups, device=self.group_index.device)[None, :, None]
+        return self.group_index, self.group_mask & (slot_first_group == group_id)
+
+
+@dataclass
+class TrainingBatch:
+    """Source motions and the skeletons to retarget them to (no paired data).
+
+    Attributes:
+        root_pos: (B, T, 3) source root positions, BVH units of the source skeleton.
+        rot6d: (B, T, J, 6) source 6D local rotations (identity at padded joints).
+        source: the skeletons the motions belong to (J joints).
+        target: the randomly drawn target skeletons B, one per sample.
+    """
+
+    root_pos: torch.Tensor
+    rot6d: torch.Tensor
+    source: SkeletonBatch
+    target: SkeletonBatch
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "TrainingBatch":
+        """Moves every tensor to ``device``; ``dtype`` converts the floating-point ones only."""
+        return TrainingBatch(_move(self.root_pos, device, dtype), _move(self.rot6d, device, dtype),
+                             self.source.to(device, dtype), self.target.to(device, dtype))
+
+
+def _move(tensor: torch.Tensor, device: torch.device | str | None, dtype: torch.dtype | None) -> torch.Tensor:
+    return tensor.to(device=device, dtype=dtype if tensor.is_floating_point() else None)

@@ -1,0 +1,305 @@
+"""Training: L = L_rec + 20 L_cyc + 7 L_root, AdamW, random target skeletons.
+
+One loop serves every device: CPU, one CUDA GPU (bf16 autocast) and many GPUs
+(or CPU processes) under torchrun with DistributedDataParallel (nccl on GPUs,
+gloo on CPU). The loop reads top to bottom:
+
+    setup      -> data (windows from shards), characters, model, optimiser
+    resume     -> model, optimiser, step, RNG states from the checkpoint
+    loop       -> batch, forward (training_step), backward, step, log
+    checkpoint -> every ``checkpoint_every`` steps and at the end
+    report     -> losses.csv, loss curve PNG
+
+A checkpoint carries the config, the name encoder id and dimension, the
+dataset id, the split manifest's hash, the step and the optimiser state, so
+``--resume`` continues exactly and a checkpoint can always say how it was made.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from pipeline.splits import read_manifest
+
+from .config import PalumConfig
+from .data import CharacterBank, WindowStream, open_training_data, training_batches
+from .model import PalumModel
+from .skeleton_batch import TrainingBatch
+
+CHECKPOINT_FORMAT = 1
+
+
+class TrainingError(RuntimeError):
+    """A training run that cannot start or resume."""
+
+
+class TrainingObjective(nn.Module):
+    """Wraps PalumModel so DistributedDataParallel sees the training step as ``forward``."""
+
+    def __init__(self, model: PalumModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: TrainingBatch) -> dict[str, torch.Tensor]:
+        return self.model.training_step(batch)
+
+
+@dataclass
+class TrainOptions:
+    dataset: str
+    splits: str
+    out: str
+    steps: int = 3000
+    encoder: str = "builtin"
+    allow_download: bool = False
+    device: str = "auto"             # auto | cpu | cuda | cuda:N
+    seed: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 10
+    resume: bool = False
+    threads: int | None = None       # torch CPU threads (None: torch's default)
+    progress: bool = True
+
+
+@dataclass
+class DistributedContext:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def _sha256_file(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def lr_at(step: int, base_lr: float, warmup: int = 200) -> float:
+    """Linear warm-up then constant: the paper states a constant lr of 1e-4."""
+    return base_lr * min(1.0, (step + 1) / warmup)
+
+
+def setup_distributed(device: str) -> DistributedContext:
+    """Start torch.distributed when launched by torchrun (WORLD_SIZE > 1)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistributedContext()
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend)
+    return DistributedContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def resolve_device(name: str, context: DistributedContext) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        name = f"cuda:{context.local_rank}"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise TrainingError(f"--device {name}: CUDA is not available on this machine (use --device cpu)")
+    device = torch.device(name)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return device
+
+
+def training_characters(manifest: dict) -> tuple[list[tuple[str, str]], list[str]]:
+    clips = [(c["character"], c["clip"]) for c in manifest["training_clips"]]
+    characters = sorted({c for c, _ in clips})
+    if not clips:
+        raise TrainingError("the split manifest lists no training clips")
+    return clips, characters
+
+
+def save_checkpoint(path: Path, model: PalumModel, optimizer, step: int, meta: dict, rng_state: dict) -> None:
+    """Write a checkpoint atomically."""
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "config": model.config.to_dict(),
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "step": step,
+        "meta": meta,
+        "rng": rng_state,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"{path}: no such checkpoint")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as error:  # torch raises many types for a damaged file
+        raise TrainingError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise TrainingError(f"{path}: not a palum-batch checkpoint (format {CHECKPOINT_FORMAT})")
+    return payload
+
+
+def model_from_checkpoint(payload: dict) -> PalumModel:
+    model = PalumModel(PalumConfig.from_dict(payload["config"]))
+    model.load_state_dict(payload["model"])
+    return model
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+
+
+def plot_losses(csv_path: Path, png_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(csv_path)))
+    if not rows:
+        return
+    steps = [int(r["step"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key in ("total", "rec", "cyc", "root"):
+        ax.plot(steps, [float(r[key]) for r in rows], label=key)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_title("PALUM training losses")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)
+
+
+def train(options: TrainOptions, config: PalumConfig) -> dict:
+    """Train (or resume) and return a summary dict. Writes OUT/checkpoint.pt,
+    OUT/losses.csv, OUT/losses.png, OUT/run.json."""
+    # ---- setup
+    context = setup_distributed(options.device if options.device != "auto" else
+                                ("cuda" if torch.cuda.is_available() else "cpu"))
+    device = resolve_device(options.device, context)
+    if options.threads:
+        torch.set_num_threads(options.threads)
+    out = Path(options.out)
+    checkpoint_path = out / "checkpoint.pt"
+    manifest = read_manifest(options.splits)
+    clips, characters = training_characters(manifest)
+    dataset, encoder_id, name_dim = open_training_data(options.dataset, options.encoder, options.allow_download)
+    config = dataclasses.replace(config, name_emb_dim=name_dim)
+    meta = {
+        "name_encoder_id": encoder_id, "name_encoder_dim": name_dim,
+        "dataset": str(Path(options.dataset).resolve()), "dataset_id": dataset.dataset_id,
+        "splits": str(options.splits), "splits_sha256": _sha256_file(options.splits),
+        "training_characters": characters, "training_clips": len(clips),
+        "world_size": context.world_size, "device": str(device),
+        "seed": options.seed, "command": " ".join(sys.argv),
+    }
+
+    # ---- resume
+    start_step, payload = 0, None
+    if options.resume and checkpoint_path.exists():
+        payload = load_checkpoint(checkpoint_path)
+        old = payload["meta"]
+        for key in ("name_encoder_id", "dataset_id", "splits_sha256"):
+            if old.get(key) != meta[key]:
+                raise TrainingError(f"{checkpoint_path}: cannot resume: {key} was {old.get(key)!r}, "
+                                    f"this run has {meta[key]!r}")
+        config = PalumConfig.from_dict(payload["config"])
+        start_step = int(payload["step"])
+    elif checkpoint_path.exists() and not options.resume:
+        raise TrainingError(f"{checkpoint_path} exists: pass --resume to continue it, or choose another --out")
+
+    torch.manual_seed(options.seed + context.rank)
+    model = PalumModel(config).to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, betas=config.betas,
+                                  weight_decay=config.weight_decay)
+    if payload is not None:
+        model.load_state_dict(payload["model"])
+        optimizer.load_state_dict(payload["optimizer"])
+        torch.set_rng_state(payload["rng"]["torch"])
+        np.random.set_state(payload["rng"]["numpy"])
+    objective: nn.Module = TrainingObjective(model)
+    if context.world_size > 1:
+        objective = nn.parallel.DistributedDataParallel(
+            objective, device_ids=[device.index] if device.type == "cuda" else None)
+
+    bank = CharacterBank.from_dataset(dataset, encoder_id, characters)
+    stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
+                          rank=context.rank, world_size=context.world_size)
+    batches = training_batches(stream, bank, config.batch_size, characters, seed=options.seed)
+    # Exact resume: the stream is deterministic, so fast-forward past the batches already used.
+    for _ in range(start_step):
+        next(batches)
+
+    # ---- loop
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "losses.csv"
+    if context.is_main and not (options.resume and csv_path.exists()):
+        csv_path.write_text("step,total,rec,cyc,root,lr,samples_per_s\n")
+    bar = None
+    if context.is_main and options.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=options.steps, initial=start_step, unit="step", desc="train", file=sys.stderr,
+                   dynamic_ncols=True)
+    autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda"
+                else torch.autocast("cpu", enabled=False))
+    model.train()
+    tick, last = time.perf_counter(), {}
+    for step in range(start_step, options.steps):
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(step, config.lr)
+        batch = next(batches).to(device)
+        with autocast:
+            losses = objective(batch)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        last = {k: float(v.detach()) for k, v in losses.items()}
+        if not np.isfinite(last["total"]):
+            raise TrainingError(f"step {step}: the loss is not finite ({last}); lower the lr or check the data")
+        done = step + 1
+        if context.is_main and (done % options.log_every == 0 or done == options.steps):
+            elapsed = time.perf_counter() - tick
+            rate = options.log_every * config.batch_size * context.world_size / max(elapsed, 1e-9)
+            tick = time.perf_counter()
+            with open(csv_path, "a") as handle:
+                handle.write(f"{done},{last['total']:.6g},{last['rec']:.6g},{last['cyc']:.6g},"
+                             f"{last['root']:.6g},{lr_at(step, config.lr):.3g},{rate:.1f}\n")
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{last['total']:.4g}", rec=f"{last['rec']:.3g}")
+        # ---- checkpoint
+        if context.is_main and (done % options.checkpoint_every == 0 or done == options.steps):
+            save_checkpoint(checkpoint_path, model, optimizer, done, meta, _rng_state())
+    if bar is not None:
+        bar.close()
+
+    # ---- report
+    summary = {"steps": options.steps, "start_step": start_step, "final_losses": last, "config": config.to_dict(),
+               "meta": meta, "parameters": sum(p.numel() for p in model.parameters())}
+    if context.is_main:
+        plot_losses(csv_path, out / "losses.png")
+        (out / "run.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    if context.world_size > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return summary

@@ -1,0 +1,340 @@
+"""The PALUM model on procedurally built humanoids (tiny config, fixed seeds)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from palum.config import PalumConfig
+from palum.kinematics import (
+    FEATURE_DIM,
+    IDENTITY_6D,
+    forward_kinematics,
+    matrix_to_rotation_6d,
+    motion_features,
+    rotation_6d_to_matrix,
+)
+from palum.model import PalumModel
+from palum.skeleton_batch import NUM_GROUPS, SkeletonBatch, SkeletonInput, TrainingBatch
+
+TORSO, LEFT_LEG, RIGHT_LEG, LEFT_ARM, RIGHT_ARM, HEAD = range(NUM_GROUPS)
+NAME_EMB_DIM = PalumConfig.preset("tiny").name_emb_dim
+FRAMES = 8
+
+
+def humanoid(seed: int, spine: int = 3, arm: int = 4, leg: int = 4) -> SkeletonInput:
+    """Root, a spine chain, two legs, two arms and neck + head, with random offsets and names.
+
+    Legs share the root with the torso; arms and head share the spine top with it.
+    """
+    rng = np.random.default_rng(seed)
+    parents, groups = [-1], [[0], [0], [0], [], [], []]
+
+    def chain(parent: int, length: int, group: int) -> int:
+        for _ in range(length):
+            parents.append(parent)
+            parent = len(parents) - 1
+            groups[group].append(parent)
+        return parent
+
+    spine_top = chain(0, spine, TORSO)
+    chain(0, leg, LEFT_LEG)
+    chain(0, leg, RIGHT_LEG)
+    for group, length in ((LEFT_ARM, arm), (RIGHT_ARM, arm), (HEAD, 2)):
+        groups[group].append(spine_top)
+        chain(spine_top, length, group)
+    num_joints = len(parents)
+    offsets = rng.normal(scale=10.0, size=(num_joints, 3))
+    name_emb = rng.normal(size=(num_joints, NAME_EMB_DIM))
+    return SkeletonInput(np.array(parents), offsets, name_emb, groups, root_height=float(rng.uniform(80, 110)))
+
+
+def rotation_vectors_to_6d(w: torch.Tensor) -> torch.Tensor:
+    """Axis-angle vectors (..., 3) -> 6D rotations (..., 6), via the matrix exponential of [w]x."""
+    zero = torch.zeros_like(w[..., 0])
+    skew = torch.stack((zero, -w[..., 2], w[..., 1], w[..., 2], zero, -w[..., 0], -w[..., 1], w[..., 0], zero),
+                       dim=-1).unflatten(-1, (3, 3))
+    return matrix_to_rotation_6d(torch.linalg.matrix_exp(skew))
+
+
+def periodic_motion(skeletons: SkeletonBatch, seed: int, frames: int = FRAMES) -> tuple[torch.Tensor, torch.Tensor]:
+    """One motion cycle per window: root positions (b, t, 3), BVH units, and 6D rotations (b, t, j, 6).
+
+    Each joint swings about its own random axis and amplitude, in phase with the rest of its
+    body, like a gait cycle; the root wanders. Padded joints keep the identity.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    b, j = skeletons.joint_mask.shape
+    amplitude = torch.randn(b, 1, j, 3, generator=generator) * 0.5  # radians, per axis
+    phase = torch.rand(b, 1, 1, 1, generator=generator) * 2 * torch.pi
+    cycle = torch.sin(2 * torch.pi * torch.arange(frames)[None, :, None, None] / frames + phase)
+    rot6d = rotation_vectors_to_6d(amplitude * cycle)
+    identity = torch.tensor(IDENTITY_6D).expand_as(rot6d)
+    rot6d = torch.where(skeletons.joint_mask[:, None, :, None], rot6d, identity)
+    root_pos = torch.cumsum(torch.randn(b, frames, 3, generator=generator), dim=1) * 5.0
+    return root_pos, rot6d
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_thread():
+    """Tiny tensors gain nothing from intra-op threads, and threads spin badly on a busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def skeletons() -> SkeletonBatch:
+    return SkeletonBatch.from_skeletons([humanoid(0), humanoid(1, spine=5, arm=5, leg=5), humanoid(2, spine=4)])
+
+
+def tiny_model(seed: int = 0, **overrides) -> PalumModel:
+    torch.manual_seed(seed)
+    return PalumModel(PalumConfig.preset("tiny", **overrides))
+
+
+# --- kinematics -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_rotation_6d_round_trip(dtype):
+    generator = torch.Generator().manual_seed(0)
+    rot6d = rotation_vectors_to_6d(torch.randn(4, 5, 3, generator=generator, dtype=dtype) * 2.0)
+    matrix = rotation_6d_to_matrix(rot6d)
+    assert matrix.dtype == dtype and matrix.shape == (4, 5, 3, 3)
+    tol = 1e-5 if dtype == torch.float32 else 1e-12
+    torch.testing.assert_close(matrix @ matrix.transpose(-1, -2), torch.eye(3, dtype=dtype).expand_as(matrix),
+                               atol=tol, rtol=0)
+    torch.testing.assert_close(torch.linalg.det(matrix), torch.ones(4, 5, dtype=dtype), atol=tol, rtol=0)
+    torch.testing.assert_close(matrix_to_rotation_6d(matrix), rot6d, atol=tol, rtol=0)
+    # layout: the first two columns, [R00, R10, R20, R01, R11, R21]
+    torch.testing.assert_close(rot6d[..., :3], matrix[..., :, 0])
+    torch.testing.assert_close(rot6d[..., 3:], matrix[..., :, 1])
+
+
+def test_gram_schmidt_normalises_any_6d():
+    raw = torch.tensor([2.0, 0.0, 0.0, 1.0, 3.0, 0.0])
+    torch.testing.assert_close(rotation_6d_to_matrix(raw), torch.eye(3))
+
+
+def test_forward_kinematics_of_identity_is_cumulative_offsets(skeletons):
+    b, j = skeletons.joint_mask.shape
+    identity = torch.eye(3).expand(b, 2, j, 3, 3)
+    root_pos = torch.randn(b, 2, 3)
+    positions, rotations = forward_kinematics(identity, root_pos, skeletons.offsets, skeletons.parents)
+    torch.testing.assert_close(positions - root_pos[:, :, None], skeletons.tpose[:, None].expand(b, 2, j, 3))
+    torch.testing.assert_close(rotations, identity)
+
+
+def numpy_forward_kinematics(local_rot, root_pos, offsets, parents):
+    """Slow reference for one skeleton: local_rot (T, J, 3, 3), root_pos (T, 3), offsets (J, 3)."""
+    frames, num_joints = local_rot.shape[:2]
+    positions, rotations = np.zeros((frames, num_joints, 3)), np.zeros((frames, num_joints, 3, 3))
+    for t in range(frames):
+        for j in range(num_joints):
+            if j == 0:
+                rotations[t, 0], positions[t, 0] = local_rot[t, 0], root_pos[t]
+            else:
+                p = parents[j]
+                rotations[t, j] = rotations[t, p] @ local_rot[t, j]
+                positions[t, j] = positions[t, p] + rotations[t, p] @ offsets[j]
+    return positions, rotations
+
+
+def test_forward_kinematics_matches_numpy_reference(skeletons):
+    root_pos, rot6d = periodic_motion(skeletons, seed=3, frames=3)
+    local_rot = rotation_6d_to_matrix(rot6d).double()
+    positions, rotations = forward_kinematics(local_rot, root_pos.double(), skeletons.offsets.double(),
+                                              skeletons.parents)
+    for b in range(skeletons.batch_size):
+        n = int(skeletons.joint_mask[b].sum())
+        ref_pos, ref_rot = numpy_forward_kinematics(local_rot[b, :, :n].numpy(), root_pos[b].double().numpy(),
+                                                    skeletons.offsets[b, :n].double().numpy(),
+                                                    skeletons.parents[b, :n].numpy())
+        np.testing.assert_allclose(positions[b, :, :n].numpy(), ref_pos, atol=1e-10)
+        np.testing.assert_allclose(rotations[b, :, :n].numpy(), ref_rot, atol=1e-10)
+
+
+# --- skeleton batches and features -------------------------------------------------------------
+
+
+def test_skeleton_batch_padding_and_units(skeletons):
+    sizes = [humanoid(0).num_joints, humanoid(1, spine=5, arm=5, leg=5).num_joints, humanoid(2, spine=4).num_joints]
+    assert skeletons.joint_mask.sum(1).tolist() == sizes
+    j = max(sizes)
+    assert skeletons.parents.shape == (3, j) and skeletons.name_emb.shape == (3, j, NAME_EMB_DIM)
+    assert skeletons.group_index.shape[:2] == (3, NUM_GROUPS)
+    assert skeletons.group_mask.shape == skeletons.group_index.shape
+    short = humanoid(0)
+    assert (skeletons.parents[0, short.num_joints:] == 0).all()
+    assert (skeletons.offsets[0, short.num_joints:] == 0).all()
+    np.testing.assert_allclose(skeletons.offsets[0, 1:short.num_joints].numpy(),
+                               short.offsets[1:] / short.root_height, rtol=1e-6)
+    np.testing.assert_allclose(skeletons.tpose[0, :short.num_joints].numpy(),
+                               short.rest_positions() / short.root_height, rtol=1e-5, atol=1e-6)
+    picked = skeletons.index_select([2, 0])
+    assert torch.equal(picked.parents, skeletons.parents[[2, 0]]) and picked.root_height[1] == skeletons.root_height[0]
+
+
+def test_skeleton_input_rejects_bad_groups():
+    good = humanoid(0)
+    with pytest.raises(ValueError, match="belong to no group"):
+        SkeletonInput(good.parents, good.offsets, good.name_emb, [g[:-1] for g in good.groups], 90.0)
+    with pytest.raises(ValueError, match="expected 6 groups"):
+        SkeletonInput(good.parents, good.offsets, good.name_emb, good.groups[:5], 90.0)
+
+
+def test_disjoint_groups_keep_shared_joints_in_the_torso(skeletons):
+    index, mask = skeletons.group_slots(shared_joints=False)
+    for b in range(skeletons.batch_size):
+        counts = torch.bincount(index[b][mask[b]], minlength=skeletons.max_joints)
+        assert (counts[skeletons.joint_mask[b]] == 1).all()
+    torso = set(index[0, TORSO][mask[0, TORSO]].tolist())
+    assert 0 in torso and not (index[0, LEFT_LEG][mask[0, LEFT_LEG]] == 0).any()
+
+
+def test_motion_features_layout(skeletons):
+    root_pos, rot6d = periodic_motion(skeletons, seed=1)
+    features = motion_features(root_pos, rot6d, skeletons)
+    assert features.shape == (3, FRAMES, skeletons.max_joints, FEATURE_DIM)
+    root_height = skeletons.root_height[:, None, None]
+    torch.testing.assert_close(features[:, :, 0, :3], root_pos / root_height)
+    torch.testing.assert_close(features[:, :, 0, 3:9], rot6d[:, :, 0])
+    velocity = (root_pos[:, 1:] - root_pos[:, :-1]) / root_height
+    torch.testing.assert_close(features[:, 1:, 0, 9:], velocity)
+    torch.testing.assert_close(features[:, 0, 0, 9:], velocity[:, 0])
+    assert (features[:, :, 1:, 9:] == 0).all()
+    assert (features[~skeletons.joint_mask[:, None, :].expand(-1, FRAMES, -1)] == 0).all()
+
+
+# --- config and model -------------------------------------------------------------------------
+
+
+def test_config_presets_and_round_trip():
+    for name in ("tiny", "small", "paper"):
+        config = PalumConfig.preset(name)
+        assert PalumConfig.from_dict(config.to_dict()) == config
+    assert PalumConfig.preset("paper").attention == "joint"
+    assert PalumConfig.preset("tiny", d_model=16).d_model == 16
+    with pytest.raises(ValueError, match="unknown preset"):
+        PalumConfig.preset("huge")
+    with pytest.raises(ValueError, match="unknown PalumConfig fields"):
+        PalumConfig.from_dict({"d_model": 32, "depth": 3})
+    with pytest.raises(ValueError, match="attention must be one of"):
+        PalumConfig(attention="sparse")
+
+
+@pytest.mark.parametrize("attention", ["joint", "factorised"])
+def test_forward_shapes(skeletons, attention):
+    model = tiny_model(attention=attention)
+    root_pos, rot6d = periodic_motion(skeletons, seed=0)
+    targets = skeletons.index_select([1, 2, 0])
+    out = model(root_pos, rot6d, skeletons, targets)
+    b, j, config = 3, targets.max_joints, model.config
+    assert out["H_A"].shape == (b, FRAMES, config.part_tokens, config.d_model)
+    assert out["root_pos"].shape == (b, FRAMES, 3)
+    assert out["rot6d"].shape == (b, FRAMES, j, 6)
+    assert out["global_pos"].shape == (b, FRAMES, j, 3)
+    torch.testing.assert_close(out["global_pos"][:, :, 0], out["root_pos"])
+    padding = ~targets.joint_mask[:, None].expand(-1, FRAMES, -1)
+    assert (out["rot6d"][padding] == torch.tensor(IDENTITY_6D)).all()
+
+
+def test_retarget_is_deterministic_and_keeps_mode(skeletons):
+    model = tiny_model()
+    root_pos, rot6d = periodic_motion(skeletons, seed=0)
+    first = model.retarget(root_pos, rot6d, skeletons, skeletons, seed=7)
+    second = model.retarget(root_pos, rot6d, skeletons, skeletons, seed=7)
+    assert model.training
+    for key in first:
+        assert torch.equal(first[key], second[key])
+
+
+@pytest.mark.parametrize("attention", ["joint", "factorised"])
+def test_padding_never_changes_results(attention):
+    """One sample alone vs padded by a larger skeleton, eval mode, same noise.
+
+    Run in float64, where padding must change nothing beyond rounding (float32 differs by
+    ~3e-5 because attention over more slots sums in another order).
+    """
+    model = tiny_model(attention=attention).eval().double()
+    alone = SkeletonBatch.from_skeletons([humanoid(0)]).to(dtype=torch.float64)
+    padded = SkeletonBatch.from_skeletons([humanoid(0), humanoid(1, spine=6, arm=6, leg=5)]).to(dtype=torch.float64)
+    root_pos, rot6d = (x.double() for x in periodic_motion(padded, seed=5))
+    n = alone.max_joints
+    noise = torch.rand(2, FRAMES, padded.max_joints, FEATURE_DIM, generator=torch.Generator().manual_seed(1),
+                       dtype=torch.float64)
+    with torch.no_grad():
+        out_alone = model(root_pos[:1], rot6d[:1, :, :n], alone, alone, noise=noise[:1, :, :n])
+        out_padded = model(root_pos, rot6d, padded, padded, noise=noise)
+    torch.testing.assert_close(out_padded["H_A"][:1], out_alone["H_A"], atol=1e-10, rtol=0)
+    for key in ("root_pos", "rot6d", "global_pos"):
+        torch.testing.assert_close(out_padded[key][:1, :, :n], out_alone[key], atol=1e-10, rtol=0)
+
+
+def make_training_batch(skeletons: SkeletonBatch, seed: int = 0) -> TrainingBatch:
+    root_pos, rot6d = periodic_motion(skeletons, seed=seed)
+    return TrainingBatch(root_pos, rot6d, skeletons, skeletons.index_select([2, 0, 1]))
+
+
+def test_every_parameter_gets_a_gradient(skeletons):
+    model = tiny_model()
+    losses = model.training_step(make_training_batch(skeletons))
+    assert set(losses) == {"total", "rec", "cyc", "root"}
+    config = model.config
+    torch.testing.assert_close(losses["total"], losses["rec"] + config.lambda_cyc * losses["cyc"]
+                               + config.lambda_root * losses["root"])
+    losses["total"].backward()
+    without = [name for name, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert without == []
+
+
+@pytest.mark.parametrize("overrides", [dict(shared_joints=False), dict(use_position_features=False),
+                                       dict(joint_mask_prob=0.3), dict(attention="joint")])
+def test_ablation_switches_run(skeletons, overrides):
+    model = tiny_model(**overrides)
+    batch = make_training_batch(skeletons)
+    losses = model.training_step(batch)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["total"].backward()
+    out = model.retarget(batch.root_pos, batch.rot6d, skeletons, batch.target)
+    assert out["rot6d"].shape == (3, FRAMES, batch.target.max_joints, 6)
+
+
+def test_without_position_features_the_encoder_ignores_joint_positions(skeletons):
+    model = tiny_model(use_position_features=False).eval()
+    batch = make_training_batch(skeletons)
+    features = motion_features(batch.root_pos, batch.rot6d, skeletons)
+    moved = features.clone()
+    moved[:, :, 1:, :3] += 1.0
+    torch.testing.assert_close(model.encoder(moved, skeletons), model.encoder(features, skeletons))
+
+
+def test_joint_masking_only_acts_in_training(skeletons):
+    model = tiny_model(joint_mask_prob=0.5)
+    batch = make_training_batch(skeletons)
+    features = motion_features(batch.root_pos, batch.rot6d, skeletons)
+    model.eval()
+    torch.testing.assert_close(model.encoder(features, skeletons), model.encoder(features, skeletons))
+    model.train()
+    assert not torch.allclose(model.encoder(features, skeletons), model.encoder(features, skeletons))
+
+
+def test_overfits_one_batch():
+    """A few hundred Adam steps on one sample (retargeted to another skeleton) cut L_rec tenfold."""
+    source = SkeletonBatch.from_skeletons([humanoid(0)])
+    target = SkeletonBatch.from_skeletons([humanoid(1, spine=5, arm=5, leg=5)])
+    root_pos, rot6d = periodic_motion(source, seed=0)
+    batch = TrainingBatch(root_pos, rot6d, source, target)
+    model = tiny_model(seed=0)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    history = []
+    for _ in range(450):
+        losses = model.training_step(batch)
+        optimizer.zero_grad()
+        losses["total"].backward()
+        optimizer.step()
+        history.append(losses["rec"].item())
+    assert history[-1] < history[0] / 10
