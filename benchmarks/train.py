@@ -69,24 +69,10 @@ def child(args) -> None:
 
 
 def example_data(folder: Path) -> tuple[str, str]:
-    """Ingest the built-in example and write a split manifest that trains on all of it."""
-    from pipeline.ingest import ingest
-    from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.splits import build_split_manifest, parse_split_spec, read_split_inputs, write_manifest
-    from pipeline.synthetic import write_example_library
+    """The built-in example, ingested, with a split manifest (pipeline.synthetic)."""
+    from pipeline.synthetic import build_example_dataset
 
-    library = write_example_library(folder / "library", frames=240)
-    dataset = folder / "dataset"
-    ingest([library], dataset, load_policy("mixamo"), split="san")
-    embed_dataset_names(dataset)
-    clips, topology, dataset_id = read_split_inputs(dataset)
-    characters = sorted(topology)
-    spec = parse_split_spec({"train_characters": characters[:-1], "test_characters": characters[-1:],
-                             "unseen_motions": {"clips": ["Wave Walk"]}})
-    manifest = build_split_manifest(clips, topology, spec, dataset_id)
-    write_manifest(manifest, folder / "splits.json")
-    return str(dataset), str(folder / "splits.json")
+    return build_example_dataset(folder)
 
 
 def main() -> None:

@@ -33,9 +33,10 @@ def _register() -> None:
     from .export_bvh import export_bvh_command
     from .evaluate import evaluate_command
     from .render import render_command
+    from .demo import demo_command
 
     for command in (ingest_command, inspect_command, embed_names_command, splits_command, train_command,
-                    retarget_command, export_bvh_command, evaluate_command, render_command):
+                    retarget_command, export_bvh_command, evaluate_command, render_command, demo_command):
         cli.add_command(command)
 
 

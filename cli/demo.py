@@ -1,0 +1,73 @@
+"""`palum-batch demo`: the main job, end to end, on the built-in example."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import click
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "palum-small" / "checkpoint.pt"
+
+
+@click.command("demo")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Folder for everything the demo writes.")
+@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+              help=f"Model to retarget with (default: the shipped {SHIPPED_CHECKPOINT.relative_to(SHIPPED_CHECKPOINT.parents[2])}).")
+@click.option("--frames", type=click.IntRange(min=2), default=120, show_default=True,
+              help="Frames per generated clip (60 fps, ingested at 30).")
+@click.option("--fresh", is_flag=True, help="Delete OUT first.")
+def demo_command(out, checkpoint, frames, fresh):
+    """Run the whole main job on a built-in procedural example.
+
+    \b
+    1. write a BVH library of two generated characters (Robo, Stretch), 3 clips each
+    2. ingest it (mixamo policy, SAN split, 30 fps)       -> OUT/dataset
+    3. embed the joint names (built-in encoder)           -> OUT/dataset/name_embeddings.parquet
+    4. retarget Robo's clips onto Stretch with the model  -> OUT/results (Parquet)
+    5. export them as BVH on Stretch's full rig           -> OUT/bvh
+    6. render source | retargeted | ground truth           -> OUT/retarget.gif
+    """
+    from palum.render import render_addresses
+    from palum.retarget import RetargetError, retarget_library
+    from palum.train import TrainingError, load_checkpoint
+    from pipeline.export import export_results
+    from pipeline.ingest import ingest
+    from pipeline.names import embed_dataset_names
+    from pipeline.policy import load_policy
+    from pipeline.synthetic import write_example_library
+
+    out = Path(out)
+    checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
+    if not checkpoint.is_file():
+        raise click.ClickException(f"{checkpoint}: no such checkpoint (pass --checkpoint, or train one with "
+                                   "`palum-batch train`)")
+    try:
+        encoder_id = load_checkpoint(checkpoint)["meta"].get("name_encoder_id", "builtin:v1")
+    except TrainingError as error:
+        raise click.ClickException(str(error)) from None
+    if not encoder_id.startswith("builtin"):
+        raise click.ClickException(f"{checkpoint}: the demo embeds names with the built-in encoder, this model "
+                                   f"was trained with {encoder_id}")
+    if fresh and out.exists():
+        shutil.rmtree(out)
+
+    library = write_example_library(out / "library", frames=frames)
+    click.echo(f"1. wrote the example library: {library}")
+    summary = ingest([library], out / "dataset", load_policy("mixamo"), split="san")
+    click.echo(f"2. ingested {summary.clips_written} new clips ({summary.files_skipped} already there), "
+               f"{summary.rejects_written} rejects, characters {', '.join(summary.characters)} -> {out / 'dataset'}")
+    names = embed_dataset_names(out / "dataset", "builtin")
+    click.echo(f"3. embedded {names['names']} joint names with {names['encoder_id']}")
+    try:
+        result = retarget_library(out / "dataset", ["Stretch"], out / "results", checkpoint=checkpoint,
+                                  characters=["Robo"])
+    except RetargetError as error:
+        raise click.ClickException(str(error)) from None
+    click.echo(f"4. retargeted {result['ok']} clips of Robo onto Stretch ({result['errors']} errors) "
+               f"-> {out / 'results'}")
+    written = export_results(out / "results", out / "bvh")
+    click.echo(f"5. exported {len(written)} BVH files -> {out / 'bvh'}")
+    gif, panels = render_addresses(f"{out / 'results'}::Stretch::Robo::Walk", out=out / "retarget.gif",
+                                   dataset=out / "dataset")
+    click.echo(f"6. rendered {' | '.join(p.title for p in panels)} -> {gif}")
