@@ -300,12 +300,10 @@ def write_result_rows(results_dir: str | os.PathLike, rows: list[dict], name: st
 
 
 def _results_method(results_dir: Path) -> str | None:
-    manifest = results_dir / "manifest.json"
-    if not manifest.is_file():
-        return None
-    try:
-        info = json.loads(manifest.read_text())
-    except (OSError, json.JSONDecodeError):
+    from .retarget import results_manifest
+
+    info = results_manifest(results_dir)
+    if info is None:
         return None
     method = info.get("method")
     if isinstance(method, str):
@@ -845,7 +843,6 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping
     failed = {m: int(((scores["method"] == m) & (scores["status"] != "ok")).sum()) for m in methods}
     evaluated = {m: int(((scores["method"] == m) & (scores["status"] == "ok")).sum()) for m in methods}
     worst = worst_clips(scores, 10)
-    best = worst_clips(scores, 10, best=True)
 
     files: dict[str, Path] = {}
     files["pairs"] = out / "pairs.parquet"

@@ -20,7 +20,6 @@ Addresses (``palum-batch render``; see :func:`parse_address`)::
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -327,12 +326,10 @@ def parse_address(text: str) -> Address:
 
 
 def _results_dataset(root: Path) -> Path | None:
-    manifest = root / "manifest.json"
-    if not manifest.is_file():
-        return None
-    try:
-        info = json.loads(manifest.read_text())
-    except (OSError, json.JSONDecodeError):
+    from .retarget import results_manifest
+
+    info = results_manifest(root)
+    if info is None:
         return None
     value = info.get("dataset")
     if isinstance(value, dict):

@@ -44,6 +44,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.dataset import Dataset, DatasetError, _clip_from_row, open_dataset
+from pipeline.distributed import map_in_order
 from pipeline.names import (
     BUILTIN_ID, BuiltinNameEncoder, NameEmbeddingCache, NameEmbeddingError, cache_path, load_encoder,
 )
@@ -470,42 +471,6 @@ def run_task(task: RetargetTask) -> TaskReport:
 
 # ---------------------------------------------------------------- running tasks
 
-def _reports_in_order(tasks: list[RetargetTask], workers: int, scheduler: str | None, window: int):
-    """Yield TaskReports in task order, computed here or on Dask (at most ``window`` in flight)."""
-    if scheduler is None and workers <= 1:
-        for task in tasks:
-            yield run_task(task)
-        return
-    from dask.distributed import Client, LocalCluster
-
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    try:
-        pending: collections.deque = collections.deque()
-        iterator = iter(tasks)
-        for task in iterator:
-            pending.append(client.submit(run_task, task, pure=False))
-            if len(pending) >= window:
-                break
-        while pending:
-            future = pending.popleft()
-            report = future.result()
-            future.release()
-            nxt = next(iterator, None)
-            if nxt is not None:
-                pending.append(client.submit(run_task, nxt, pure=False))
-            yield report
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
 # ---------------------------------------------------------------- planning
 
 def _encoder_for(encoder_id: str, spec: str | None):
@@ -788,7 +753,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     window = max(2, 2 * max(workers, 1))
     if progress is not None:
         progress(None, state)  # the start, so a progress bar's clock starts with the work
-    for report in _reports_in_order(todo, workers, scheduler, window):
+    for report in map_in_order(run_task, todo, workers=workers, scheduler=scheduler, window=window):
         model_loads[report.pid] = max(model_loads.get(report.pid, 0), report.model_loads)
         tasks_per_worker[report.pid] += 1
         state.tasks_done += 1
@@ -817,3 +782,15 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
         "clips_per_s": state.clips_done / max(seconds, 1e-9),
     }
+
+
+def results_manifest(results_dir: str | Path) -> dict | None:
+    """RESULTS/manifest.json as a dict, or None when it is missing or unreadable."""
+    path = Path(results_dir) / "manifest.json"
+    if not path.is_file():
+        return None
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return info if isinstance(info, dict) else None

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 
 from . import __version__
 from .bvh import BvhError, parse_bvh_bytes
+from .distributed import map_in_order
 from .features import motion_features, resample, root_rest_height, skeleton_height
 from .groups import GroupingError, body_part_groups
 from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, select_joints, with_ancestors
@@ -253,42 +254,6 @@ def _versions() -> dict:
             "pyarrow": pa.__version__, "pandas": pandas.__version__}
 
 
-def _results_in_order(tasks, options, workers, scheduler, window):
-    """Yield FileResults in task order, computed serially or on Dask."""
-    if scheduler is None and workers <= 1:
-        for task in tasks:
-            yield process_file(task, options)
-        return
-    from dask.distributed import Client, LocalCluster
-
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=40)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    try:
-        pending: collections.deque = collections.deque()
-        iterator = iter(tasks)
-        for task in iterator:
-            pending.append(client.submit(process_file, task, options, pure=False))
-            if len(pending) >= window:
-                break
-        while pending:
-            future = pending.popleft()
-            result = future.result()
-            future.release()
-            nxt = next(iterator, None)
-            if nxt is not None:
-                pending.append(client.submit(process_file, nxt, options, pure=False))
-            yield result
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
 def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy, *, fps: float = 30.0,
            split: str = "none", character_from: str = "folder", workers: int = 1, scheduler: str | None = None,
            strict: bool = False, shard_size: int = 64,
@@ -345,7 +310,7 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
             reject_buffer.clear()
 
     window = max(4, 4 * max(workers, 1))
-    for result in _results_in_order(todo, options, workers, scheduler, window):
+    for result in map_in_order(process_file, todo, options, workers=workers, scheduler=scheduler, window=window):
         reason = result.reject
         if reason is None:
             for clip_row, skel_row in zip(result.clips, result.skeletons):
