@@ -100,7 +100,15 @@ class PalumConfig:
         }
         if name not in presets:
             raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
+        cls._check_fields(overrides)
         return replace(cls(), **{**presets[name], **overrides})
+
+    @classmethod
+    def _check_fields(cls, values: dict[str, Any]) -> None:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown PalumConfig fields {unknown}; known fields are {sorted(known)}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (betas as a list)."""
@@ -110,8 +118,5 @@ class PalumConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "PalumConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown PalumConfig fields {unknown}; known fields are {sorted(known)}")
+        cls._check_fields(values)
         return cls(**values)

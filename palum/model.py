@@ -216,12 +216,14 @@ class PalumModel(nn.Module):
         """Losses of Figure 2b: ``total``, ``rec``, ``cyc``, ``root`` (scalars).
 
         H_A = E(M_A, S_A); M_B = D(H_A, S_B); H_B = E(M_B, S_B); M_A' = D(H_A, S_A).
+        The two decoder passes use ``batch.noise_target`` / ``batch.noise_source`` when
+        given (deterministic steps), otherwise they draw uniform noise.
         """
         source, target = batch.source, batch.target
         features_A = motion_features(batch.root_pos, batch.rot6d, source)  # (b, t, j_A, 12)
         H_A = self.encoder(features_A, source)
-        root_pos_B, rot6d_B = self.decoder(H_A, target)  # retarget A -> B
+        root_pos_B, rot6d_B = self.decoder(H_A, target, noise=batch.noise_target)  # retarget A -> B
         H_B = self.encoder(motion_features(root_pos_B, rot6d_B, target), target)
-        root_pos_A, rot6d_A = self.decoder(H_A, source)  # reconstruct A
+        root_pos_A, rot6d_A = self.decoder(H_A, source, noise=batch.noise_source)  # reconstruct A
         features_A_rec = motion_features(root_pos_A, rot6d_A, source)
         return losses.palum_losses(features_A_rec, features_A, source.joint_mask, H_A, H_B, self.config)

@@ -183,18 +183,54 @@ class TrainingBatch:
         rot6d: (B, T, J, 6) source 6D local rotations (identity at padded joints).
         source: the skeletons the motions belong to (J joints).
         target: the randomly drawn target skeletons B, one per sample.
+        noise_target: optional (B, T, J_target, 12) decoder noise for the retargeting
+            pass A -> B; None draws it uniformly inside the training step.
+        noise_source: optional (B, T, J, 12) decoder noise for the reconstruction pass
+            A -> A; None draws it inside. Fixed noise makes a step reproducible, e.g. a
+            DistributedDataParallel step comparable to one process on the whole batch.
     """
 
     root_pos: torch.Tensor
     rot6d: torch.Tensor
     source: SkeletonBatch
     target: SkeletonBatch
+    noise_target: torch.Tensor | None = None
+    noise_source: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        batch, frames = self.rot6d.shape[:2]
+        for name, skeleton in (("noise_target", self.target), ("noise_source", self.source)):
+            noise = getattr(self, name)
+            expected = (batch, frames, skeleton.max_joints, 12)
+            if noise is not None and tuple(noise.shape) != expected:
+                raise ValueError(f"{name} must have shape {expected}, got {tuple(noise.shape)}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.rot6d.shape[0]
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "TrainingBatch":
         """Moves every tensor to ``device``; ``dtype`` converts the floating-point ones only."""
         return TrainingBatch(_move(self.root_pos, device, dtype), _move(self.rot6d, device, dtype),
-                             self.source.to(device, dtype), self.target.to(device, dtype))
+                             self.source.to(device, dtype), self.target.to(device, dtype),
+                             _move_optional(self.noise_target, device, dtype),
+                             _move_optional(self.noise_source, device, dtype))
+
+    def index_select(self, index: torch.Tensor | Sequence[int]) -> "TrainingBatch":
+        """The samples at ``index`` (K,), in that order (e.g. one DDP rank's share of a batch).
+        Joint padding stays as in the whole batch."""
+        index = torch.as_tensor(index, dtype=torch.long, device=self.rot6d.device)
+
+        def pick(tensor):
+            return None if tensor is None else tensor.index_select(0, index)
+
+        return TrainingBatch(pick(self.root_pos), pick(self.rot6d), self.source.index_select(index),
+                             self.target.index_select(index), pick(self.noise_target), pick(self.noise_source))
 
 
 def _move(tensor: torch.Tensor, device: torch.device | str | None, dtype: torch.dtype | None) -> torch.Tensor:
     return tensor.to(device=device, dtype=dtype if tensor.is_floating_point() else None)
+
+
+def _move_optional(tensor: torch.Tensor | None, device, dtype) -> torch.Tensor | None:
+    return None if tensor is None else _move(tensor, device, dtype)

@@ -24,7 +24,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -126,9 +126,20 @@ def training_characters(manifest: dict) -> tuple[list[tuple[str, str]], list[str
     return clips, characters
 
 
-def save_checkpoint(path: Path, model: PalumModel, optimizer, step: int, meta: dict, rng_state: dict) -> None:
+def _write_payload(path: str | Path, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def save_checkpoint(path: Path, model: PalumModel, optimizer, step: int, meta: dict, rng_state: dict | None) -> None:
     """Write a checkpoint atomically."""
-    payload = {
+    _write_payload(path, {
         "format": CHECKPOINT_FORMAT,
         "config": model.config.to_dict(),
         "model": model.state_dict(),
@@ -136,11 +147,7 @@ def save_checkpoint(path: Path, model: PalumModel, optimizer, step: int, meta: d
         "step": step,
         "meta": meta,
         "rng": rng_state,
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    })
 
 
 def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
@@ -162,8 +169,88 @@ def model_from_checkpoint(payload: dict) -> PalumModel:
     return model
 
 
-def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+def export_checkpoint(src: str | Path, dst: str | Path) -> dict:
+    """Write an inference checkpoint from the training checkpoint ``src``: the same format
+    (load_checkpoint, model_from_checkpoint and palum.retarget read it) with the optimiser
+    state and RNG states dropped; meta is kept plus ``exported_from`` (src) and ``step``.
+    Returns {"src", "dst", "step", "src_bytes", "dst_bytes"}."""
+    src, dst = Path(src), Path(dst)
+    if dst.resolve() == src.resolve():
+        raise TrainingError(f"{dst}: the export would overwrite its own training checkpoint")
+    payload = load_checkpoint(src)
+    try:
+        model_from_checkpoint(payload)  # refuse a checkpoint that cannot build its model
+    except (RuntimeError, ValueError, KeyError, TypeError) as error:
+        raise TrainingError(f"{src}: cannot build the model from the checkpoint "
+                            f"({type(error).__name__}: {error})") from None
+    step = int(payload.get("step") or 0)
+    meta = {**dict(payload.get("meta") or {}), "exported_from": str(src), "step": step}
+    _write_payload(dst, {
+        "format": CHECKPOINT_FORMAT,
+        "config": payload["config"],
+        "model": payload["model"],
+        "optimizer": None,
+        "step": step,
+        "meta": meta,
+        "rng": None,
+    })
+    return {"src": str(src), "dst": str(dst), "step": step,
+            "src_bytes": src.stat().st_size, "dst_bytes": dst.stat().st_size}
+
+
+def _rng_state(device: torch.device) -> dict:
+    """This process's RNG states: torch CPU, numpy's global one and, on a GPU, its CUDA generator
+    (decoder noise and dropout are drawn there on CUDA)."""
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def _set_rng_state(state: dict, device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    if device.type == "cuda" and state.get("cuda") is not None:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def _checkpoint_rng(device: torch.device, context: DistributedContext) -> dict:
+    """Rank 0's RNG states plus, under DDP, every rank's (``ranks``): each rank draws its own
+    noise, so each must get its own generator back on resume. Collective: call on every rank."""
+    state = _rng_state(device)
+    if context.world_size > 1:
+        ranks: list = [None] * context.world_size
+        dist.all_gather_object(ranks, state)
+        state = {**ranks[0], "ranks": ranks}
+    return state
+
+
+def _restore_rng(saved: dict, device: torch.device, context: DistributedContext, seed: int, step: int) -> None:
+    ranks = saved.get("ranks")
+    if ranks is not None and len(ranks) == context.world_size:
+        _set_rng_state(ranks[context.rank], device)
+    elif ranks is None and context.world_size == 1:
+        _set_rng_state(saved, device)
+    else:  # another world size: the data streams differ anyway; give each rank its own fresh generator
+        saved_world = len(ranks) if ranks is not None else 1
+        if context.is_main:
+            print(f"warning: resuming a {saved_world}-process run with {context.world_size} processes: "
+                  "the data streams and noise differ from an uninterrupted run", file=sys.stderr)
+        torch.manual_seed(seed + context.rank + 1_000_003 * step)
+        np.random.set_state(saved["numpy"])
+
+
+def _truncate_losses(csv_path: Path, step: int) -> None:
+    """Keep the header and the rows up to ``step``: rows a stopped run logged after its last
+    checkpoint are logged again by the resumed run."""
+    lines = csv_path.read_text().splitlines(keepends=True)
+    def wanted(line: str) -> bool:
+        first = line.split(",", 1)[0].strip()
+        return first.isdigit() and int(first) <= step
+
+    kept = lines[:1] + [line for line in lines[1:] if wanted(line)]
+    if kept != lines:
+        csv_path.write_text("".join(kept))
 
 
 def plot_losses(csv_path: Path, png_path: Path) -> None:
@@ -204,10 +291,15 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     clips, characters = training_characters(manifest)
     dataset, encoder_id, name_dim = open_training_data(options.dataset, options.encoder, options.allow_download)
     config = dataclasses.replace(config, name_emb_dim=name_dim)
+    splits_dataset_id = str((manifest.get("header") or {}).get("dataset_id") or "")
+    if context.is_main and splits_dataset_id and dataset.dataset_id and splits_dataset_id != dataset.dataset_id:
+        print(f"warning: {options.splits} was built from dataset id {splits_dataset_id}, {options.dataset} has id "
+              f"{dataset.dataset_id} (re-ingested?); its training clips are taken by name", file=sys.stderr)
     meta = {
         "name_encoder_id": encoder_id, "name_encoder_dim": name_dim,
         "dataset": str(Path(options.dataset).resolve()), "dataset_id": dataset.dataset_id,
         "splits": str(options.splits), "splits_sha256": _sha256_file(options.splits),
+        "splits_dataset_id": splits_dataset_id,
         "training_characters": characters, "training_clips": len(clips),
         "world_size": context.world_size, "device": str(device),
         "seed": options.seed, "command": " ".join(sys.argv),
@@ -217,13 +309,19 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     start_step, payload = 0, None
     if options.resume and checkpoint_path.exists():
         payload = load_checkpoint(checkpoint_path)
-        old = payload["meta"]
-        for key in ("name_encoder_id", "dataset_id", "splits_sha256"):
+        if not payload.get("optimizer") or not payload.get("rng"):
+            raise TrainingError(f"{checkpoint_path}: cannot resume: an inference checkpoint (no optimiser or RNG "
+                                "state, e.g. from export_checkpoint)")
+        old = payload.get("meta") or {}
+        for key in ("name_encoder_id", "dataset_id", "splits_sha256", "seed"):
             if old.get(key) != meta[key]:
                 raise TrainingError(f"{checkpoint_path}: cannot resume: {key} was {old.get(key)!r}, "
                                     f"this run has {meta[key]!r}")
         config = PalumConfig.from_dict(payload["config"])
         start_step = int(payload["step"])
+        if start_step > options.steps:
+            raise TrainingError(f"{checkpoint_path}: cannot resume: the checkpoint is at step {start_step}, "
+                                f"past --steps {options.steps}")
     elif checkpoint_path.exists() and not options.resume:
         raise TrainingError(f"{checkpoint_path} exists: pass --resume to continue it, or choose another --out")
 
@@ -234,8 +332,8 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     if payload is not None:
         model.load_state_dict(payload["model"])
         optimizer.load_state_dict(payload["optimizer"])
-        torch.set_rng_state(payload["rng"]["torch"])
-        np.random.set_state(payload["rng"]["numpy"])
+        _restore_rng(payload["rng"], device, context, options.seed, start_step)
+        del payload  # the optimiser state now lives in the optimiser
     objective: nn.Module = TrainingObjective(model)
     if context.world_size > 1:
         objective = nn.parallel.DistributedDataParallel(
@@ -252,8 +350,11 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     # ---- loop
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "losses.csv"
-    if context.is_main and not (options.resume and csv_path.exists()):
-        csv_path.write_text("step,total,rec,cyc,root,lr,samples_per_s\n")
+    if context.is_main:
+        if start_step > 0 and csv_path.exists():
+            _truncate_losses(csv_path, start_step)
+        else:
+            csv_path.write_text("step,total,rec,cyc,root,lr,samples_per_s\n")
     bar = None
     if context.is_main and options.progress:
         from tqdm import tqdm
@@ -262,7 +363,7 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda"
                 else torch.autocast("cpu", enabled=False))
     model.train()
-    tick, last = time.perf_counter(), {}
+    tick, last, logged = time.perf_counter(), {}, start_step
     for step in range(start_step, options.steps):
         for group in optimizer.param_groups:
             group["lr"] = lr_at(step, config.lr)
@@ -279,8 +380,8 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         done = step + 1
         if context.is_main and (done % options.log_every == 0 or done == options.steps):
             elapsed = time.perf_counter() - tick
-            rate = options.log_every * config.batch_size * context.world_size / max(elapsed, 1e-9)
-            tick = time.perf_counter()
+            rate = (done - logged) * config.batch_size * context.world_size / max(elapsed, 1e-9)
+            tick, logged = time.perf_counter(), done
             with open(csv_path, "a") as handle:
                 handle.write(f"{done},{last['total']:.6g},{last['rec']:.6g},{last['cyc']:.6g},"
                              f"{last['root']:.6g},{lr_at(step, config.lr):.3g},{rate:.1f}\n")
@@ -288,8 +389,10 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{last['total']:.4g}", rec=f"{last['rec']:.3g}")
         # ---- checkpoint
-        if context.is_main and (done % options.checkpoint_every == 0 or done == options.steps):
-            save_checkpoint(checkpoint_path, model, optimizer, done, meta, _rng_state())
+        if done % options.checkpoint_every == 0 or done == options.steps:
+            rng_state = _checkpoint_rng(device, context)  # every rank takes part in the gather
+            if context.is_main:
+                save_checkpoint(checkpoint_path, model, optimizer, done, meta, rng_state)
     if bar is not None:
         bar.close()
 
