@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tarfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from pipeline.policy import apply_policy, load_policy, removal_fk_error
 from pipeline.split import san_split
 
 pytestmark = pytest.mark.realdata
+REPO_ROOT = Path(__file__).resolve().parents[1]
 STANDARD = ("Aj", "BigVegas", "SportyGranny")
 SPLIT = ("Goblin_m", "Mousey_m", "Vampire_m")
 
@@ -103,3 +105,35 @@ def test_cmu_clips_parse_and_group_with_the_cmu_policy(shared_data, tmp_path):
     assert {"ZYX", "ZXY"} <= orders
     body_part_groups(info.skeleton)
     assert np.isfinite(clip.features).all()
+
+
+@pytest.fixture(scope="module")
+def small_real_library(shared_data, tmp_path_factory):
+    """The first 6 clips of each shared Mixamo character, unpacked from the archives."""
+    root = tmp_path_factory.mktemp("mixamo-few")
+    for character in STANDARD + SPLIT:
+        (root / character).mkdir()
+        for name, data in _some_archive_clips(shared_data, character, 6):
+            (root / character / name.rsplit("/", 1)[-1]).write_bytes(data)
+    return root
+
+
+def test_shipped_split_spec_on_real_characters(small_real_library, tmp_path):
+    from pipeline.splits import split_dataset, validate_manifest
+
+    summary = ingest([small_real_library], tmp_path / "ds", load_policy("mixamo"), split="san")
+    assert summary.rejects_written == 0 and len(summary.characters) == 9
+    manifest = split_dataset(tmp_path / "ds", REPO_ROOT / "data_manifests" / "mixamo.toml")
+    validate_manifest(manifest)
+    assert manifest["characters"]["test"] == ["BigVegas", "BigVegas_m", "Mousey_m"]
+    assert "BigVegas_m" not in manifest["characters"]["train"]
+    unseen = set(manifest["motions"]["unseen"])
+    assert not unseen & {c["clip"] for c in manifest["training_clips"]}
+    assert {c["character"] for c in manifest["training_clips"]} == set(manifest["characters"]["train"])
+    for scenario, pairs in manifest["scenarios"].items():
+        for pair in pairs:
+            seen_target = pair["target_character"] in manifest["characters"]["train"]
+            assert scenario.startswith("sc" if seen_target else "uc")
+            assert scenario.endswith("um" if pair["source_clip"] in unseen else "sm")
+            cross = ("_m" in pair["source_character"]) != ("_m" in pair["target_character"])
+            assert pair["kind"] == ("cross" if cross else "intra")
