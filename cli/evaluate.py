@@ -79,7 +79,7 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
     metrics = report.metrics
     for m in metrics["methods"]:
         click.echo(f"{m}: {metrics['evaluated_pairs'][m]} pairs scored, {metrics['failed_pairs'][m]} failed or missing")
-    click.echo(f"excluded pairs (frame counts differ): {metrics['excluded_pairs']}")
+    click.echo(f"excluded pairs (frame counts differ, or own split variant): {metrics['excluded_pairs']}")
     for note in report.warnings:
         click.echo(f"note: {note}", err=True)
     click.echo(f"wrote {report.files['report']}")

@@ -27,7 +27,7 @@ EXIT_STRICT_STOP = 4  # --strict stopped at the first rejected file
               help=f"Joint policy: a built-in name ({', '.join(builtin_policies())}) or a TOML policy file.")
 @click.option("--split", type=click.Choice(["none", "san"]), default="none", show_default=True,
               help="'san' also adds each standard character's SAN-split `<name>_m` variant, its clips split too.")
-@click.option("--fps", type=float, default=30.0, show_default=True,
+@click.option("--fps", type=click.FloatRange(min=0), default=30.0, show_default=True,
               help="Resample to this rate (60 -> 30 keeps every second frame); 0 keeps the native rate.")
 @click.option("--character-from", type=click.Choice(["folder", "file"]), default="folder", show_default=True,
               help="Take the character name from the clip's folder, or from the file name (one file per character).")
@@ -87,9 +87,10 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     if summary.stopped_early:
         click.echo("stopped at the first rejected file (--strict); `palum-batch inspect` lists it", err=True)
         sys.exit(EXIT_STRICT_STOP)
-    if summary.rejects_written:
-        click.echo(f"{summary.rejects_written} files rejected; `palum-batch inspect {out}` lists the reasons",
-                   err=True)
+    rejected = summary.rejects_written + summary.rejects_earlier
+    if rejected:
+        earlier = f" ({summary.rejects_earlier} by an earlier run)" if summary.rejects_earlier else ""
+        click.echo(f"{rejected} files rejected{earlier}; `palum-batch inspect {out}` lists the reasons", err=True)
         sys.exit(EXIT_REJECTS)
 
 

@@ -99,7 +99,7 @@ class WindowStream(torch.utils.data.IterableDataset):
     """
 
     def __init__(self, dataset_dir: str | Path, clips: Iterable[tuple[str, str]], window: int = 64,
-                 seed: int = 0, shards_in_memory: int = 2, rank: int = 0, world_size: int = 1):
+                 seed: int = 0, shards_in_memory: int = 8, rank: int = 0, world_size: int = 1):
         self.dataset_dir = Path(dataset_dir)
         self.clips = sorted(set(map(tuple, clips)))
         self.window = window

@@ -223,7 +223,8 @@ def manifest_pairs(manifest: Mapping[str, Any]) -> pd.DataFrame:
 
 
 def manifest_excluded(manifest: Mapping[str, Any]) -> pd.DataFrame:
-    """Pairs the manifest leaves out (frame counts differ), with scenario, kind and reason."""
+    """Pairs the manifest leaves out (frame counts differ, a character and its own split
+    variant), with scenario, kind and reason."""
     rows = [{"scenario": e.get("scenario"), "kind": e.get("kind"), "source_character": e.get("source_character"),
              "clip": e.get("source_clip"), "target_character": e.get("target_character"),
              "reason": e.get("reason", "")} for e in manifest.get("excluded", [])]
@@ -914,8 +915,8 @@ def _report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, e
               "Character pairs / clips each cell averages:", "",
               _count_markdown(pair_counts, clip_counts), ""]
     exc_by = metrics["excluded_pairs_by_scenario"]
-    lines.append(f"Excluded pairs (frame counts differ, from the split manifest): {metrics['excluded_pairs']} "
-                 f"({', '.join(f'{s}: {n}' for s, n in exc_by.items())}).")
+    lines.append(f"Excluded pairs (from the split manifest: frame counts differ, or a character and its own "
+                 f"split variant): {metrics['excluded_pairs']} ({', '.join(f'{s}: {n}' for s, n in exc_by.items())}).")
     for m in metrics["methods"]:
         lines.append(f"- {m}: {metrics['evaluated_pairs'][m]} pairs scored, {metrics['failed_pairs'][m]} failed "
                      "or missing (left out of the means; reasons in pairs.parquet)")

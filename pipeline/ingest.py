@@ -221,6 +221,7 @@ class IngestSummary:
     files_skipped: int = 0      # already in the dataset
     clips_written: int = 0
     rejects_written: int = 0
+    rejects_earlier: int = 0    # inputs skipped because an earlier run rejected them
     characters: list[str] = field(default_factory=list)
     stopped_early: bool = False
     seconds: float = 0.0
@@ -230,21 +231,27 @@ class IngestSummary:
 
 
 def _load_existing(dataset: Path):
+    """What the dataset already records: (path, sha) done, (character, clip) -> (sha, path),
+    sha -> path of ingested contents, (path, sha) rejected, character -> skeleton row."""
     done: set[tuple[str, str]] = set()
     clip_keys: dict[tuple[str, str], tuple[str, str]] = {}  # (character, clip) -> (sha256, path)
+    contents: dict[str, str] = {}  # sha256 -> path it was ingested from
+    rejected: set[tuple[str, str]] = set()
     clips = read_columns(dataset, "clips", ["character", "clip", "source_path", "source_sha256"], CLIP_SCHEMA)
     for character, clip, path, sha in zip(*(clips.column(c).to_pylist() for c in clips.column_names)):
         done.add((path, sha))
         clip_keys[(character, clip)] = (sha, path)
+        contents.setdefault(sha, path)
     rejects = read_columns(dataset, "rejects", ["path", "source_sha256"], REJECT_SCHEMA)
     for path, sha in zip(rejects.column("path").to_pylist(), rejects.column("source_sha256").to_pylist()):
         done.add((path, sha))
+        rejected.add((path, sha))
     skeletons: dict[str, dict] = {}
     skel_path = dataset / "skeletons.parquet"
     if skel_path.exists():
         for row in pq.read_table(skel_path).to_pylist():
             skeletons[row["character"]] = row
-    return done, clip_keys, skeletons
+    return done, clip_keys, contents, rejected, skeletons
 
 
 def _versions() -> dict:
@@ -261,6 +268,8 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     """Ingest BVH libraries into the dataset at ``out`` (created or extended)."""
     if split not in ("none", "san"):
         raise IngestError(f"--split must be 'none' or 'san', got {split!r}")
+    if not (fps is None or (np.isfinite(fps) and fps >= 0)):
+        raise IngestError(f"--fps must be 0 (keep the native rate) or a positive rate, got {fps!r}")
     started = time.perf_counter()
     dataset = Path(out)
     options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
@@ -274,7 +283,7 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
                 f"({previous.get('options')}); ingest into a new --out or use the same options")
     dataset.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(dataset)
-    done, clip_keys, skeletons = _load_existing(dataset)
+    done, clip_keys, contents, rejected, skeletons = _load_existing(dataset)
     manifest = {"format": 1, "options": options.comparable(), "versions": _versions()}
     if not manifest_path.exists():
         atomic_write_json(manifest_path, {**manifest, "complete": False})
@@ -289,6 +298,7 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
             sha = ""  # still unreadable: skipped when it was already rejected as unreadable (sha "")
         if sha is not None and (task.path, sha) in done:
             summary.files_skipped += 1
+            summary.rejects_earlier += (task.path, sha) in rejected
         else:
             todo.append(task)
 
@@ -312,6 +322,9 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     window = max(4, 4 * max(workers, 1))
     for result in map_in_order(process_file, todo, options, workers=workers, scheduler=scheduler, window=window):
         reason = result.reject
+        if reason is None and contents.get(result.sha256, result.path) != result.path:
+            reason = (f"{result.path}: same file contents as {contents[result.sha256]}, which is already in the "
+                      "dataset; a copy would duplicate its clips")
         if reason is None:
             for clip_row, skel_row in zip(result.clips, result.skeletons):
                 known = skeletons.get(clip_row["character"])
@@ -334,6 +347,7 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
                     skeletons[clip_row["character"]] = skel_row
                     skeletons_dirty = True
                 clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
+                contents.setdefault(result.sha256, result.path)
                 clip_buffer.append(clip_row)
             summary.clips_written += len(result.clips)
         else:

@@ -135,7 +135,8 @@ def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced:
     trans = np.broadcast_to(reduced.offsets, (motion.num_frames, len(kept), 3)).copy()
     for k, j in enumerate(kept):
         if skeleton.has_position_channels(int(j)):
-            trans[:, k] = motion.translations[:, j]
+            # The channel replaces the joint's own offset; removed ancestors' rest offsets still add.
+            trans[:, k] = motion.translations[:, j] + (reduced.offsets[k] - skeleton.offsets[j])
         a = skeleton.parents[j]
         chain = []
         while a >= 0 and int(a) not in kept_set:

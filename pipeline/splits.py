@@ -431,6 +431,12 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
 
     training_clips = [{"character": c, "clip": m} for c in train for m in seen if m in frames_of[c]]
 
+    def base_character(name: str) -> str:
+        for suffix in spec.variant_suffixes:
+            if name.endswith(suffix) and name[: -len(suffix)] in present:
+                return name[: -len(suffix)]
+        return name
+
     scenarios: dict[str, list[dict]] = {s: [] for s in SCENARIOS}
     excluded: list[dict] = []
     for clip in motions:
@@ -446,7 +452,12 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
                 pair = {"source_character": source, "source_clip": clip,
                         "target_character": target, "kind": kind}
                 fs, ft = per[source], per[target]
-                if fs != ft:
+                if base_character(source) == base_character(target):
+                    # A split variant carries its base character's exact motion (the split
+                    # only adds identity-rotation joints): a trivial pair for any method.
+                    reason = (f"same character: {source} and {target} are one character and its "
+                              f"split variant ({', '.join(spec.variant_suffixes)})")
+                elif fs != ft:
                     reason = (f"frame counts differ: source {source} has {fs} frames, "
                               f"target {target} has {ft} frames")
                 elif clip_mismatch:

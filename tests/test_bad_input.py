@@ -239,7 +239,7 @@ def test_rerun_adds_nothing_and_a_new_file_adds_only_it(small_library, tmp_path)
     _, clips_before, rejects_before = _rows(out)
 
     again = _invoke(library, "--out", out)
-    assert again.exit_code == 0, again.output
+    assert again.exit_code == 3, again.output  # the earlier rejects are still rejects
     assert f"0 clips written, 0 rejected, {len(goods) + len(cases)} already ingested" in again.output
     assert _shard_state(out) == before
     _, clips_again, rejects_again = _rows(out)
@@ -247,7 +247,7 @@ def test_rerun_adds_nothing_and_a_new_file_adds_only_it(small_library, tmp_path)
 
     added = write_humanoid_bvh(library / GOOD_CHARACTER / "good_new.bvh", frames=5, seed=55).resolve()
     third = _invoke(library, "--out", out)
-    assert third.exit_code == 0, third.output
+    assert third.exit_code == 3, third.output
     assert "1 clips written, 0 rejected" in third.output
     after = _shard_state(out)
     assert {k: v for k, v in after.items() if k in before} == before  # old shards untouched

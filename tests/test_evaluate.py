@@ -294,7 +294,7 @@ def test_copy_evaluation_writes_every_output(copy_run, world):
     md = (out / "report.md").read_text()
     assert "| PALUM (paper, Table 1) | 0.00214 | 0.00343 | 0.00341 | 0.00188 | 0.00272 | 0.00225 | 0.00755 " \
            "| 0.00492 | 0.00795 | 0.00567 |" in md
-    assert f"Excluded pairs (frame counts differ, from the split manifest): {metrics['excluded_pairs']}" in md
+    assert f"or a character and its own split variant): {metrics['excluded_pairs']}" in md
     assert "[worst-1.gif](worst-1.gif)" in md and "Foot sliding" in md and "Worst clips" in md
     with Image.open(out / "worst-1.gif") as im:
         assert im.n_frames == 12 and im.size[0] == 3 * 300    # source, copy, ground truth

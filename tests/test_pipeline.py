@@ -291,5 +291,41 @@ def test_a_copy_of_an_ingested_file_under_another_path_is_rejected_not_duplicate
     summary = ingest([library, tmp_path / "elsewhere"], out, MIXAMO)
     assert summary.clips_written == 0 and summary.rejects_written == 1
     reason = open_dataset(out).rejects().reason[0]
-    assert "clip 'Walk' of 'Robo' is already in the dataset from the same file contents" in reason
+    assert "same file contents as" in reason and "library/Robo/Walk.bvh" in reason
     assert len(open_dataset(out).clip_table()) == 6
+
+
+def test_a_copy_under_another_clip_name_is_rejected(library, tmp_path):
+    out = tmp_path / "ds"
+    ingest([library], out, MIXAMO)
+    (library / "Robo" / "Walk copy.bvh").write_bytes((library / "Robo" / "Walk.bvh").read_bytes())
+    summary = ingest([library], out, MIXAMO)
+    assert summary.clips_written == 0 and summary.rejects_written == 1
+    assert "same file contents as" in open_dataset(out).rejects().reason[0]
+
+
+def test_rerun_still_reports_earlier_rejects(library, tmp_path):
+    (library / "Robo" / "broken.bvh").write_text("HIERARCHY\n")
+    out = tmp_path / "ds"
+    runner = CliRunner()
+    first = runner.invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
+    second = runner.invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
+    assert first.exit_code == second.exit_code == 3
+    assert "1 files rejected (1 by an earlier run)" in second.output
+
+
+def test_negative_fps_is_a_usage_error(library, tmp_path):
+    result = CliRunner().invoke(cli, ["ingest", str(library), "--out", str(tmp_path / "o"), "--fps", "-30"])
+    assert result.exit_code == 2 and "-30" in result.output
+    with pytest.raises(Exception, match="--fps must be 0"):
+        ingest([library], tmp_path / "o2", MIXAMO, fps=-30)
+
+
+def test_policy_keeps_removed_offsets_for_joints_with_position_channels():
+    six = ("Xposition", "Yposition", "Zposition") + ROT
+    skel = Skeleton(["Hips", "Pelvis", "Spine", "Neck"], np.array([-1, 0, 1, 2]),
+                    np.array([[0, 90, 0], [0, 5, 0], [0, 10, 0], [0, 10, 0]], float), [six, six, six, ROT])
+    motion = rest_motion(skel, 3)
+    reduced, reduced_motion, kept = apply_policy(skel, motion, MIXAMO)
+    assert reduced.stripped_names == ["Hips", "Spine", "Neck"]
+    assert removal_fk_error(skel, motion, kept, reduced, reduced_motion) < 1e-12
