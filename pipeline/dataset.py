@@ -200,10 +200,20 @@ class Dataset:
             for row in table.to_pylist():
                 yield _clip_from_row(row)
 
-    def load_clip(self, character: str, clip: str) -> Clip:
-        for found in self.iter_clips(characters=[character], clips=[clip]):
-            return found
-        raise DatasetError(f"{self.root}: no clip {clip!r} of character {character!r}")
+    @cached_property
+    def _shard_of(self) -> dict[tuple[str, str], str]:
+        table = self.clip_table()
+        return {(c, k): shard for c, k, shard in zip(table["character"], table["clip"], table["shard"])}
+
+    def load_clip(self, character: str, clip: str, columns: Iterable[str] = _ARRAY_COLUMNS) -> Clip:
+        """One clip, reading only the shard that holds it."""
+        shard = self._shard_of.get((character, clip))
+        if shard is None:
+            raise DatasetError(f"{self.root}: no clip {clip!r} of character {character!r}")
+        needed = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path", *columns]
+        table = pq.read_table(self.root / "clips" / shard, columns=needed,
+                              filters=[("character", "=", character), ("clip", "=", clip)])
+        return _clip_from_row(table.to_pylist()[0])
 
 
 def open_dataset(path: str | Path) -> Dataset:
