@@ -51,7 +51,6 @@ import contextlib  # noqa: E402
 import cProfile  # noqa: E402
 import datetime  # noqa: E402
 import gc  # noqa: E402
-import hashlib  # noqa: E402
 import importlib  # noqa: E402
 import io  # noqa: E402
 import json  # noqa: E402
@@ -70,6 +69,8 @@ from typing import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import code_fingerprint, cpu_model, git_state, machine_load  # noqa: E402
 DEFAULT_LIBRARY = REPO.parent / "shared" / "data" / "mixamo-unpacked"
 ENV_LIBRARY = "PALUM_MIXAMO_UNPACKED"
 TARGET_RATIO = 15.0
@@ -362,50 +363,12 @@ def profile_process_file(tasks, options, count, out=sys.stdout, top=25):
 
 # ---------------------------------------------------------------- main
 
-def machine_load() -> str:
-    """Load from other processes, for reading noisy numbers: 1-min load average and
-    Linux CPU pressure ("some avg60": % of time some task waited for a CPU)."""
-    parts = []
-    if hasattr(os, "getloadavg"):
-        parts.append(f"loadavg1 {os.getloadavg()[0]:.2f}")
-    try:
-        some = Path("/proc/pressure/cpu").read_text().split("\n")[0]
-        parts.append("cpu pressure avg60 " + some.split("avg60=")[1].split()[0] + "%")
-    except (OSError, IndexError):
-        pass
-    return ", ".join(parts) or "unknown"
 
 
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo; platform.processor() is often empty on Linux)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
-def git_state() -> str | None:
-    """HEAD commit, with "+dirty" when tracked files differ from it (None outside git)."""
-    import subprocess
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "")
 
 
-def code_fingerprint() -> str:
-    """sha256 (12 hex) of pipeline/*.py, to tell which version of the code a result is for."""
-    digest = hashlib.sha256()
-    for path in sorted((REPO / "pipeline").glob("*.py")):
-        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return digest.hexdigest()[:12]
 
 
 def ratio(results, a, b, stat):
@@ -468,7 +431,7 @@ def main(argv=None):
         "processor": platform.processor(), "machine": platform.machine(), "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "pipeline_sha256": code_fingerprint(), "git": git_state(), "load_before": machine_load(),
+        "pipeline_sha256": code_fingerprint("pipeline"), "git": git_state(), "load_before": machine_load(),
     }
     print(f"{len(paths)} files of {args.character} ({nbytes / 1e6:.2f} MB) from {folder}; "
           f"{args.repeats} rounds; {meta['cpu_model']}, {meta['cpu_count']} CPUs", file=sys.stderr)

@@ -61,7 +61,6 @@ import argparse
 import contextlib
 import datetime
 import gc
-import hashlib
 import io
 import json
 import os
@@ -81,6 +80,8 @@ from typing import Callable
 # start-up row should not include torch's import on this module's behalf.
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import code_fingerprint, cpu_model, git_state, machine_load  # noqa: E402
 if str(REPO) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO))
 
@@ -229,47 +230,12 @@ def print_table(results: list, baseline: str, out=sys.stdout):
 
 # ---------------------------------------------------------------- machine
 
-def machine_load() -> str:
-    """1-min load average and Linux CPU pressure ("some avg60": % of time some task waited for a CPU)."""
-    parts = []
-    if hasattr(os, "getloadavg"):
-        parts.append(f"loadavg1 {os.getloadavg()[0]:.2f}")
-    try:
-        some = Path("/proc/pressure/cpu").read_text().split("\n")[0]
-        parts.append("cpu pressure avg60 " + some.split("avg60=")[1].split()[0] + "%")
-    except (OSError, IndexError):
-        pass
-    return ", ".join(parts) or "unknown"
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
-def git_state() -> str | None:
-    import subprocess
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "")
 
 
-def code_fingerprint() -> str:
-    """sha256 (12 hex) of palum/*.py, to tell which version of the code a result is for."""
-    digest = hashlib.sha256()
-    for path in sorted((REPO / "palum").glob("*.py")):
-        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return digest.hexdigest()[:12]
 
 
 # ---------------------------------------------------------------- Dask helpers (run on workers)
@@ -471,7 +437,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
         "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
         "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "torch_threads": torch.get_num_threads(), "cuda": cuda_name, "extra_devices": extra_devices,
-        "palum_sha256": code_fingerprint(), "git": git_state(), "load_before": load_before,
+        "palum_sha256": code_fingerprint("palum"), "git": git_state(), "load_before": load_before,
     }
     model_note = f"untrained {args.untrained}" if args.untrained else _rel(checkpoint_given)
     print(f"{len(keys)} clips of {', '.join(meta_out['sources'])} -> {', '.join(target_names)} = {n_clips} results, "

@@ -1,0 +1,55 @@
+"""Helpers the benchmark scripts share: machine load, CPU name, code version."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def machine_load() -> str:
+    """1-min load average and Linux CPU pressure ("some avg60": % of time some task waited for a CPU)."""
+    parts = []
+    if hasattr(os, "getloadavg"):
+        parts.append(f"loadavg1 {os.getloadavg()[0]:.2f}")
+    try:
+        some = Path("/proc/pressure/cpu").read_text().split("\n")[0]
+        parts.append("cpu pressure avg60 " + some.split("avg60=")[1].split()[0] + "%")
+    except (OSError, IndexError):
+        pass
+    return ", ".join(parts) or "unknown"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo; platform.processor() is often empty on Linux)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git_state() -> str | None:
+    """HEAD commit, with "+dirty" when tracked files differ from it (None outside git)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def code_fingerprint(package: str) -> str:
+    """sha256 (12 hex) of REPO/<package>/*.py, to tell which version of the code a result is for."""
+    digest = hashlib.sha256()
+    for path in sorted((REPO / package).glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
