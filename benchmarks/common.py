@@ -6,6 +6,7 @@ import hashlib
 import os
 import platform
 import subprocess
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -53,3 +54,26 @@ def code_fingerprint(package: str) -> str:
     for path in sorted((REPO / package).glob("*.py")):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()[:12]
+
+
+def new_cluster():
+    """The local cluster palum-batch starts for workers=2 (pipeline.distributed.map_in_order)."""
+    from dask.distributed import LocalCluster
+
+    return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
+
+
+def time_cluster_start(closes: list[float]) -> float:
+    """Seconds to start a 2-worker cluster until both workers are ready; appends the close time."""
+    from dask.distributed import Client
+
+    t0 = time.perf_counter()
+    cluster = new_cluster()
+    client = Client(cluster)
+    client.wait_for_workers(2)
+    took = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    client.close()
+    cluster.close()
+    closes.append(time.perf_counter() - t0)
+    return took

@@ -70,7 +70,7 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import code_fingerprint, cpu_model, git_state, machine_load  # noqa: E402
+from common import code_fingerprint, cpu_model, git_state, machine_load, new_cluster, time_cluster_start  # noqa: E402
 DEFAULT_LIBRARY = REPO.parent / "shared" / "data" / "mixamo-unpacked"
 ENV_LIBRARY = "PALUM_MIXAMO_UNPACKED"
 TARGET_RATIO = 15.0
@@ -259,13 +259,6 @@ def our_measures(paths, datas, tasks, options) -> list[Measure]:
                     "reads the page-cached file, sha256; mixamo policy, fps 30, split none; 1 core")]
 
 
-def _new_cluster():
-    from dask.distributed import LocalCluster
-    # The cluster pipeline.ingest starts for workers=2, except for the HTTP port: ":0" (any free
-    # port) rather than None, which still binds the scheduler's HTTP server to 8787 and warns
-    # when another cluster on a shared machine holds it.
-    return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
-
 
 def ingest_measures(folder, policy, nbytes, nfiles, stack: contextlib.ExitStack) -> list[Measure]:
     from dask.distributed import Client
@@ -287,19 +280,10 @@ def ingest_measures(folder, policy, nbytes, nfiles, stack: contextlib.ExitStack)
     closes: list[float] = []
 
     def start():
-        t0 = time.perf_counter()
-        cluster = _new_cluster()
-        client = Client(cluster)
-        client.wait_for_workers(2)
-        started = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        client.close()
-        cluster.close()
-        closes.append(time.perf_counter() - t0)
-        return started
+        return time_cluster_start(closes)
 
     # A cluster started (and its workers' imports done) before any timing, for 6d.
-    warm = stack.enter_context(_new_cluster())
+    warm = stack.enter_context(new_cluster())
     with Client(warm) as client:
         client.wait_for_workers(2)
         client.run(importlib.import_module, "pipeline.ingest")

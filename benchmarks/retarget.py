@@ -81,7 +81,7 @@ from typing import Callable
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import code_fingerprint, cpu_model, git_state, machine_load  # noqa: E402
+from common import code_fingerprint, cpu_model, git_state, machine_load, new_cluster, time_cluster_start  # noqa: E402
 if str(REPO) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO))
 
@@ -239,11 +239,6 @@ def print_table(results: list, baseline: str, out=sys.stdout):
 
 
 # ---------------------------------------------------------------- Dask helpers (run on workers)
-
-def _new_cluster():
-    from dask.distributed import LocalCluster
-    # The cluster retarget_library (pipeline.distributed.map_in_order) starts for workers=2.
-    return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
 
 
 def _warm_worker(checkpoint: str, device: str, threads: int) -> dict:
@@ -539,20 +534,11 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
         from dask.distributed import Client
 
         def start():
-            t0 = time.perf_counter()
-            cluster = _new_cluster()
-            client = Client(cluster)
-            client.wait_for_workers(2)
-            took = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            client.close()
-            cluster.close()
-            closes.append(time.perf_counter() - t0)
-            return took
+            return time_cluster_start(closes)
 
         # The pre-started cluster of 4c: workers with palum imported and the model loaded.
         worker_threads = max(1, (os.cpu_count() or 1) // 2)  # what retarget_library gives its own 2 workers
-        warm = stack.enter_context(_new_cluster())
+        warm = stack.enter_context(new_cluster())
         warm_client = stack.enter_context(Client(warm))
         warm_client.wait_for_workers(2)
         worker_info["warm_start"] = list(warm_client.run(_warm_worker, str(checkpoint), "cpu", worker_threads).values())
