@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .data import IDENTITY_6D, pad_frames
-from .kinematics import FEATURE_DIM, matrix_to_rotation_6d, rotation_6d_to_matrix
+from .kinematics import FEATURE_DIM, matrix_to_rotation_6d, motion_features, rotation_6d_to_matrix
 from .model import PalumModel
 from .skeleton_batch import SkeletonBatch, SkeletonInput
 
@@ -88,11 +88,15 @@ def retarget_clips(model: PalumModel, jobs: list[RetargetJob], window: int | Non
     model.eval()
     for first in range(0, len(pieces), batch_size):
         chunk = pieces[first:first + batch_size]
-        sources = [jobs[k].source for k, _ in chunk]
-        targets = [jobs[k].target for k, _ in chunk]
+        # A clip sent to several targets is encoded once: windows are keyed by their source.
+        keys = [(id(jobs[k].source), id(jobs[k].root_position), id(jobs[k].rotation_6d), start)
+                for k, start in chunk]
+        unique = {key: piece for key, piece in zip(keys, chunk)}  # first piece of each source window
+        position = {key: i for i, key in enumerate(unique)}
+        sources = [jobs[k].source for k, _ in unique.values()]
         max_joints = max(s.num_joints for s in sources)
-        roots, rots, starts_xz = [], [], []
-        for k, start in chunk:
+        roots, rots, starts_xz = [], [], {}
+        for key, (k, start) in unique.items():
             root = pad_frames(jobs[k].root_position[start:start + window], window).astype(np.float32)
             rot = pad_frames(jobs[k].rotation_6d[start:start + window], window).astype(np.float32)
             start_xz = root[0, [0, 2]].copy()
@@ -100,32 +104,39 @@ def retarget_clips(model: PalumModel, jobs: list[RetargetJob], window: int | Non
             root[:, [0, 2]] -= start_xz
             roots.append(root)
             rots.append(_pad_joints(rot, max_joints))
-            starts_xz.append(start_xz)
+            starts_xz[key] = start_xz
         src = SkeletonBatch.from_skeletons(sources).to(device)
-        tgt = SkeletonBatch.from_skeletons(targets).to(device)
-        result = _retarget_batch(model, torch.from_numpy(np.stack(roots)).to(device),
-                                 torch.from_numpy(np.stack(rots)).to(device), src, tgt, seed)
-        root_out = result["root_pos"].float().cpu().numpy().astype(np.float64)
-        rot_out = result["rot6d"].float().cpu().numpy().astype(np.float64)
-        for i, (k, start) in enumerate(chunk):
+        tgt = SkeletonBatch.from_skeletons([jobs[k].target for k, _ in chunk]).to(device)
+        root_pred, rot_pred = _retarget_batch(model, torch.from_numpy(np.stack(roots)).to(device),
+                                              torch.from_numpy(np.stack(rots)).to(device), src, tgt,
+                                              [position[key] for key in keys], seed)
+        root_out = root_pred.float().cpu().numpy().astype(np.float64)
+        rot_out = rot_pred.float().cpu().numpy().astype(np.float64)
+        for i, ((k, start), key) in enumerate(zip(chunk, keys)):
             scale = jobs[k].target.root_height / jobs[k].source.root_height
             root_i = root_out[i].copy()
-            root_i[:, [0, 2]] += starts_xz[i] * scale
+            root_i[:, [0, 2]] += starts_xz[key] * scale
             outputs[(k, start)] = (root_i, rot_out[i, :, : jobs[k].target.num_joints])
     return [_stitch(job, k, outputs, window, overlap) for k, job in enumerate(jobs)]
 
 
-def _retarget_batch(model, root, rot, src, tgt, seed):
-    """One forward pass; the noise is drawn per window from ``seed``, so a window's
-    output does not depend on its batch neighbours."""
-    b, t = root.shape[:2]
+def _retarget_batch(model, root, rot, src, tgt, source_of, seed):
+    """Encode the u source windows once, decode each of the b target slots from its source's H.
+
+    root (u, t, 3), rot (u, t, j, 6) on ``src``; ``source_of`` (b,) source window of each target
+    slot of ``tgt``. The decoder noise is drawn from ``seed`` at a fixed joint count, so a
+    window's output does not depend on its batch neighbours or the batch's padding.
+    Returns root positions (b, t, 3) in BVH units of the targets and 6D rotations (b, t, j, 6).
+    """
+    t = root.shape[1]
     generator = torch.Generator(device="cpu").manual_seed(seed)
-    # Drawn at a fixed joint count so a joint's noise does not depend on the batch's padding.
     joints = max(NOISE_JOINTS, tgt.max_joints)
     noise_one = torch.rand(1, t, joints, FEATURE_DIM, generator=generator)[:, :, : tgt.max_joints]
-    noise = noise_one.expand(b, -1, -1, -1).to(root.device)
+    noise = noise_one.expand(len(source_of), -1, -1, -1).to(root.device)
     with torch.no_grad():
-        return model(root, rot, src, tgt, noise=noise)
+        H = model.encoder(motion_features(root, rot, src), src)  # (u, t, M, d)
+        H = H[torch.as_tensor(source_of, device=H.device)]        # (b, t, M, d)
+        return model.decoder(H, tgt, noise=noise)
 
 
 def _stitch(job: RetargetJob, k: int, outputs, window: int, overlap: int) -> RetargetResult:
