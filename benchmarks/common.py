@@ -5,7 +5,9 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import gc
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -77,3 +79,25 @@ def time_cluster_start(closes: list[float]) -> float:
     cluster.close()
     closes.append(time.perf_counter() - t0)
     return took
+
+
+def run_rounds(measures, repeats: int, after_each=None, label_width: int = 46) -> None:
+    """Round-robin: every round runs each measure once, so a burst of load from a neighbour
+    on the shared machine hits all rows alike instead of one row's repeats. A measure has
+    ``fn`` (returns its own time in seconds, or None to be timed here), ``label`` and
+    ``times``; ``after_each(measure)`` runs after each timing (e.g. to record memory)."""
+    for round_no in range(repeats):
+        for m in measures:
+            gc.collect()
+            t0 = time.perf_counter()
+            own = m.fn()
+            m.times.append(own if own is not None else time.perf_counter() - t0)
+            if after_each is not None:
+                after_each(m)
+            print(f"  round {round_no + 1}/{repeats}: {m.label:<{label_width}} {m.times[-1]:7.3f}s", file=sys.stderr,
+                  flush=True)
+
+
+def fmt(value, spec: str) -> str:
+    """``value`` formatted with ``spec``, or "-" for None."""
+    return "-" if value is None else format(value, spec)

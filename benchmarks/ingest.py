@@ -50,7 +50,6 @@ import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import cProfile  # noqa: E402
 import datetime  # noqa: E402
-import gc  # noqa: E402
 import importlib  # noqa: E402
 import io  # noqa: E402
 import json  # noqa: E402
@@ -70,7 +69,8 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import code_fingerprint, cpu_model, git_state, machine_load, new_cluster, time_cluster_start  # noqa: E402
+from common import (  # noqa: E402
+    code_fingerprint, cpu_model, fmt, git_state, machine_load, new_cluster, run_rounds, time_cluster_start)
 DEFAULT_LIBRARY = REPO.parent / "shared" / "data" / "mixamo-unpacked"
 ENV_LIBRARY = "PALUM_MIXAMO_UNPACKED"
 TARGET_RATIO = 15.0
@@ -161,17 +161,6 @@ class Measure:
     times: list[float] = field(default_factory=list)
 
 
-def run_rounds(measures: list[Measure], repeats: int) -> None:
-    """Round-robin: every round runs each measure once, so a burst of load from a
-    neighbour on the shared machine hits all rows alike instead of one row's repeats."""
-    for round_no in range(repeats):
-        for m in measures:
-            gc.collect()
-            t0 = time.perf_counter()
-            own = m.fn()
-            m.times.append(own if own is not None else time.perf_counter() - t0)
-            print(f"  round {round_no + 1}/{repeats}: {m.label:<46} {m.times[-1]:7.3f}s", file=sys.stderr,
-                  flush=True)
 
 
 def as_row(m: Measure) -> dict:
@@ -182,8 +171,6 @@ def as_row(m: Measure) -> dict:
             "median_mb_s": None if mb is None else mb / median, "note": m.note}
 
 
-def fmt(v, spec):
-    return "-" if v is None else format(v, spec)
 
 
 def print_table(results: list, out=sys.stdout):

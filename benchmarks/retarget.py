@@ -60,7 +60,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
-import gc
 import io
 import json
 import os
@@ -81,7 +80,8 @@ from typing import Callable
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import code_fingerprint, cpu_model, git_state, machine_load, new_cluster, time_cluster_start  # noqa: E402
+from common import (  # noqa: E402
+    code_fingerprint, cpu_model, fmt, git_state, machine_load, new_cluster, run_rounds, time_cluster_start)
 if str(REPO) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO))
 
@@ -181,19 +181,6 @@ def rss_mb(who=resource.RUSAGE_SELF) -> float:
     return resource.getrusage(who).ru_maxrss / 1024  # KiB on Linux
 
 
-def run_rounds(measures: list[Measure], repeats: int) -> None:
-    """Round-robin: every round runs each measure once, so a burst of load from a
-    neighbour on the shared machine hits all rows alike instead of one row's repeats."""
-    for round_no in range(repeats):
-        for m in measures:
-            gc.collect()
-            t0 = time.perf_counter()
-            own = m.fn()
-            m.times.append(own if own is not None else time.perf_counter() - t0)
-            if m.rss_mb is None:
-                m.rss_mb = rss_mb()
-            print(f"  round {round_no + 1}/{repeats}: {m.label:<50} {m.times[-1]:7.3f}s", file=sys.stderr,
-                  flush=True)
 
 
 def as_row(m: Measure) -> dict:
@@ -206,8 +193,6 @@ def as_row(m: Measure) -> dict:
             "main_peak_rss_mb": m.rss_mb, "note": str(m.note)}
 
 
-def fmt(v, spec):
-    return "-" if v is None else format(v, spec)
 
 
 def print_table(results: list, baseline: str, out=sys.stdout):
@@ -575,7 +560,11 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
                     (lambda d=dev: library(f"library_w1_{d}", device=d))),
         ]
 
-    run_rounds(measures, args.repeats)
+    def record_rss(m: Measure) -> None:
+        if m.rss_mb is None:
+            m.rss_mb = rss_mb()
+
+    run_rounds(measures, args.repeats, after_each=record_rss, label_width=50)
     if not args.no_dask:
         worker_info["warm_end"] = list(warm_client.run(_worker_memory).values())
 

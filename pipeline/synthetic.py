@@ -143,23 +143,29 @@ def write_example_library(folder: str | Path, frames: int = 120, characters=None
     return folder
 
 
-def build_example_dataset(folder: str | Path, frames: int = 240) -> tuple[str, str]:
+def build_example_dataset(folder: str | Path, frames: int = 240, unseen_clip: str = "Wave Walk") -> tuple[str, str]:
     """The example library ingested (SAN split), its names embedded (built-in encoder) and a
-    split manifest that trains on every character but the last and holds out 'Wave Walk'.
-    Returns (dataset directory, split manifest path)."""
+    split manifest (:func:`write_example_splits`). Returns (dataset directory, manifest path)."""
     from .ingest import ingest
     from .names import embed_dataset_names
     from .policy import load_policy
-    from .splits import build_split_manifest, parse_split_spec, read_split_inputs, write_manifest
 
     folder = Path(folder)
     library = write_example_library(folder / "library", frames=frames)
     dataset = folder / "dataset"
     ingest([library], dataset, load_policy("mixamo"), split="san")
     embed_dataset_names(dataset)
+    return str(dataset), write_example_splits(dataset, folder / "splits.json", unseen_clip)
+
+
+def write_example_splits(dataset: str | Path, path: str | Path, unseen_clip: str = "Wave Walk") -> str:
+    """A split manifest that trains on every character of ``dataset`` but the last and holds
+    out ``unseen_clip``. Returns the manifest path."""
+    from .splits import build_split_manifest, parse_split_spec, read_split_inputs, write_manifest
+
     clips, topology, dataset_id = read_split_inputs(dataset)
     characters = sorted(topology)
     spec = parse_split_spec({"train_characters": characters[:-1], "test_characters": characters[-1:],
-                             "unseen_motions": {"clips": ["Wave Walk"]}})
-    write_manifest(build_split_manifest(clips, topology, spec, dataset_id), folder / "splits.json")
-    return str(dataset), str(folder / "splits.json")
+                             "unseen_motions": {"clips": [unseen_clip]}})
+    write_manifest(build_split_manifest(clips, topology, spec, dataset_id), path)
+    return str(path)

@@ -20,3 +20,14 @@ def shared_data() -> Path:
     if not (root / "mixamo" / "std_bvhs").is_dir():
         pytest.skip(f"real data not found at {root} (set PALUM_SHARED_DATA to the folder holding mixamo/ and cmu/)")
     return root
+
+
+@pytest.fixture(scope="module")
+def single_thread():
+    """Tiny tensors gain nothing from intra-op threads, and threads spin badly on a busy machine."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

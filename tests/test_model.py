@@ -18,6 +18,8 @@ from palum.kinematics import (
 from palum.model import PalumModel
 from palum.skeleton_batch import NUM_GROUPS, SkeletonBatch, SkeletonInput, TrainingBatch
 
+pytestmark = pytest.mark.usefixtures("single_thread")
+
 TORSO, LEFT_LEG, RIGHT_LEG, LEFT_ARM, RIGHT_ARM, HEAD = range(NUM_GROUPS)
 NAME_EMB_DIM = PalumConfig.preset("tiny").name_emb_dim
 FRAMES = 8
@@ -74,15 +76,6 @@ def periodic_motion(skeletons: SkeletonBatch, seed: int, frames: int = FRAMES) -
     rot6d = torch.where(skeletons.joint_mask[:, None, :, None], rot6d, identity)
     root_pos = torch.cumsum(torch.randn(b, frames, 3, generator=generator), dim=1) * 5.0
     return root_pos, rot6d
-
-
-@pytest.fixture(autouse=True, scope="module")
-def single_thread():
-    """Tiny tensors gain nothing from intra-op threads, and threads spin badly on a busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture

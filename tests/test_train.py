@@ -34,11 +34,9 @@ from palum.train import (
     save_checkpoint,
     train,
 )
-from pipeline.ingest import ingest
-from pipeline.names import embed_dataset_names
-from pipeline.policy import load_policy
-from pipeline.splits import build_split_manifest, parse_split_spec, read_split_inputs, write_manifest
-from pipeline.synthetic import write_example_library
+from pipeline.synthetic import build_example_dataset, write_example_splits
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 WINDOW = 16
 NAME_DIM = 64  # the built-in name encoder's
@@ -46,39 +44,12 @@ CONFIG = PalumConfig.preset("tiny", batch_size=2, window=WINDOW)  # train() sets
 LOSS_COLUMNS = ("step", "total", "rec", "cyc", "root", "lr")  # samples_per_s is a timing
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def make_dataset(folder: Path, frames: int = 240, unseen: str = "Wave Walk") -> tuple[str, str]:
-    """The built-in example ingested (as benchmarks/train.py's example_data) and a split manifest
-    training on all characters but the last."""
-    library = write_example_library(folder / "library", frames=frames)
-    dataset = folder / "dataset"
-    ingest([library], dataset, load_policy("mixamo"), split="san")
-    embed_dataset_names(dataset)
-    return str(dataset), write_splits(dataset, folder / "splits.json", unseen)
-
-
-def write_splits(dataset: str | Path, path: Path, unseen: str = "Wave Walk") -> str:
-    clips, topology, dataset_id = read_split_inputs(dataset)
-    characters = sorted(topology)
-    spec = parse_split_spec({"train_characters": characters[:-1], "test_characters": characters[-1:],
-                             "unseen_motions": {"clips": [unseen]}})
-    write_manifest(build_split_manifest(clips, topology, spec, dataset_id), path)
-    return str(path)
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
-    dataset, splits = make_dataset(root / "a")
-    other_splits = write_splits(dataset, root / "a" / "other-splits.json", unseen="Turn Walk")
-    other_dataset, other_dataset_splits = make_dataset(root / "b", frames=200)
+    dataset, splits = build_example_dataset(root / "a")
+    other_splits = write_example_splits(dataset, root / "a" / "other-splits.json", "Turn Walk")
+    other_dataset, other_dataset_splits = build_example_dataset(root / "b", frames=200)
     return {"root": root, "dataset": dataset, "splits": splits, "other_splits": other_splits,
             "other_dataset": other_dataset, "other_dataset_splits": other_dataset_splits}
 
