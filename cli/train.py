@@ -46,9 +46,14 @@ def _parse_override(text: str):
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=250, show_default=True)
 @click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads for torch.")
+@click.option("--validate-every", type=click.IntRange(min=0), default=250, show_default=True,
+              help="Score the manifest's validation pairs every N steps (0: never); the best weights "
+                   "are kept in OUT/best.pt.")
+@click.option("--validation-pairs", type=click.IntRange(min=1), default=48, show_default=True,
+              help="How many validation pairs to score (an evenly spread, fixed subset).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
-                  resume, seed, checkpoint_every, log_every, threads, quiet):
+                  resume, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
     """Train PALUM on DATASET's training clips (L = L_rec + 20 L_cyc + 7 L_root, a random
     training character as target skeleton per sample, no paired data).
 
@@ -74,7 +79,8 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
     options = TrainOptions(dataset=dataset, splits=splits, out=out, steps=steps, encoder=encoder,
                            allow_download=allow_download, device=device, seed=seed,
                            checkpoint_every=checkpoint_every, log_every=log_every, resume=resume,
-                           threads=threads, progress=not quiet)
+                           threads=threads, progress=not quiet, validate_every=validate_every,
+                           validation_pairs=validation_pairs)
     try:
         summary = train(options, config)
     except (TrainingError, DatasetError, SplitError, NameEmbeddingError, ValueError) as error:

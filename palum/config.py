@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 ATTENTION_MODES = ("joint", "factorised")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,26 @@ class PalumConfig:
     # sample and joint, in training mode only (MoMa-style masking; the paper found it hurts).
     joint_mask_prob: float = 0.0
 
-    # --- objective: L = L_rec + lambda_cyc * L_cyc + lambda_root * L_root --------
+    # --- objective ----------------------------------------------------------------
+    # The paper's unpaired objective: L = lambda_rec L_rec + lambda_cyc L_cyc + lambda_root L_root.
+    lambda_rec: float = 1.0
     lambda_cyc: float = 20.0
     lambda_root: float = 7.0
+    # Stop the gradient of H_A inside L_cyc, so the cycle term cannot pull H_A towards a
+    # motion-independent constant (the collapse of docs/TRAINING.md).
+    cyc_stop_gradient: bool = False
+    # lambda_cyc is raised linearly from 0 over this many steps (0: constant).
+    cyc_warmup_steps: int = 0
+    # Paired supervision (palum/paired.py): D(E(M_A), S_B) against the real M_B of the same
+    # clip on another training character. 0 everywhere = the paper's unpaired objective.
+    #   lambda_paired:     global joint positions, units of B's rest root height, squared
+    #   lambda_paired_rot: 6D local rotations
+    #   lambda_paired_vel: frame-to-frame joint displacements (smoothness, foot sliding)
+    lambda_paired: float = 0.0
+    lambda_paired_rot: float = 0.0
+    lambda_paired_vel: float = 0.0
+    # Probability that a paired sample's target is its own source character.
+    paired_self_prob: float = 0.0
 
     # --- optimisation (AdamW) ----------------------------------------------------
     lr: float = 1e-4
@@ -63,6 +81,11 @@ class PalumConfig:
     # default here. Record the value used with every run.
     weight_decay: float = 0.01
     batch_size: int = 16
+    # Linear warm-up over warmup_steps, then "constant" (the paper) or "cosine" decay to
+    # lr * min_lr_ratio at the run's last step.
+    lr_schedule: str = "constant"
+    warmup_steps: int = 200
+    min_lr_ratio: float = 0.05
 
     def __post_init__(self) -> None:
         if self.attention not in ATTENTION_MODES:
@@ -71,9 +94,23 @@ class PalumConfig:
             raise ValueError(f"d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
         if self.d_model % 2 != 0:
             raise ValueError(f"d_model must be even for sinusoidal encodings, got {self.d_model}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0.0 <= self.paired_self_prob <= 1.0:
+            raise ValueError(f"paired_self_prob must be in [0, 1], got {self.paired_self_prob}")
         if not 0.0 <= self.joint_mask_prob < 1.0:
             raise ValueError(f"joint_mask_prob must be in [0, 1), got {self.joint_mask_prob}")
         object.__setattr__(self, "betas", tuple(self.betas))
+
+    @property
+    def paired(self) -> bool:
+        """True when the objective has a paired term (training then reads paired windows)."""
+        return (self.lambda_paired + self.lambda_paired_rot + self.lambda_paired_vel) > 0
+
+    @property
+    def unpaired_terms(self) -> bool:
+        """True when any of the paper's terms (L_rec, L_cyc, L_root) has a weight."""
+        return (self.lambda_rec + self.lambda_cyc + self.lambda_root) > 0
 
     @property
     def part_tokens(self) -> int:

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from .config import PalumConfig
-from .kinematics import FEATURE_DIM, JOINT_FEATURE_DIM, POSITION, ROTATION
+from .kinematics import FEATURE_DIM, JOINT_FEATURE_DIM, POSITION, ROTATION, forward_kinematics, rotation_6d_to_matrix
 
 
 def masked_mse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -61,5 +61,36 @@ def palum_losses(features_rec: torch.Tensor, features: torch.Tensor, joint_mask:
         "cyc": cycle_loss(H_A, H_B),
         "root": root_loss(features_rec, features),
     }
-    terms["total"] = terms["rec"] + config.lambda_cyc * terms["cyc"] + config.lambda_root * terms["root"]
+    terms["total"] = (config.lambda_rec * terms["rec"] + config.lambda_cyc * terms["cyc"]
+                      + config.lambda_root * terms["root"])
     return terms
+
+
+def global_positions(root_pos: torch.Tensor, rot6d: torch.Tensor, skeleton) -> torch.Tensor:
+    """(b, t, j, 3) FK positions in units of each skeleton's rest root height.
+
+    root_pos (b, t, 3) in BVH units of ``skeleton``, rot6d (b, t, j, 6) local rotations.
+    """
+    root = root_pos / skeleton.root_height[:, None, None]
+    positions, _ = forward_kinematics(rotation_6d_to_matrix(rot6d), root, skeleton.offsets, skeleton.parents)
+    return positions
+
+
+def paired_losses(root_pos: torch.Tensor, rot6d: torch.Tensor, true_root_pos: torch.Tensor,
+                  true_rot6d: torch.Tensor, skeleton) -> dict[str, torch.Tensor]:
+    """The paired terms: the retargeted motion against the target character's own take.
+
+    Args:
+        root_pos, rot6d: (b, t, 3) BVH units and (b, t, j, 6) predicted on ``skeleton`` (B).
+        true_root_pos, true_rot6d: the same clip and frames as performed by B.
+
+    Returns ``pos`` (MSE of global joint positions in B's rest-root-height units, what the
+    evaluation error measures up to the height convention), ``rot`` (MSE of the 6D local
+    rotations) and ``vel`` (MSE of the frame-to-frame joint displacements, against jitter
+    and foot sliding), each over real joints only.
+    """
+    mask = skeleton.joint_mask[:, None, :, None]  # (b, 1, j, 1)
+    predicted = global_positions(root_pos, rot6d, skeleton)
+    truth = global_positions(true_root_pos, true_rot6d, skeleton)
+    velocity = masked_mse(predicted[:, 1:] - predicted[:, :-1], truth[:, 1:] - truth[:, :-1], mask)
+    return {"pos": masked_mse(predicted, truth, mask), "rot": masked_mse(rot6d, true_rot6d, mask), "vel": velocity}

@@ -212,18 +212,37 @@ class PalumModel(nn.Module):
         finally:
             self.train(was_training)
 
-    def training_step(self, batch: TrainingBatch) -> dict[str, torch.Tensor]:
-        """Losses of Figure 2b: ``total``, ``rec``, ``cyc``, ``root`` (scalars).
+    def training_step(self, batch: TrainingBatch, cyc_scale: float = 1.0) -> dict[str, torch.Tensor]:
+        """The training losses (scalars): ``total`` plus every term the config weights.
 
+        Figure 2b (the paper's unpaired objective, ``rec``, ``cyc``, ``root``):
         H_A = E(M_A, S_A); M_B = D(H_A, S_B); H_B = E(M_B, S_B); M_A' = D(H_A, S_A).
-        The two decoder passes use ``batch.noise_target`` / ``batch.noise_source`` when
-        given (deterministic steps), otherwise they draw uniform noise.
+        With paired data (``batch.paired``) and a paired weight, M_B is also compared with
+        the target character's own take of the clip (``pos``, ``rot``, ``vel``; see
+        :func:`palum.losses.paired_losses`). Passes no weighted term needs are skipped.
+        ``cyc_scale`` multiplies lambda_cyc (its warm-up). The decoder passes use
+        ``batch.noise_target`` / ``batch.noise_source`` when given, otherwise uniform noise.
         """
+        config = self.config
         source, target = batch.source, batch.target
         features_A = motion_features(batch.root_pos, batch.rot6d, source)  # (b, t, j_A, 12)
         H_A = self.encoder(features_A, source)
         root_pos_B, rot6d_B = self.decoder(H_A, target, noise=batch.noise_target)  # retarget A -> B
-        H_B = self.encoder(motion_features(root_pos_B, rot6d_B, target), target)
-        root_pos_A, rot6d_A = self.decoder(H_A, source, noise=batch.noise_source)  # reconstruct A
-        features_A_rec = motion_features(root_pos_A, rot6d_A, source)
-        return losses.palum_losses(features_A_rec, features_A, source.joint_mask, H_A, H_B, self.config)
+        terms: dict[str, torch.Tensor] = {}
+        total = H_A.new_zeros(())
+        if config.unpaired_terms:
+            H_B = self.encoder(motion_features(root_pos_B, rot6d_B, target), target)
+            root_pos_A, rot6d_A = self.decoder(H_A, source, noise=batch.noise_source)  # reconstruct A
+            features_A_rec = motion_features(root_pos_A, rot6d_A, source)
+            H_A_cyc = H_A.detach() if config.cyc_stop_gradient else H_A
+            unpaired = losses.palum_losses(features_A_rec, features_A, source.joint_mask, H_A_cyc, H_B, config)
+            terms.update({k: unpaired[k] for k in ("rec", "cyc", "root")})
+            total = total + (config.lambda_rec * terms["rec"] + config.lambda_cyc * cyc_scale * terms["cyc"]
+                             + config.lambda_root * terms["root"])
+        if config.paired and batch.paired:
+            paired = losses.paired_losses(root_pos_B, rot6d_B, batch.target_root_pos, batch.target_rot6d, target)
+            terms.update(paired)
+            total = total + (config.lambda_paired * paired["pos"] + config.lambda_paired_rot * paired["rot"]
+                             + config.lambda_paired_vel * paired["vel"])
+        terms["total"] = total
+        return terms

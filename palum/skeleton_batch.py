@@ -176,7 +176,7 @@ class SkeletonBatch:
 
 @dataclass
 class TrainingBatch:
-    """Source motions and the skeletons to retarget them to (no paired data).
+    """Source motions and the skeletons to retarget them to (optionally with the paired truth).
 
     Attributes:
         root_pos: (B, T, 3) source root positions, BVH units of the source skeleton.
@@ -196,8 +196,19 @@ class TrainingBatch:
     target: SkeletonBatch
     noise_target: torch.Tensor | None = None
     noise_source: torch.Tensor | None = None
+    # Paired supervision (palum/paired.py): the same clip and frames as performed by the
+    # target character, (B, T, 3) root positions in the target's BVH units (x/z relative
+    # to the window's first frame) and (B, T, J_target, 6) local rotations. None: unpaired.
+    target_root_pos: torch.Tensor | None = None
+    target_rot6d: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
+        if (self.target_root_pos is None) != (self.target_rot6d is None):
+            raise ValueError("target_root_pos and target_rot6d come together (paired) or not at all")
+        if self.target_rot6d is not None:
+            expected = (self.rot6d.shape[0], self.rot6d.shape[1], self.target.max_joints, 6)
+            if tuple(self.target_rot6d.shape) != expected:
+                raise ValueError(f"target_rot6d must have shape {expected}, got {tuple(self.target_rot6d.shape)}")
         batch, frames = self.rot6d.shape[:2]
         for name, skeleton in (("noise_target", self.target), ("noise_source", self.source)):
             noise = getattr(self, name)
@@ -214,7 +225,9 @@ class TrainingBatch:
         return TrainingBatch(_move(self.root_pos, device, dtype), _move(self.rot6d, device, dtype),
                              self.source.to(device, dtype), self.target.to(device, dtype),
                              _move_optional(self.noise_target, device, dtype),
-                             _move_optional(self.noise_source, device, dtype))
+                             _move_optional(self.noise_source, device, dtype),
+                             _move_optional(self.target_root_pos, device, dtype),
+                             _move_optional(self.target_rot6d, device, dtype))
 
     def index_select(self, index: torch.Tensor | Sequence[int]) -> "TrainingBatch":
         """The samples at ``index`` (K,), in that order (e.g. one DDP rank's share of a batch).
@@ -225,7 +238,12 @@ class TrainingBatch:
             return None if tensor is None else tensor.index_select(0, index)
 
         return TrainingBatch(pick(self.root_pos), pick(self.rot6d), self.source.index_select(index),
-                             self.target.index_select(index), pick(self.noise_target), pick(self.noise_source))
+                             self.target.index_select(index), pick(self.noise_target), pick(self.noise_source),
+                             pick(self.target_root_pos), pick(self.target_rot6d))
+
+    @property
+    def paired(self) -> bool:
+        return self.target_rot6d is not None
 
 
 def _move(tensor: torch.Tensor, device: torch.device | str | None, dtype: torch.dtype | None) -> torch.Tensor:

@@ -37,6 +37,7 @@ from pipeline.splits import read_manifest
 from .config import PalumConfig
 from .data import CharacterBank, WindowStream, open_training_data, training_batches
 from .model import PalumModel
+from .paired import PairedWindowStream, load_training_clips, paired_batches
 from .skeleton_batch import TrainingBatch
 
 CHECKPOINT_FORMAT = 1
@@ -53,8 +54,8 @@ class TrainingObjective(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, batch: TrainingBatch) -> dict[str, torch.Tensor]:
-        return self.model.training_step(batch)
+    def forward(self, batch: TrainingBatch, cyc_scale: float = 1.0) -> dict[str, torch.Tensor]:
+        return self.model.training_step(batch, cyc_scale=cyc_scale)
 
 
 @dataclass
@@ -72,6 +73,10 @@ class TrainOptions:
     resume: bool = False
     threads: int | None = None       # torch CPU threads (None: torch's default)
     progress: bool = True
+    # Score the manifest's validation pairs every N steps (0: never); logged to losses.csv,
+    # and the best-scoring weights are kept in OUT/best.pt (model selection).
+    validate_every: int = 250
+    validation_pairs: int | None = 48  # a fixed, evenly spread subset (None: all)
 
 
 @dataclass
@@ -89,9 +94,21 @@ def _sha256_file(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def lr_at(step: int, base_lr: float, warmup: int = 200) -> float:
-    """Linear warm-up then constant: the paper states a constant lr of 1e-4."""
-    return base_lr * min(1.0, (step + 1) / warmup)
+def lr_at(step: int, base_lr: float, warmup: int = 200, schedule: str = "constant", total_steps: int = 0,
+          min_ratio: float = 0.05) -> float:
+    """Linear warm-up over ``warmup`` steps, then constant (the paper states a constant lr)
+    or cosine decay to ``base_lr * min_ratio`` at step ``total_steps``."""
+    if step < warmup:
+        return base_lr * (step + 1) / max(1, warmup)
+    if schedule != "cosine" or total_steps <= warmup:
+        return base_lr
+    progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+    return base_lr * (min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + np.cos(np.pi * progress)))
+
+
+LOSS_TERMS = ("total", "rec", "cyc", "root", "pos", "rot", "vel")
+VALIDATION_COLUMNS = ("val_intra", "val_cross", "val_mean")
+CSV_HEADER = "step," + ",".join(LOSS_TERMS) + ",lr,samples_per_s," + ",".join(VALIDATION_COLUMNS) + "\n"
 
 
 def setup_distributed(device: str) -> DistributedContext:
@@ -253,6 +270,15 @@ def _truncate_losses(csv_path: Path, step: int) -> None:
         csv_path.write_text("".join(kept))
 
 
+def _best_validation(csv_path: Path) -> float:
+    """The lowest val_mean a (resumed) run has logged so far, inf when none."""
+    if not csv_path.exists():
+        return float("inf")
+    values = [float(r["val_mean"]) for r in csv.DictReader(open(csv_path)) if r.get("val_mean")]
+    values = [v for v in values if np.isfinite(v)]
+    return min(values) if values else float("inf")
+
+
 def plot_losses(csv_path: Path, png_path: Path) -> None:
     import matplotlib
 
@@ -262,15 +288,34 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     rows = list(csv.DictReader(open(csv_path)))
     if not rows:
         return
-    steps = [int(r["step"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for key in ("total", "rec", "cyc", "root"):
-        ax.plot(steps, [float(r[key]) for r in rows], label=key)
+
+    def series(key):
+        points = [(int(r["step"]), float(r[key])) for r in rows if r.get(key) not in (None, "")]
+        return [p for p in points if np.isfinite(p[1]) and p[1] > 0]
+
+    has_validation = any(series(k) for k in VALIDATION_COLUMNS)
+    fig, axes = plt.subplots(1, 2 if has_validation else 1, figsize=(12 if has_validation else 7, 4), squeeze=False)
+    ax = axes[0][0]
+    for key in LOSS_TERMS:
+        points = series(key)
+        if points:
+            ax.plot(*zip(*points), label=key)
     ax.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_title("PALUM training losses")
     ax.legend()
+    if has_validation:
+        ax = axes[0][1]
+        for key in VALIDATION_COLUMNS:
+            points = series(key)
+            if points:
+                ax.plot(*zip(*points), marker="o", markersize=3, label=key)
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.set_ylabel("evaluation error (SAN height units, squared)")
+        ax.set_title("validation pairs (held-out seen motions, training characters)")
+        ax.legend()
     fig.tight_layout()
     fig.savefig(png_path, dpi=100)
     plt.close(fig)
@@ -340,9 +385,25 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
             objective, device_ids=[device.index] if device.type == "cuda" else None)
 
     bank = CharacterBank.from_dataset(dataset, encoder_id, characters)
-    stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
-                          rank=context.rank, world_size=context.world_size)
-    batches = training_batches(stream, bank, config.batch_size, characters, seed=options.seed)
+    if config.paired:
+        # Paired supervision reads the training clips only (both characters and the clip).
+        paired_stream = PairedWindowStream(load_training_clips(options.dataset, clips), window=config.window,
+                                           seed=options.seed, self_prob=config.paired_self_prob,
+                                           rank=context.rank, world_size=context.world_size)
+        batches = paired_batches(paired_stream, bank, config.batch_size)
+    else:
+        stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
+                              rank=context.rank, world_size=context.world_size)
+        batches = training_batches(stream, bank, config.batch_size, characters, seed=options.seed)
+    validator = None
+    if options.validate_every and context.is_main:
+        from .validation import Validator
+
+        if manifest.get("validation"):
+            validator = Validator(options.dataset, manifest, bank, max_pairs=options.validation_pairs)
+        else:
+            print(f"warning: {options.splits} has no validation pairs: training runs without the validation "
+                  "metric (add [validation_motions] to the split spec)", file=sys.stderr)
     # Exact resume: the stream is deterministic, so fast-forward past the batches already used.
     for _ in range(start_step):
         next(batches)
@@ -354,7 +415,12 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         if start_step > 0 and csv_path.exists():
             _truncate_losses(csv_path, start_step)
         else:
-            csv_path.write_text("step,total,rec,cyc,root,lr,samples_per_s\n")
+            csv_path.write_text(CSV_HEADER)
+    best_path = out / "best.pt"
+    best_val = _best_validation(csv_path) if start_step > 0 else float("inf")
+
+    def lr_of(step: int) -> float:
+        return lr_at(step, config.lr, config.warmup_steps, config.lr_schedule, options.steps, config.min_lr_ratio)
     bar = None
     if context.is_main and options.progress:
         from tqdm import tqdm
@@ -366,10 +432,11 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     tick, last, logged = time.perf_counter(), {}, start_step
     for step in range(start_step, options.steps):
         for group in optimizer.param_groups:
-            group["lr"] = lr_at(step, config.lr)
+            group["lr"] = lr_of(step)
         batch = next(batches).to(device)
+        cyc_scale = min(1.0, step / config.cyc_warmup_steps) if config.cyc_warmup_steps else 1.0
         with autocast:
-            losses = objective(batch)
+            losses = objective(batch, cyc_scale=cyc_scale)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -378,16 +445,28 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         if not np.isfinite(last["total"]):
             raise TrainingError(f"step {step}: the loss is not finite ({last}); lower the lr or check the data")
         done = step + 1
-        if context.is_main and (done % options.log_every == 0 or done == options.steps):
+        validate_now = validator is not None and (done % options.validate_every == 0 or done == options.steps)
+        if context.is_main and (done % options.log_every == 0 or done == options.steps or validate_now):
             elapsed = time.perf_counter() - tick
             rate = (done - logged) * config.batch_size * context.world_size / max(elapsed, 1e-9)
+            scores = {}
+            if validate_now:
+                scores = validator.score(model, device)
+                if scores["val_mean"] < best_val:
+                    best_val = scores["val_mean"]
+                    save_checkpoint(best_path, model, None, done, {**meta, "selected_by": "val_mean",
+                                                                  **scores}, None)
             tick, logged = time.perf_counter(), done
+            terms = ",".join(f"{last[k]:.6g}" if k in last else "" for k in LOSS_TERMS)
+            validation = ",".join(f"{scores[k]:.6g}" if k in scores else "" for k in VALIDATION_COLUMNS)
             with open(csv_path, "a") as handle:
-                handle.write(f"{done},{last['total']:.6g},{last['rec']:.6g},{last['cyc']:.6g},"
-                             f"{last['root']:.6g},{lr_at(step, config.lr):.3g},{rate:.1f}\n")
+                handle.write(f"{done},{terms},{lr_of(step):.3g},{rate:.1f},{validation}\n")
+            if validate_now and bar is not None:
+                bar.write(f"step {done}: validation intra {scores['val_intra']:.5f} cross {scores['val_cross']:.5f} "
+                          f"mean {scores['val_mean']:.5f} (best {best_val:.5f})")
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(loss=f"{last['total']:.4g}", rec=f"{last['rec']:.3g}")
+            bar.set_postfix(loss=f"{last['total']:.4g}")
         # ---- checkpoint
         if done % options.checkpoint_every == 0 or done == options.steps:
             rng_state = _checkpoint_rng(device, context)  # every rank takes part in the gather
@@ -398,7 +477,8 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
 
     # ---- report
     summary = {"steps": options.steps, "start_step": start_step, "final_losses": last, "config": config.to_dict(),
-               "meta": meta, "parameters": sum(p.numel() for p in model.parameters())}
+               "meta": meta, "parameters": sum(p.numel() for p in model.parameters()),
+               "best_val_mean": best_val if np.isfinite(best_val) else None}
     if context.is_main:
         plot_losses(csv_path, out / "losses.png")
         (out / "run.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")

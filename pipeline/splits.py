@@ -86,6 +86,7 @@ _SPEC_KEYS = {
     "description",
     "train_characters",
     "test_characters",
+    "validation_motions",
     "optional_characters",
     "exclude_clips",
     "unlisted_characters",
@@ -159,6 +160,9 @@ class SplitSpec:
     test_characters: tuple[str, ...]
     unseen_motions: UnseenMotions
     optional_characters: tuple[str, ...] = ()
+    # Seen motions held out of training for model selection (never a test cell); same
+    # rules as unseen_motions. Empty: no validation set.
+    validation_motions: UnseenMotions = UnseenMotions()
     exclude_clips: tuple[str, ...] = ()
     unlisted_characters: str = "ignore"
     frame_mismatch: str = "pair"
@@ -197,10 +201,9 @@ def _choice(data: Mapping[str, Any], key: str, path: str, choices: Sequence[str]
     return value
 
 
-def _parse_unseen(table: Any, path: str) -> UnseenMotions:
-    key = "unseen_motions"
+def _parse_unseen(table: Any, path: str, key: str = "unseen_motions") -> UnseenMotions:
     if not isinstance(table, dict):
-        raise _spec_error(path, key, f"must be a table ([unseen_motions]), got {table!r}")
+        raise _spec_error(path, key, f"must be a table ([{key}]), got {table!r}")
     unknown = sorted(set(table) - _UNSEEN_KEYS)
     if unknown:
         raise _spec_error(path, f"{key}.{unknown[0]}",
@@ -210,7 +213,7 @@ def _parse_unseen(table: Any, path: str) -> UnseenMotions:
     if rule is None:
         for k in ("fraction", "seed"):
             if k in table:
-                raise _spec_error(path, f"{key}.{k}", "is set but 'unseen_motions.rule' is not")
+                raise _spec_error(path, f"{key}.{k}", f"is set but '{key}.rule' is not")
         if "clips" not in table:
             raise _spec_error(path, key, "needs 'rule' (e.g. rule = \"hash\") or 'clips', or both")
         return UnseenMotions(clips=clips)
@@ -251,6 +254,8 @@ def parse_split_spec(data: Mapping[str, Any], path: str = "<spec>", sha256: str 
     exclude = _string_list(data, "exclude_clips", path)
     suffixes = _string_list(data, "variant_suffixes", path)
     unseen = _parse_unseen(data["unseen_motions"], path)
+    validation = (_parse_unseen(data["validation_motions"], path, "validation_motions")
+                  if "validation_motions" in data else UnseenMotions())
     unlisted = _choice(data, "unlisted_characters", path, UNLISTED_POLICIES, "ignore")
     frame_mismatch = _choice(data, "frame_mismatch", path, FRAME_MISMATCH_POLICIES, "pair")
     description = data.get("description", "")
@@ -286,7 +291,7 @@ def parse_split_spec(data: Mapping[str, Any], path: str = "<spec>", sha256: str 
         sha256 = hashlib.sha256(canonical.encode("utf-8")).hexdigest()
     return SplitSpec(
         path=path, sha256=sha256, train_characters=train, test_characters=test,
-        unseen_motions=unseen, optional_characters=optional, exclude_clips=exclude,
+        unseen_motions=unseen, validation_motions=validation, optional_characters=optional, exclude_clips=exclude,
         unlisted_characters=unlisted, frame_mismatch=frame_mismatch,
         variant_suffixes=suffixes, description=description,
     )
@@ -426,7 +431,16 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
         raise _spec_error(spec.path, "unseen_motions.clips",
                           f"names clip(s) no character of the split has: {', '.join(unknown_unseen)}")
     unseen = choose_unseen_motions(motions, spec.unseen_motions)
-    seen = [m for m in motions if m not in unseen]
+    unknown_validation = sorted(set(spec.validation_motions.clips) - set(motions))
+    if unknown_validation:
+        raise _spec_error(spec.path, "validation_motions.clips",
+                          f"names clip(s) no character of the split has: {', '.join(unknown_validation)}")
+    clash = sorted(set(spec.validation_motions.clips) & unseen)
+    if clash:
+        raise _spec_error(spec.path, "validation_motions.clips",
+                          f"names unseen motion(s) {', '.join(clash)}: a validation motion is a held-out seen one")
+    validation_motions = choose_unseen_motions([m for m in motions if m not in unseen], spec.validation_motions)
+    seen = [m for m in motions if m not in unseen and m not in validation_motions]
     train_set = set(train)
 
     training_clips = [{"character": c, "clip": m} for c in train for m in seen if m in frames_of[c]]
@@ -439,7 +453,21 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
 
     scenarios: dict[str, list[dict]] = {s: [] for s in SCENARIOS}
     excluded: list[dict] = []
+    validation_pairs: list[dict] = []
+    for clip in sorted(validation_motions):
+        # Model selection: training characters only, on held-out seen motions.
+        per = {c: n for c, n in frames[clip].items() if c in train_set}
+        for target in sorted(per):
+            for source in sorted(per):
+                if source == target or base_character(source) == base_character(target) or per[source] != per[target]:
+                    continue
+                kind = "intra" if topology[source] == topology[target] else "cross"
+                validation_pairs.append({"source_character": source, "source_clip": clip,
+                                         "target_character": target, "kind": kind})
+    validation_pairs.sort(key=_pair_sort_key)
     for clip in motions:
+        if clip in validation_motions:
+            continue
         per = frames[clip]
         counts = sorted(set(per.values()))
         clip_mismatch = spec.frame_mismatch == "clip" and len(counts) > 1
@@ -497,11 +525,13 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
         "motions": {
             "seen": seen,
             "unseen": sorted(unseen),
+            "validation": sorted(validation_motions),
             "excluded": sorted(excluded_clips & all_names),
         },
         "frames": frames,
         "training_clips": training_clips,
         "scenarios": scenarios,
+        "validation": validation_pairs,
         "excluded": excluded,
         "missing_clips": missing_clips,
     }
@@ -524,8 +554,9 @@ def _counts(manifest: Mapping[str, Any]) -> dict:
     return {
         "characters": {"train": len(manifest["characters"]["train"]),
                        "test": len(manifest["characters"]["test"])},
-        "motions": {k: len(manifest["motions"][k]) for k in ("seen", "unseen", "excluded")},
+        "motions": {k: len(manifest["motions"].get(k, [])) for k in ("seen", "unseen", "validation", "excluded")},
         "training_clips": len(manifest["training_clips"]),
+        "validation_pairs": len(manifest.get("validation", [])),
         "pairs": pairs,
         "excluded_pairs": excluded,
     }
@@ -561,6 +592,8 @@ def validate_manifest(manifest: Mapping[str, Any]) -> None:
         train, test = list(chars["train"]), list(chars["test"])
         motions = manifest["motions"]
         seen, unseen, excl = list(motions["seen"]), list(motions["unseen"]), list(motions["excluded"])
+        held_out = list(motions.get("validation", []))
+        validation_pairs = list(manifest.get("validation", []))
         topology = manifest["topology"]
         frames = manifest["frames"]
         scenarios = manifest["scenarios"]
@@ -580,8 +613,19 @@ def validate_manifest(manifest: Mapping[str, Any]) -> None:
         fail(f"motion {m!r} is both seen and unseen")
     for m in sorted(set(excl) & (seen_set | unseen_set)):
         fail(f"excluded clip {m!r} is also a seen or unseen motion")
-    if set(frames) != seen_set | unseen_set:
-        fail("frames does not cover exactly the seen and unseen motions")
+    validation_set = set(held_out)
+    if held_out != sorted(validation_set):
+        fail("motions.validation is not sorted and unique")
+    for m in sorted(validation_set & (seen_set | unseen_set | set(excl))):
+        fail(f"validation motion {m!r} is also a seen, unseen or excluded motion")
+    if set(frames) != seen_set | unseen_set | validation_set:
+        fail("frames does not cover exactly the seen, unseen and validation motions")
+    for p in validation_pairs:
+        src, clip, tgt = p.get("source_character"), p.get("source_clip"), p.get("target_character")
+        if src not in train_set or tgt not in train_set:
+            fail(f"validation pair {src} -> {tgt} {clip!r}: validation uses training characters only")
+        if clip not in validation_set:
+            fail(f"validation pair {src} -> {tgt} {clip!r}: the clip is not a validation motion")
     for c in sorted(split - set(topology)):
         fail(f"character {c} has no topology")
 

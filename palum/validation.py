@@ -1,0 +1,189 @@
+"""The metric while training: the evaluation's error on the manifest's validation pairs.
+
+Validation pairs (``manifest["validation"]``, pipeline/splits.py) retarget held-out
+seen motions among training characters: no test character and no test motion is
+read, so choosing a checkpoint by them never looks at a test cell. Scoring runs the
+production inference path (palum/infer.py: sliding windows, fixed decoder noise) and
+the evaluation's own error (palum/evaluate.py ``clip_error``: squared position error
+in units of the target's SAN height), averaged as the report averages: per clip ->
+per character pair -> per kind (intra / cross); ``mean`` is the mean of the kinds.
+
+The collapse check (:func:`representation_spread`) is here too: it says whether the
+encoder's H carries the motion or only the frame index (docs/TRAINING.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from pipeline.dataset import open_dataset
+
+from .data import CharacterBank
+from .infer import RetargetJob, retarget_clips
+from .kinematics import motion_features
+from .model import PalumModel
+
+
+@dataclass
+class _ValidationPair:
+    source: str
+    target: str
+    clip: str
+    kind: str
+
+
+def select_pairs(pairs: Sequence[Mapping], limit: int | None) -> list[Mapping]:
+    """At most ``limit`` pairs, spread evenly over the list (which the manifest sorts by
+    target, clip, source), alternating kinds so both intra and cross stay represented."""
+    if limit is None or limit >= len(pairs):
+        return list(pairs)
+    by_kind: dict[str, list[Mapping]] = {}
+    for p in pairs:
+        by_kind.setdefault(p["kind"], []).append(p)
+    chosen: list[Mapping] = []
+    share = max(1, limit // max(1, len(by_kind)))
+    for kind in sorted(by_kind):
+        group = by_kind[kind]
+        step = max(1, len(group) // share)
+        chosen.extend(group[::step][:share])
+    return chosen
+
+
+class Validator:
+    """Scores a model on (a fixed subset of) the validation pairs; holds their data in memory."""
+
+    def __init__(self, dataset_dir: str | Path, manifest: Mapping, bank: CharacterBank,
+                 max_pairs: int | None = 48, batch_size: int = 64):
+        raw = list(manifest.get("validation") or [])
+        if not raw:
+            raise ValueError("the split manifest has no validation pairs (add [validation_motions] to the spec "
+                             "and rebuild it with `palum-batch splits`)")
+        train = set(manifest["characters"]["train"])
+        for p in raw:
+            if p["source_character"] not in train or p["target_character"] not in train:
+                raise ValueError(f"validation pair {p}: validation uses training characters only")
+        self.pairs = [_ValidationPair(p["source_character"], p["target_character"], p["source_clip"], p["kind"])
+                      for p in select_pairs(raw, max_pairs)]
+        self.bank = bank
+        self.batch_size = batch_size
+        dataset = open_dataset(dataset_dir)
+        self.info = {c: dataset.character(c) for c in {x for p in self.pairs for x in (p.source, p.target)}}
+        needed = {(p.source, p.clip) for p in self.pairs} | {(p.target, p.clip) for p in self.pairs}
+        self.clips = {}
+        for clip in dataset.iter_clips(sorted({c for c, _ in needed}), sorted({k for _, k in needed}),
+                                       columns=["root_position", "rotation_6d", "positions"]):
+            if (clip.character, clip.clip) in needed:
+                self.clips[(clip.character, clip.clip)] = clip
+        missing = sorted(needed - set(self.clips))
+        if missing:
+            raise ValueError(f"{dataset_dir}: validation clips missing from the dataset: {missing[:5]}")
+
+    def clip_errors(self, model: PalumModel, device: torch.device | str = "cpu") -> list[float]:
+        """One evaluation error per pair, in ``self.pairs`` order."""
+        from .evaluate import clip_error, fk_positions
+
+        jobs = []
+        for p in self.pairs:
+            clip = self.clips[(p.source, p.clip)]
+            jobs.append(RetargetJob(self.bank.inputs[p.source], self.bank.inputs[p.target],
+                                    clip.root_position, clip.rotation_6d))
+        was_training = model.training
+        try:
+            results = retarget_clips(model, jobs, batch_size=self.batch_size, device=device)
+        finally:
+            model.train(was_training)
+        errors = []
+        for p, result in zip(self.pairs, results):
+            info = self.info[p.target]
+            predicted = fk_positions(info.skeleton, result.root_position, result.rotation_6d)
+            errors.append(clip_error(predicted, self.clips[(p.target, p.clip)].positions, info.height))
+        return errors
+
+    def score(self, model: PalumModel, device: torch.device | str = "cpu") -> dict[str, float]:
+        """``{"val_intra", "val_cross", "val_mean"}``: the report's averaging order (clip -> character
+        pair -> kind); NaN for a kind without pairs; ``val_mean`` is the mean of the non-empty kinds."""
+        errors = self.clip_errors(model, device)
+        per_pair: dict[tuple[str, str, str], list[float]] = {}
+        for p, e in zip(self.pairs, errors):
+            per_pair.setdefault((p.kind, p.source, p.target), []).append(e)
+        out = {}
+        for kind in ("intra", "cross"):
+            values = [float(np.mean(v)) for (k, _, _), v in per_pair.items() if k == kind]
+            out[f"val_{kind}"] = float(np.mean(values)) if values else math.nan
+        present = [out[k] for k in ("val_intra", "val_cross") if not math.isnan(out[k])]
+        out["val_mean"] = float(np.mean(present)) if present else math.nan
+        return out
+
+
+@torch.no_grad()
+def representation_spread(model: PalumModel, root_pos: torch.Tensor, rot6d: torch.Tensor, skeleton,
+                          seed: int = 0) -> dict[str, float]:
+    """How much of the motion the encoder's H carries (the collapse check).
+
+    Give a batch of windows of *different* clips on one skeleton: root_pos (b, t, 3) BVH
+    units, rot6d (b, t, j, 6), ``skeleton`` a SkeletonBatch of b copies. Returns
+
+    - ``h_across_clips``: std of H over the batch at the same frame and token, averaged;
+    - ``h_across_frames``: std of H over frames within a clip, averaged;
+    - ``output_std_across_clips`` / ``input_std_across_clips``: the same spread of the
+      decoder's 6D rotations (retargeting onto the source skeleton) and of the input's;
+    - ``output_change_when_shuffled``: mean absolute change of the decoded rotations when
+      H is permuted across the batch (0 = the decoder ignores which clip it was given).
+
+    A collapsed encoder has h_across_clips far below h_across_frames and an output that
+    does not change when H is shuffled; a healthy one is at least comparable.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        H = model.encoder(motion_features(root_pos, rot6d, skeleton), skeleton)  # (b, t, M, d)
+        generator = torch.Generator(device="cpu").manual_seed(seed)
+        noise = torch.rand(1, H.shape[1], skeleton.max_joints, 12, generator=generator).expand(
+            H.shape[0], -1, -1, -1).to(H.device)
+        _, rot = model.decoder(H, skeleton, noise=noise)
+        shift = torch.roll(torch.arange(H.shape[0]), 1)
+        _, rot_shuffled = model.decoder(H[shift], skeleton, noise=noise)
+    finally:
+        model.train(was_training)
+    mask = skeleton.joint_mask[:, None, :, None]
+    return {
+        "h_across_clips": float(H.std(dim=0).mean()),
+        "h_across_frames": float(H.std(dim=1).mean()),
+        "output_std_across_clips": float(rot.std(dim=0)[mask[0].expand_as(rot[0])].mean()),
+        "input_std_across_clips": float(rot6d.std(dim=0)[mask[0].expand_as(rot6d[0])].mean()),
+        "output_change_when_shuffled": float((rot - rot_shuffled).abs()[mask.expand_as(rot)].mean()),
+    }
+
+
+def collapse_check(model: PalumModel, dataset_dir: str | Path, bank: CharacterBank, character: str,
+                   clips: Sequence[str] | None = None, count: int = 16, window: int | None = None,
+                   starts: Sequence[int] | None = None) -> dict[str, float]:
+    """:func:`representation_spread` on ``window`` frames of ``count`` different clips of ``character``
+    (its clips in name order when ``clips`` is None), from frame 0 or from ``starts[i]`` for the
+    i-th clip read. ``bank`` must hold the character."""
+    from .data import pad_frames, relative_root
+    from .skeleton_batch import SkeletonBatch
+
+    window = window or model.config.window
+    dataset = open_dataset(dataset_dir)
+    names = sorted(clips) if clips is not None else None
+    roots, rots, used = [], [], []
+    for clip in dataset.iter_clips([character], names, columns=["root_position", "rotation_6d"]):
+        first = int(starts[len(used)]) if starts is not None else 0
+        first = max(0, min(first, clip.frames - window))
+        roots.append(relative_root(pad_frames(clip.root_position[first:first + window], window)))
+        rots.append(pad_frames(clip.rotation_6d[first:first + window], window))
+        used.append(clip.clip)
+        if len(used) == count:
+            break
+    if len(used) < 2:
+        raise ValueError(f"{dataset_dir}: character {character!r} needs at least 2 clips for the collapse check")
+    skeleton = SkeletonBatch.from_skeletons([bank.inputs[character]] * len(used))
+    stats = representation_spread(model, torch.from_numpy(np.stack(roots)), torch.from_numpy(np.stack(rots)), skeleton)
+    return {**stats, "clips": len(used)}
