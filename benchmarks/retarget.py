@@ -129,7 +129,7 @@ def untrained_checkpoint(path: Path, preset: str, dataset) -> Path:
 
     from palum.config import PalumConfig
     from palum.model import PalumModel
-    from palum.train import save_checkpoint
+    from palum.checkpoint import save_checkpoint
     from pipeline.names import BUILTIN_ID, NameEmbeddingCache, cache_path
 
     dim = NameEmbeddingCache(cache_path(dataset.root)).dim(BUILTIN_ID)
@@ -319,7 +319,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     from palum.data import CharacterBank
     from palum.infer import RetargetJob, retarget_clips, window_starts
     from palum.skeleton_batch import SkeletonInput
-    from palum.train import TrainingError, load_checkpoint
+    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
     from pipeline.dataset import DatasetError, open_dataset
     from pipeline.targets import TargetError, resolve_targets
 
@@ -367,10 +367,9 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     checkpoint = tmp / "checkpoint.pt"
     shutil.copy2(checkpoint_given, checkpoint)
     try:
-        meta = load_checkpoint(checkpoint)["meta"]
-    except TrainingError as error:
+        encoder_id, encoder_dim = read_checkpoint_encoder(checkpoint)
+    except CheckpointError as error:
         raise BenchError(str(error)) from None
-    encoder_id = meta.get("name_encoder_id")
     pairs, keys = select_pairs(dataset, sources, targets, args.clips)
 
     # ---- the model and the jobs of rows 1-2 (everything in memory before any timing)
@@ -379,7 +378,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     overlap = min(16, window // 2)  # retarget_clips' default
     try:
         rigs = resolve_targets(targets, dataset)
-        target_emb = R.target_name_embeddings(rigs, dataset, encoder_id, int(meta["name_encoder_dim"]))
+        target_emb = R.target_name_embeddings(rigs, dataset, encoder_id, encoder_dim)
     except (TargetError, R.RetargetError) as error:
         raise BenchError(str(error)) from None
     target_inputs = {r.name: SkeletonInput(parents=r.skeleton.parents, offsets=r.skeleton.offsets,

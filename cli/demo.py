@@ -30,7 +30,7 @@ def demo_command(out, checkpoint, frames, fresh):
     """
     from palum.render import render_addresses
     from palum.retarget import RetargetError, retarget_library
-    from palum.train import TrainingError, load_checkpoint
+    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
     from pipeline.export import export_results
     from pipeline.ingest import ingest
     from pipeline.names import embed_dataset_names
@@ -43,8 +43,8 @@ def demo_command(out, checkpoint, frames, fresh):
         raise click.ClickException(f"{checkpoint}: no such checkpoint (pass --checkpoint, or train one with "
                                    "`palum-batch train`)")
     try:
-        encoder_id = load_checkpoint(checkpoint)["meta"].get("name_encoder_id", "builtin:v1")
-    except TrainingError as error:
+        encoder_id, _ = read_checkpoint_encoder(checkpoint)
+    except CheckpointError as error:
         raise click.ClickException(str(error)) from None
     if not encoder_id.startswith("builtin"):
         raise click.ClickException(f"{checkpoint}: the demo embeds names with the built-in encoder, this model "

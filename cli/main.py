@@ -34,9 +34,11 @@ def _register() -> None:
     from .evaluate import evaluate_command
     from .render import render_command
     from .demo import demo_command
+    from .convert_checkpoint import convert_checkpoint_command
 
     for command in (ingest_command, inspect_command, embed_names_command, splits_command, train_command,
-                    retarget_command, export_bvh_command, evaluate_command, render_command, demo_command):
+                    retarget_command, export_bvh_command, evaluate_command, render_command, demo_command,
+                    convert_checkpoint_command):
         cli.add_command(command)
 
 

@@ -43,7 +43,6 @@ report counts them next to the manifest's excluded pairs (frame mismatches).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -61,6 +60,8 @@ from pipeline.groups import GROUP_NAMES, name_tokens
 from pipeline.rotations import rotation_6d_to_matrix
 from pipeline.skeleton import Skeleton, forward_kinematics
 from pipeline.splits import KINDS, SCENARIOS, SplitError, read_manifest
+
+from .checkpoint import checkpoint_id
 
 __all__ = [
     "METHODS", "PAPER_TABLE1", "EvaluationError", "EvalOptions", "EvaluationReport",
@@ -257,15 +258,6 @@ def resolve_dataset(manifest: Mapping[str, Any], dataset: str | os.PathLike | No
             return path
     shown = os.fspath(manifest_path) if manifest_path is not None else "the split manifest"
     raise EvaluationError(f"{shown} does not record the dataset it was built from: pass --dataset DATASET")
-
-
-def checkpoint_id(path: str | os.PathLike) -> str:
-    """sha256[:16] of a checkpoint file (the id retargeting results record)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:16]
 
 
 # ----------------------------------------------------------------------------

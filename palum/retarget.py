@@ -55,6 +55,14 @@ from pipeline.shards import (
 from pipeline.skeleton import forward_kinematics
 from pipeline.targets import TargetError, TargetRig, resolve_targets
 
+from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.checkpoint_id)
+    CheckpointError,
+    checkpoint_encoder,
+    checkpoint_id,
+    load_checkpoint,
+    model_from_checkpoint,
+)
+
 METHODS = ("palum", "copy")
 RESULTS_FORMAT = 1
 
@@ -92,19 +100,9 @@ _MODEL_LOCK = threading.Lock()
 _MAX_MODELS = 2
 
 
-def checkpoint_id(path: str | Path) -> str:
-    """sha256[:16] of the checkpoint file."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:16]
-
-
 def cached_model(path: str | Path, device: str = "cpu"):
     """(model in eval mode, checkpoint meta), loaded once per process for a given file version."""
     global MODEL_LOADS
-    from .train import load_checkpoint, model_from_checkpoint
 
     resolved = Path(path).resolve()
     stat = resolved.stat()
@@ -667,7 +665,6 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         if not checkpoint_path.is_file():
             raise RetargetError(f"{checkpoint_path}: no such checkpoint file")
         checkpoint_path = checkpoint_path.resolve()
-        from .train import TrainingError, load_checkpoint, model_from_checkpoint
         try:
             if in_process:  # the model this process's tasks will use
                 meta = cached_model(checkpoint_path, device)[1]
@@ -676,16 +673,12 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                 model_from_checkpoint(payload)
                 meta = dict(payload.get("meta") or {})
                 del payload
-        except TrainingError as error:
+            encoder_id, name_dim = checkpoint_encoder(meta, checkpoint_path)
+        except CheckpointError as error:
             raise RetargetError(str(error)) from None
         except (RuntimeError, ValueError, KeyError, TypeError) as error:
             raise RetargetError(f"{checkpoint_path}: cannot build the model from the checkpoint "
                                 f"({type(error).__name__}: {error})") from None
-        encoder_id, name_dim = meta.get("name_encoder_id"), meta.get("name_encoder_dim")
-        if encoder_id is None or name_dim is None:
-            raise RetargetError(f"{checkpoint_path}: the checkpoint records no name encoder "
-                                "(meta name_encoder_id / name_encoder_dim)")
-        name_dim = int(name_dim)
         cached = NameEmbeddingCache(cache_path(dataset.root))
         cached_dim = cached.dim(encoder_id)
         if cached_dim is None:

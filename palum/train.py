@@ -11,8 +11,9 @@ gloo on CPU). The loop reads top to bottom:
     report     -> losses.csv, loss curve PNG
 
 A checkpoint carries the config, the name encoder id and dimension, the
-dataset id, the split manifest's hash, the step and the optimiser state, so
-``--resume`` continues exactly and a checkpoint can always say how it was made.
+dataset id, the split manifest's hash, the step, the optimiser and RNG states, so
+``--resume`` continues exactly and a checkpoint can always say how it was made. It is
+plain data (palum.checkpoint: tensors and JSON, read with ``weights_only=True``).
 """
 
 from __future__ import annotations
@@ -34,16 +35,25 @@ from torch import nn
 
 from pipeline.splits import read_manifest
 
+from .checkpoint import (  # noqa: F401  (the checkpoint names stay importable from palum.train)
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    export_checkpoint,
+    load_checkpoint,
+    model_from_checkpoint,
+    save_checkpoint,
+)
 from .config import PalumConfig
 from .data import CharacterBank, WindowStream, open_training_data, training_batches
 from .model import PalumModel
 from .skeleton_batch import TrainingBatch
 
-CHECKPOINT_FORMAT = 1
-
 
 class TrainingError(RuntimeError):
-    """A training run that cannot start or resume."""
+    """A training run that cannot start or resume (a checkpoint it cannot read included).
+
+    Checkpoint I/O lives in :mod:`palum.checkpoint` and raises its CheckpointError;
+    :func:`train` reports those as TrainingError."""
 
 
 class TrainingObjective(nn.Module):
@@ -124,78 +134,6 @@ def training_characters(manifest: dict) -> tuple[list[tuple[str, str]], list[str
     if not clips:
         raise TrainingError("the split manifest lists no training clips")
     return clips, characters
-
-
-def _write_payload(path: str | Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def save_checkpoint(path: Path, model: PalumModel, optimizer, step: int, meta: dict, rng_state: dict | None) -> None:
-    """Write a checkpoint atomically."""
-    _write_payload(path, {
-        "format": CHECKPOINT_FORMAT,
-        "config": model.config.to_dict(),
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict() if optimizer is not None else None,
-        "step": step,
-        "meta": meta,
-        "rng": rng_state,
-    })
-
-
-def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise TrainingError(f"{path}: no such checkpoint")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as error:  # torch raises many types for a damaged file
-        raise TrainingError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise TrainingError(f"{path}: not a palum-batch checkpoint (format {CHECKPOINT_FORMAT})")
-    return payload
-
-
-def model_from_checkpoint(payload: dict) -> PalumModel:
-    model = PalumModel(PalumConfig.from_dict(payload["config"]))
-    model.load_state_dict(payload["model"])
-    return model
-
-
-def export_checkpoint(src: str | Path, dst: str | Path) -> dict:
-    """Write an inference checkpoint from the training checkpoint ``src``: the same format
-    (load_checkpoint, model_from_checkpoint and palum.retarget read it) with the optimiser
-    state and RNG states dropped; meta is kept plus ``exported_from`` (src) and ``step``.
-    Returns {"src", "dst", "step", "src_bytes", "dst_bytes"}."""
-    src, dst = Path(src), Path(dst)
-    if dst.resolve() == src.resolve():
-        raise TrainingError(f"{dst}: the export would overwrite its own training checkpoint")
-    payload = load_checkpoint(src)
-    try:
-        model_from_checkpoint(payload)  # refuse a checkpoint that cannot build its model
-    except (RuntimeError, ValueError, KeyError, TypeError) as error:
-        raise TrainingError(f"{src}: cannot build the model from the checkpoint "
-                            f"({type(error).__name__}: {error})") from None
-    step = int(payload.get("step") or 0)
-    meta = {**dict(payload.get("meta") or {}), "exported_from": str(src), "step": step}
-    _write_payload(dst, {
-        "format": CHECKPOINT_FORMAT,
-        "config": payload["config"],
-        "model": payload["model"],
-        "optimizer": None,
-        "step": step,
-        "meta": meta,
-        "rng": None,
-    })
-    return {"src": str(src), "dst": str(dst), "step": step,
-            "src_bytes": src.stat().st_size, "dst_bytes": dst.stat().st_size}
 
 
 def _rng_state(device: torch.device) -> dict:
@@ -308,7 +246,10 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     # ---- resume
     start_step, payload = 0, None
     if options.resume and checkpoint_path.exists():
-        payload = load_checkpoint(checkpoint_path)
+        try:
+            payload = load_checkpoint(checkpoint_path)
+        except CheckpointError as error:
+            raise TrainingError(str(error)) from None
         if not payload.get("optimizer") or not payload.get("rng"):
             raise TrainingError(f"{checkpoint_path}: cannot resume: an inference checkpoint (no optimiser or RNG "
                                 "state, e.g. from export_checkpoint)")

@@ -363,9 +363,10 @@ def _untrained_checkpoint(world, path):
     """A real (untrained, tiny) checkpoint: the model path of evaluate runs without minutes of training."""
     import torch
 
+    from palum.checkpoint import save_checkpoint
     from palum.config import PalumConfig
+    from palum.data import open_training_data
     from palum.model import PalumModel
-    from palum.train import open_training_data, save_checkpoint
     from pipeline.names import embed_dataset_names
 
     embed_dataset_names(world["dataset"])

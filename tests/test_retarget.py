@@ -16,10 +16,10 @@ from click.testing import CliRunner
 import palum.retarget as retarget_module
 from cli.export_bvh import export_bvh_command
 from cli.retarget import retarget_command
+from palum.checkpoint import save_checkpoint
 from palum.config import PalumConfig
 from palum.model import PalumModel
 from palum.retarget import RetargetError, clear_model_cache, read_results, result_arrays, retarget_library
-from palum.train import save_checkpoint
 from pipeline.bvh import read_bvh, write_bvh
 from pipeline.dataset import open_dataset
 from pipeline.export import export_results

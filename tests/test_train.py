@@ -21,19 +21,17 @@ from torch import nn
 from cli.train import train_command
 from palum.config import PalumConfig
 from palum.data import CharacterBank, WindowStream, collate_windows, open_training_data
-from palum.kinematics import FEATURE_DIM
-from palum.model import PalumModel
-from palum.skeleton_batch import TrainingBatch
-from palum.train import (
-    TrainingError,
-    TrainingObjective,
-    TrainOptions,
+from palum.checkpoint import (
+    CheckpointError,
     export_checkpoint,
     load_checkpoint,
     model_from_checkpoint,
     save_checkpoint,
-    train,
 )
+from palum.kinematics import FEATURE_DIM
+from palum.model import PalumModel
+from palum.skeleton_batch import SkeletonBatch, TrainingBatch
+from palum.train import TrainingError, TrainingObjective, TrainOptions, train
 from pipeline.synthetic import build_example_dataset, write_example_splits
 
 pytestmark = pytest.mark.usefixtures("single_thread")
@@ -115,7 +113,8 @@ def _init_gloo(rank: int, world: int, init_file: Path) -> None:
 def _ddp_step_worker(rank: int, world: int, folder: str) -> None:
     torch.set_num_threads(1)
     folder = Path(folder)
-    setup = torch.load(folder / "setup.pt", weights_only=False)
+    with torch.serialization.safe_globals([TrainingBatch, SkeletonBatch]):
+        setup = torch.load(folder / "setup.pt", weights_only=True)
     _init_gloo(rank, world, folder / "init")
     try:
         model = PalumModel(PalumConfig.from_dict(setup["config"]))
@@ -159,8 +158,8 @@ def test_ddp_step_on_two_processes_equals_one_process_on_the_whole_batch(data, t
     mp.spawn(_ddp_step_worker, args=(2, str(tmp_path)), nprocs=2, join=True)
 
     one_step(TrainingObjective(model), model, batch)  # one process, all 4 samples
-    rank0 = torch.load(tmp_path / "rank0.pt")
-    rank1 = torch.load(tmp_path / "rank1.pt")
+    rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
     moved = 0.0
     for name, value in model.state_dict().items():
         assert torch.equal(rank0[name], rank1[name]), f"{name}: the ranks disagree"
@@ -292,7 +291,7 @@ def test_damaged_checkpoints_name_their_path(data, straight, tmp_path):
     torch.save({"weights": torch.zeros(2)}, foreign)
     for path, message in ((truncated, "not a readable checkpoint"), (garbage, "not a readable checkpoint"),
                           (foreign, "not a palum-batch checkpoint"), (tmp_path / "missing.pt", "no such checkpoint")):
-        with pytest.raises(TrainingError, match=message) as error:
+        with pytest.raises(CheckpointError, match=message) as error:
             load_checkpoint(path)
         assert str(path) in str(error.value)
     out = tmp_path / "run"
@@ -328,7 +327,7 @@ def test_export_checkpoint_is_smaller_and_gives_identical_outputs(data, straight
     assert [r["status"] for r in read_results(tmp_path / "results")] == ["ok"]
     clear_model_cache()
 
-    with pytest.raises(TrainingError, match="overwrite its own"):
+    with pytest.raises(CheckpointError, match="overwrite its own"):
         export_checkpoint(src, src)
     run = tmp_path / "run"
     run.mkdir()
