@@ -60,7 +60,8 @@ def main() -> None:
 
     from palum.config import PalumConfig
     from palum.data import CharacterBank
-    from palum.train import TrainOptions, load_checkpoint, model_from_checkpoint, train
+    from palum.checkpoint import load_checkpoint, model_from_checkpoint
+    from palum.train import TrainOptions, train
     from palum.validation import collapse_check
     from pipeline.dataset import open_dataset
 

@@ -23,7 +23,7 @@ def diagnose_command(dataset, checkpoint, character, count, as_json):
     clips. A collapsed encoder (H says *when*, not *what*) has H across clips far below H across
     frames and an output that ignores the shuffle; a healthy one is comparable on both."""
     from palum.data import CharacterBank, ensure_name_embeddings
-    from palum.train import TrainingError, load_checkpoint, model_from_checkpoint
+    from palum.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
     from palum.validation import collapse_check
     from pipeline.dataset import DatasetError, open_dataset
 
@@ -39,7 +39,7 @@ def diagnose_command(dataset, checkpoint, character, count, as_json):
             raise click.ClickException(f"{dataset}: no character {character!r} (has {', '.join(data.characters)})")
         bank = CharacterBank.from_dataset(data, encoder_id, [character])
         stats = collapse_check(model, dataset, bank, character, count=count)
-    except (TrainingError, DatasetError, ValueError, KeyError) as error:
+    except (CheckpointError, DatasetError, ValueError, KeyError) as error:
         raise click.ClickException(str(error)) from None
     if as_json:
         click.echo(json.dumps(stats, indent=1, sort_keys=True))

@@ -35,10 +35,11 @@ def _register() -> None:
     from .render import render_command
     from .demo import demo_command
     from .diagnose import diagnose_command
+    from .convert_checkpoint import convert_checkpoint_command
 
     for command in (ingest_command, inspect_command, embed_names_command, splits_command, train_command,
                     retarget_command, export_bvh_command, evaluate_command, render_command, demo_command,
-                    diagnose_command):
+                    diagnose_command, convert_checkpoint_command):
         cli.add_command(command)
 
 

@@ -170,7 +170,7 @@ def test_paired_training_reads_only_training_and_validation_clips_and_logs_the_m
     assert rows[0]["pos"] and not rows[0]["cyc"]  # the paired terms, no cycle pass
     best = min(float(r["val_mean"]) for r in scored)
     assert summary["best_val_mean"] == pytest.approx(best, rel=1e-5)
-    from palum.train import load_checkpoint
+    from palum.checkpoint import load_checkpoint
     assert load_checkpoint(out / "best.pt")["meta"]["val_mean"] == pytest.approx(best, rel=1e-5)
 
 
@@ -199,7 +199,7 @@ def test_a_short_paired_run_does_not_collapse(data):
     config = PalumConfig.preset("tiny", batch_size=4, window=16, **PAIRED)
     train(TrainOptions(dataset=data["dataset"], splits=data["splits"], out=str(out), steps=60,
                        checkpoint_every=60, log_every=20, validate_every=0, progress=False, seed=3), config)
-    from palum.train import load_checkpoint, model_from_checkpoint
+    from palum.checkpoint import load_checkpoint, model_from_checkpoint
     payload = load_checkpoint(out / "checkpoint.pt")
     model = model_from_checkpoint(payload)
     dataset, encoder_id, _ = open_training_data(data["dataset"])
