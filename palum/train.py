@@ -22,6 +22,7 @@ import csv
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -113,7 +114,7 @@ def lr_at(step: int, base_lr: float, warmup: int = 200, schedule: str = "constan
     if schedule != "cosine" or total_steps <= warmup:
         return base_lr
     progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
-    return base_lr * (min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + np.cos(np.pi * progress)))
+    return float(base_lr * (min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))))
 
 
 LOSS_TERMS = ("total", "rec", "cyc", "root", "pos", "rot", "vel")
