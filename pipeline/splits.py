@@ -531,6 +531,90 @@ def _counts(manifest: Mapping[str, Any]) -> dict:
     }
 
 
+def _json_type(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, str):
+        shown = value if len(value) <= 40 else value[:37] + "..."
+        return f"a string ({shown!r})"
+    if isinstance(value, (int, float)):
+        return f"a number ({value!r})"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, Mapping):
+        return "an object"
+    return type(value).__name__
+
+
+def _check_manifest_types(manifest: Mapping[str, Any]) -> None:
+    """Raise :class:`SplitManifestError` naming the key of the first value of a wrong JSON type
+    (a string where a list belongs, a null, ...), so that the invariant checks that follow (and
+    every reader after them) only meet the types the manifest format has."""
+
+    def wrong(key: str, expected: str, value: Any) -> SplitManifestError:
+        return SplitManifestError(f"manifest key {key!r} must be {expected}, got {_json_type(value)}")
+
+    def obj(key: str, value: Any) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise wrong(key, "an object", value)
+        return value
+
+    def strings(key: str, value: Any) -> None:
+        if not isinstance(value, list):
+            raise wrong(key, "a list of strings", value)
+        for i, item in enumerate(value):
+            if not isinstance(item, str):
+                raise wrong(f"{key}[{i}]", "a string", item)
+
+    def fields(key: str, value: Any, names: Sequence[str], required: bool = True) -> None:
+        row = obj(key, value)
+        for name in names:
+            if name in row and not isinstance(row[name], str):
+                raise wrong(f"{key}.{name}", "a string", row[name])
+            if required and name not in row:
+                raise SplitManifestError(f"manifest key {key!r} lacks {name!r}")
+
+    header = obj("header", manifest["header"])
+    if "counts" in header:
+        obj("header.counts", header["counts"])
+    characters = obj("characters", manifest["characters"])
+    for name in ("train", "test"):
+        if name not in characters:
+            raise SplitManifestError(f"manifest key 'characters' lacks {name!r}")
+    for name in ("train", "test", "absent_optional", "ignored"):
+        if name in characters:
+            strings(f"characters.{name}", characters[name])
+    motions = obj("motions", manifest["motions"])
+    for name in ("seen", "unseen", "excluded"):
+        if name not in motions:
+            raise SplitManifestError(f"manifest key 'motions' lacks {name!r}")
+        strings(f"motions.{name}", motions[name])
+    for character, signature in obj("topology", manifest["topology"]).items():
+        if not isinstance(signature, str):
+            raise wrong(f"topology.{character}", "a string", signature)
+    for clip, per in obj("frames", manifest["frames"]).items():
+        for character, count in obj(f"frames.{clip}", per).items():
+            if isinstance(count, bool) or not isinstance(count, int):
+                raise wrong(f"frames.{clip}.{character}", "a whole number", count)
+    if not isinstance(manifest["training_clips"], list):
+        raise wrong("training_clips", "a list", manifest["training_clips"])
+    for i, row in enumerate(manifest["training_clips"]):
+        fields(f"training_clips[{i}]", row, ("character", "clip"))
+    for scenario, pairs in obj("scenarios", manifest["scenarios"]).items():
+        if not isinstance(pairs, list):
+            raise wrong(f"scenarios.{scenario}", "a list", pairs)
+        for i, pair in enumerate(pairs):
+            fields(f"scenarios.{scenario}[{i}]", pair, _PAIR_KEYS, required=False)
+    if not isinstance(manifest["excluded"], list):
+        raise wrong("excluded", "a list", manifest["excluded"])
+    for i, row in enumerate(manifest["excluded"]):
+        fields(f"excluded[{i}]", row, (*_PAIR_KEYS, "scenario", "reason"), required=False)
+    for character, clips in obj("missing_clips", manifest["missing_clips"]).items():
+        strings(f"missing_clips.{character}", clips)
+
+
 def validate_manifest(manifest: Mapping[str, Any]) -> None:
     """Raise :class:`SplitManifestError` on any invariant violation.
 
@@ -548,7 +632,7 @@ def validate_manifest(manifest: Mapping[str, Any]) -> None:
         problems.append(msg)
 
     if not isinstance(manifest, Mapping):
-        raise SplitManifestError(f"manifest must be a mapping, got {type(manifest).__name__}")
+        raise SplitManifestError(f"manifest must be a JSON object, got {_json_type(manifest)}")
     required = ("format", "header", "characters", "topology", "motions", "frames",
                 "training_clips", "scenarios", "excluded", "missing_clips")
     absent = [k for k in required if k not in manifest]
@@ -556,6 +640,7 @@ def validate_manifest(manifest: Mapping[str, Any]) -> None:
         raise SplitManifestError(f"manifest lacks key(s) {', '.join(absent)}")
     if manifest["format"] != MANIFEST_FORMAT:
         raise SplitManifestError(f"manifest format is {manifest['format']!r}, expected {MANIFEST_FORMAT!r}")
+    _check_manifest_types(manifest)
     try:
         chars = manifest["characters"]
         train, test = list(chars["train"]), list(chars["test"])
@@ -700,8 +785,13 @@ def read_manifest(path: str | os.PathLike, *, validate: bool = True) -> dict:
         manifest = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SplitManifestError(f"{shown}: split manifest not found") from None
+    except UnicodeDecodeError as exc:
+        raise SplitManifestError(f"{shown}: not a split manifest (not UTF-8 JSON text: byte {exc.start} "
+                                 f"is {exc.object[exc.start:exc.start + 1]!r})") from None
     except json.JSONDecodeError as exc:
         raise SplitManifestError(f"{shown}: invalid JSON: {exc}") from None
+    except OSError as exc:
+        raise SplitManifestError(f"{shown}: cannot read the split manifest: {exc.strerror or exc}") from None
     if validate:
         try:
             validate_manifest(manifest)
