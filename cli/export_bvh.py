@@ -14,7 +14,9 @@ def export_bvh_command(results, out):
     Each file uses the target character's full original rig: joints the joint policy
     removed (fingers, accessories) are at their rest pose, every joint keeps its name,
     channel layout and Euler order, and the frame time is the clip's as ingested.
-    Error rows of RESULTS are skipped and listed.
+    Error rows of RESULTS are skipped and listed. File names are unique: where two rows
+    would share one (`Walk` and `Walk `; `A` + `B__C` and `A__B` + `C`; letter case), the
+    later rows get `~<8 hex digits>` before `.bvh`, so no file overwrites another.
     """
     from pipeline.export import ExportError, export_results
 

@@ -14,10 +14,17 @@ positions (to the six decimals BVH text keeps). Non-root joints with position ch
 their rest offsets; the root's position channels get ``root_position``.
 
 Error rows have no motion: they are skipped and reported.
+
+File names are unique within an export: when two rows would get the same file (names that differ
+only in what :func:`safe_file_name` changes, ``Walk`` and ``Walk ``; ``A`` + ``B__C`` and ``A__B``
++ ``C``; or only in letter case, which some file systems do not tell apart), the first in plan
+order keeps the plain name and every later one gets ``~<hash>`` (8 hex digits of its exact
+target, source character and clip) before ``.bvh``, so no file overwrites another.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from pathlib import Path
@@ -42,6 +49,22 @@ def safe_file_name(name: str) -> str:
     """A name usable as one path component (separators and control characters -> '_')."""
     cleaned = _UNSAFE.sub("_", str(name)).strip()
     return "_" if cleaned in ("", ".", "..") else cleaned
+
+
+def export_file_name(target: str, source_character: str, clip: str, taken: set[str] | None = None) -> Path:
+    """``<target>/<source_character>__<clip>.bvh``, made unique against ``taken`` (relative paths
+    already used, compared case-insensitively; the chosen one is added to it)."""
+    folder = safe_file_name(target)
+    stem = f"{safe_file_name(source_character)}__{safe_file_name(clip)}"
+    path = f"{folder}/{stem}.bvh"
+    if taken is not None:
+        if path.casefold() in taken:
+            key = json.dumps([str(target), str(source_character), str(clip)], ensure_ascii=False)
+            path = f"{folder}/{stem}~{hashlib.sha256(key.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}.bvh"
+            if path.casefold() in taken:  # one row twice (results do not repeat rows): never overwrite
+                raise ExportError(f"{target}/{source_character}/{clip}: two result rows for one clip x target")
+        taken.add(path.casefold())
+    return Path(path)
 
 
 def result_to_bvh(row: dict, target_row: dict) -> tuple[Skeleton, Motion]:
@@ -92,6 +115,7 @@ def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list |
     targets = {row["character"]: row for row in pq.read_table(targets_path).to_pylist()}
     out = Path(out_dir)
     written: list[Path] = []
+    taken: set[str] = set()
     for part in result_parts(results):
         for row in pq.read_table(part).to_pylist():
             key = {k: row[k] for k in ("source_character", "clip", "target")}
@@ -105,8 +129,7 @@ def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list |
                     skipped.append({**key, "reason": f"target {row['target']!r} is not in {targets_path}"})
                 continue
             skeleton, motion = result_to_bvh(row, target_row)
-            path = out / safe_file_name(row["target"]) / \
-                f"{safe_file_name(row['source_character'])}__{safe_file_name(row['clip'])}.bvh"
+            path = out / export_file_name(row["target"], row["source_character"], row["clip"], taken)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_bvh(path, skeleton, motion)
             written.append(path)

@@ -71,6 +71,33 @@ def small(tmp_path_factory):
     return {"root": root, "library": library, "dataset": dataset, "checkpoint": checkpoint}
 
 
+# ---------------------------------------------------------------- 5. export names that would collide
+
+def test_export_names_are_unique_and_the_count_is_true(tmp_path):
+    library = tmp_path / "lib"
+    _write_clip(library / "A" / "Walk.bvh", seed=0)
+    _write_clip(library / "A" / "Walk .bvh", seed=1)   # safe_file_name strips the space
+    _write_clip(library / "A" / "B__C.bvh", seed=2)    # A + B__C ...
+    _write_clip(library / "A__B" / "C.bvh", seed=3)    # ... and A__B + C: both A__B__C.bvh
+    _write_clip(library / "A" / "walk.bvh", seed=4)    # one file with Walk.bvh where case does not count
+    dataset, results, bvh = tmp_path / "ds", tmp_path / "results", tmp_path / "bvh"
+    assert ingest([library], dataset, MIXAMO).clips_written == 5
+    runner = CliRunner()
+    done = runner.invoke(cli, ["retarget", "--method", "copy", "--motions", str(dataset), "--to", "A", "--out",
+                               str(results), "--quiet"])
+    assert done.exit_code == 0, done.output
+    exported = runner.invoke(cli, ["export-bvh", str(results), "--out", str(bvh)])
+    assert exported.exit_code == 0, exported.output
+    files = sorted(p.name for p in (bvh / "A").iterdir())
+    assert len(files) == len({f.casefold() for f in files}) == 5
+    assert f"{bvh}: 5 BVH files written" in exported.output
+    assert "A__Walk.bvh" in files and "A__B__C.bvh" in files  # the first of each keeps the plain name
+    renamed = [f for f in files if "~" in f]
+    assert len(renamed) == 3 and all(len(f.split("~")[1]) == len("12345678.bvh") for f in renamed)
+    again = runner.invoke(cli, ["export-bvh", str(results), "--out", str(bvh)])
+    assert again.exit_code == 0 and sorted(p.name for p in (bvh / "A").iterdir()) == files  # stable names
+
+
 # ---------------------------------------------------------------- 6. split manifests of wrong types
 
 @pytest.fixture(scope="module")
