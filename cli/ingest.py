@@ -45,12 +45,14 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
 
     Every input file becomes exactly one clip row or one reject row with a reason.
     Re-running adds only files not yet in the dataset; a killed run is completed
-    by the next one.
+    by the next one. One ingest at a time per dataset: a second one is refused
+    while the first runs.
 
     \b
     Exit status: 0 all files ingested; 3 some files rejected (listed by
     `palum-batch inspect`); 4 --strict stopped at a rejected file; 1 the run
-    could not start (bad option, unreadable policy, dataset of other options).
+    could not start or stopped (bad option, unreadable policy, dataset of other
+    options, another process writing the dataset, a full disk).
     """
     try:
         joint_policy = load_policy(policy)
@@ -77,6 +79,9 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
                          progress=progress)
     except (IngestError, DatasetError) as error:
         raise click.ClickException(str(error)) from None
+    except OSError as error:  # a full disk, a read-only folder: what was written stays consistent
+        raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the files written so far "
+                                   "are kept, and re-running ingest completes the dataset") from None
     finally:
         if bar is not None:
             bar.close()

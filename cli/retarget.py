@@ -45,12 +45,14 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
     manifest.json (docs/CONVENTIONS.md). Re-running the same command completes a killed
-    run; parts already written are skipped. A clip that cannot be retargeted becomes an
-    error row with the reason; `palum-batch export-bvh RESULTS --out DIR` writes BVH files.
+    run; parts already written are skipped; a second run into the same --out is refused
+    while the first runs. A clip that cannot be retargeted becomes an error row with the
+    reason; `palum-batch export-bvh RESULTS --out DIR` writes BVH files.
 
     \b
     Exit status: 0 every row ok; 3 some rows are errors (listed); 1 the run could not
-    start (missing checkpoint, unknown target, results folder of another run).
+    start or stopped (missing checkpoint, unknown target, results folder of another run
+    or being written by another process, a full disk).
     """
     from tqdm import tqdm
 
@@ -77,6 +79,9 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
                                    progress=progress, encoder=encoder)
     except (RetargetError, DatasetError, NameEmbeddingError) as error:
         raise click.ClickException(str(error)) from None
+    except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept
+        raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the parts written so far "
+                                   "are kept, and re-running the same command completes the results") from None
     finally:
         if bar is not None:
             bar.close()

@@ -10,7 +10,9 @@ it writes one Parquet part, ``RESULTS/parts/part-<hash>.parquet``, atomically, n
 of its rows (clip keys and contents, target skeletons), the method and the checkpoint id. A
 re-run skips every part that exists, so a killed run is completed by the next one and no row
 is lost or written twice. A results folder belongs to one plan: a run with another plan
-(other clips, targets, checkpoint or ``batch_clips``) is refused instead of mixing parts.
+(other clips, targets, checkpoint or ``batch_clips``) is refused instead of mixing parts, and to
+one run at a time: the run holds ``RESULTS/.lock`` (pipeline.shards.FolderLock) throughout, and a
+second run into the same folder is refused while the first is alive.
 
 Tasks run in this process (``workers=1``), on a local Dask cluster of ``workers`` processes
 (one thread each), or on an existing scheduler (its workers must see the dataset, checkpoint and
@@ -50,13 +52,15 @@ from pipeline.names import (
 )
 from pipeline.rotations import rotation_6d_to_matrix
 from pipeline.shards import (
-    FLOAT_LIST, SKELETON_SCHEMA, atomic_write_json, atomic_write_table, remove_stale_temporaries,
+    FLOAT_LIST, SKELETON_SCHEMA, FolderBusy, FolderLock, atomic_write_json, atomic_write_table,
+    remove_stale_temporaries,
 )
 from pipeline.skeleton import forward_kinematics
 from pipeline.targets import TargetError, TargetRig, resolve_targets
 
 METHODS = ("palum", "copy")
 RESULTS_FORMAT = 1
+RESULTS_FILES = ("manifest.json", "targets.parquet", "parts")  # what a run writes into RESULTS
 
 RESULT_SCHEMA = pa.schema([
     ("source_character", pa.string()),
@@ -715,73 +719,83 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     part_names = [t.part for t in tasks]
     run_id = _stable_hash(part_names)[:16]
 
-    # ---- the results folder: one plan per folder
-    manifest_path = results / "manifest.json"
-    if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        if previous.get("run_id") != run_id:
-            raise RetargetError(
-                f"{results} holds the results of another run (method {previous.get('method')!r}, checkpoint "
-                f"{previous.get('checkpoint_id')!r}, targets {previous.get('targets')}, other clips or "
-                "--batch-clips); retarget into a new --out, or repeat that run's options to complete it")
-    foreign = sorted(p.name for p in (results / "parts").glob("part-*.parquet")
-                     if p.name not in set(part_names)) if (results / "parts").is_dir() else []
-    if foreign:
-        raise RetargetError(f"{results}/parts holds {len(foreign)} part(s) of another run (e.g. {foreign[0]}); "
-                            "retarget into a new --out")
-    results.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(results)
-    atomic_write_table(results / "targets.parquet",
-                       pa.Table.from_pylist([r.row for r in rigs], schema=SKELETON_SCHEMA))
-    manifest = {
-        "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
-        "checkpoint": {"path": str(checkpoint_path) if checkpoint_path else None, "id": ck_id},
-        "checkpoint_id": ck_id, "name_encoder_id": encoder_id,
-        "dataset": {"path": str(dataset.root.resolve()), "id": dataset.dataset_id},
-        "targets": [r.name for r in rigs], "target_sources": {r.name: r.origin for r in rigs},
-        "selection": {"characters": list(characters) if characters is not None else None,
-                      "clips_glob": clips_glob, "pairs": pairs is not None},
-        "batch_clips": batch_clips, "parts": part_names, "versions": _versions(),
-    }
-    atomic_write_json(manifest_path, {**manifest, "complete": False})
+    # ---- the results folder: one plan per folder, one writer at a time
+    try:
+        results.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise RetargetError(f"{results}: cannot create the results folder: {error.strerror or error}") from None
+    try:
+        lock = FolderLock(results, "retarget").acquire()
+    except FolderBusy as error:
+        raise RetargetError(str(error)) from None
+    try:
+        manifest_path = results / "manifest.json"
+        if manifest_path.exists():
+            previous = json.loads(manifest_path.read_text())
+            if previous.get("run_id") != run_id:
+                raise RetargetError(
+                    f"{results} holds the results of another run (method {previous.get('method')!r}, checkpoint "
+                    f"{previous.get('checkpoint_id')!r}, targets {previous.get('targets')}, other clips or "
+                    "--batch-clips); retarget into a new --out, or repeat that run's options to complete it")
+        foreign = sorted(p.name for p in (results / "parts").glob("part-*.parquet")
+                         if p.name not in set(part_names)) if (results / "parts").is_dir() else []
+        if foreign:
+            raise RetargetError(f"{results}/parts holds {len(foreign)} part(s) of another run (e.g. {foreign[0]}); "
+                                "retarget into a new --out")
+        remove_stale_temporaries(results, RESULTS_FILES)
+        atomic_write_table(results / "targets.parquet",
+                           pa.Table.from_pylist([r.row for r in rigs], schema=SKELETON_SCHEMA))
+        manifest = {
+            "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
+            "checkpoint": {"path": str(checkpoint_path) if checkpoint_path else None, "id": ck_id},
+            "checkpoint_id": ck_id, "name_encoder_id": encoder_id,
+            "dataset": {"path": str(dataset.root.resolve()), "id": dataset.dataset_id},
+            "targets": [r.name for r in rigs], "target_sources": {r.name: r.origin for r in rigs},
+            "selection": {"characters": list(characters) if characters is not None else None,
+                          "clips_glob": clips_glob, "pairs": pairs is not None},
+            "batch_clips": batch_clips, "parts": part_names, "versions": _versions(),
+        }
+        atomic_write_json(manifest_path, {**manifest, "complete": False})
 
-    # ---- run what is missing
-    todo = [t for t in tasks if not _part_complete(results / "parts" / t.part, t.num_rows)]
-    state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
-    model_loads: dict[int, int] = {}
-    tasks_per_worker: dict[int, int] = collections.Counter()
-    window = max(2, 2 * max(workers, 1))
-    if progress is not None:
-        progress(None, state)  # the start, so a progress bar's clock starts with the work
-    for report in map_in_order(run_task, todo, workers=workers, scheduler=scheduler, window=window):
-        model_loads[report.pid] = max(model_loads.get(report.pid, 0), report.model_loads)
-        tasks_per_worker[report.pid] += 1
-        state.tasks_done += 1
-        state.clips_done += report.clips
-        state.rows_done += report.rows
-        state.errors += len(report.errors)
+        # ---- run what is missing
+        todo = [t for t in tasks if not _part_complete(results / "parts" / t.part, t.num_rows)]
+        state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
+        model_loads: dict[int, int] = {}
+        tasks_per_worker: dict[int, int] = collections.Counter()
+        window = max(2, 2 * max(workers, 1))
         if progress is not None:
-            progress(report, state)
-    seconds = time.perf_counter() - started
+            progress(None, state)  # the start, so a progress bar's clock starts with the work
+        for report in map_in_order(run_task, todo, workers=workers, scheduler=scheduler, window=window):
+            model_loads[report.pid] = max(model_loads.get(report.pid, 0), report.model_loads)
+            tasks_per_worker[report.pid] += 1
+            state.tasks_done += 1
+            state.clips_done += report.clips
+            state.rows_done += report.rows
+            state.errors += len(report.errors)
+            if progress is not None:
+                progress(report, state)
+        seconds = time.perf_counter() - started
 
-    # ---- counts over every part of the plan (this run's and earlier runs')
-    status = read_results(results, columns=["source_character", "clip", "target", "status", "error"]) \
-        if part_names else []
-    error_rows = [{k: r[k] for k in ("source_character", "clip", "target", "error")}
-                  for r in status if r["status"] != "ok"]
-    counts = {"rows": len(status), "ok": len(status) - len(error_rows), "errors": len(error_rows),
-              "clips": len({(r[0], r[1]) for r in rows}), "targets": len(rigs), "parts": len(part_names)}
-    atomic_write_json(manifest_path, {**manifest, "complete": counts["rows"] == len(rows), "counts": counts})
-    return {
-        "results": str(results), "method": method, "checkpoint": manifest["checkpoint"]["path"],
-        "checkpoint_id": ck_id, "dataset": str(dataset.root), "dataset_id": dataset.dataset_id,
-        **{k: v for k, v in counts.items() if k != "targets"}, "targets": [r.name for r in rigs],
-        "error_rows": error_rows,
-        "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
-        "clips_retargeted": state.clips_done, "model_loads": model_loads,
-        "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
-        "clips_per_s": state.clips_done / max(seconds, 1e-9),
-    }
+        # ---- counts over every part of the plan (this run's and earlier runs')
+        status = read_results(results, columns=["source_character", "clip", "target", "status", "error"]) \
+            if part_names else []
+        error_rows = [{k: r[k] for k in ("source_character", "clip", "target", "error")}
+                      for r in status if r["status"] != "ok"]
+        counts = {"rows": len(status), "ok": len(status) - len(error_rows), "errors": len(error_rows),
+                  "clips": len({(r[0], r[1]) for r in rows}), "targets": len(rigs), "parts": len(part_names)}
+        atomic_write_json(manifest_path, {**manifest, "complete": counts["rows"] == len(rows), "counts": counts})
+        return {
+            "results": str(results), "method": method, "checkpoint": manifest["checkpoint"]["path"],
+            "checkpoint_id": ck_id, "dataset": str(dataset.root), "dataset_id": dataset.dataset_id,
+            **{k: v for k, v in counts.items() if k != "targets"}, "targets": [r.name for r in rigs],
+            "error_rows": error_rows,
+            "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
+            "clips_retargeted": state.clips_done, "model_loads": model_loads,
+            "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
+            "clips_per_s": state.clips_done / max(seconds, 1e-9),
+        }
+    finally:
+        lock.release()
 
 
 def results_manifest(results_dir: str | Path) -> dict | None:

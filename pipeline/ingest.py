@@ -38,7 +38,8 @@ from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, se
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
-    read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard, write_reject_shard,
+    FolderBusy, FolderLock, read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard,
+    write_reject_shard,
 )
 from .skeleton import Skeleton, forward_kinematics
 from .split import can_san_split, san_split
@@ -274,14 +275,35 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     dataset = Path(out)
     options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
     tasks = discover(libraries, character_from)
+    try:
+        dataset.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise IngestError(f"{dataset}: cannot create the dataset folder: {error.strerror or error}") from None
+    try:
+        lock = FolderLock(dataset, "ingest").acquire()  # one writer per dataset, for the whole run
+    except FolderBusy as error:
+        raise IngestError(str(error)) from None
+    try:
+        return _ingest_locked(dataset, tasks, options, started, workers=workers, scheduler=scheduler,
+                              strict=strict, shard_size=shard_size, progress=progress)
+    finally:
+        lock.release()
+
+
+def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions, started: float, *, workers: int,
+                   scheduler: str | None, strict: bool, shard_size: int,
+                   progress: Callable[[FileResult, IngestSummary], None] | None) -> IngestSummary:
     manifest_path = dataset / "manifest.json"
     if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        if previous.get("options") != options.comparable():
+        try:
+            previous = json.loads(manifest_path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise IngestError(f"{manifest_path}: not a palum-batch dataset manifest ({error})") from None
+        if not isinstance(previous, dict) or previous.get("options") != options.comparable():
             raise IngestError(
                 f"{manifest_path}: the dataset was ingested with other options "
-                f"({previous.get('options')}); ingest into a new --out or use the same options")
-    dataset.mkdir(parents=True, exist_ok=True)
+                f"({previous.get('options') if isinstance(previous, dict) else previous}); "
+                "ingest into a new --out or use the same options")
     remove_stale_temporaries(dataset)
     done, clip_keys, contents, rejected, skeletons = _load_existing(dataset)
     manifest = {"format": 1, "options": options.comparable(), "versions": _versions()}

@@ -12,13 +12,23 @@ renamed into place (``os.replace``), so a reader (or a run killed with
 SIGKILL) never sees a half-written file; leftover temporaries are removed by
 the next run. Array columns are ``list<float32>`` flattened in C order, with
 their shape given by the row's ``frames`` and ``joints``.
+
+One writer at a time: every command that writes into a dataset or a results
+folder holds :class:`FolderLock` (an exclusive ``fcntl.flock`` on
+``FOLDER/.lock``) for the whole run; a second writer is refused with
+:class:`FolderBusy` naming the holder's pid. The kernel drops the lock when
+its process dies, so a killed run never leaves a lock that blocks the next.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import glob
 import hashlib
 import json
 import os
+import threading
 import uuid
 from pathlib import Path
 
@@ -93,15 +103,39 @@ def _tmp_path(path: Path) -> Path:
     return path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
 
 
+class _Temporary:
+    """The temporary of one atomic write: removed when the write fails, and an OSError
+    without a file name (pyarrow's, a full disk's) re-raised naming the file written."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.tmp = _tmp_path(path)
+
+    def __enter__(self) -> Path:
+        return self.tmp
+
+    def __exit__(self, kind, error, traceback) -> bool:
+        if error is None:
+            return False
+        try:
+            self.tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(error, OSError) and not error.filename:
+            code = error.errno if error.errno is not None else errno.EIO
+            raise OSError(code, error.strerror or str(error) or os.strerror(code), str(self.path)) from error
+        return False
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_path(path)
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    with _Temporary(path) as tmp:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
 
 
 def atomic_write_json(path: Path, obj) -> None:
@@ -112,17 +146,17 @@ def atomic_write_table(path: Path, table: pa.Table, float_columns: list[str] | N
     """Write ``table`` as zstd Parquet at ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_path(path)
     float_columns = [c for c in (float_columns or []) if c.split(".")[0] in table.column_names]
     string_like = [f.name for f in table.schema if pa.types.is_string(f.type)]
-    pq.write_table(
-        table, tmp, compression="zstd",
-        use_dictionary=string_like or False,
-        use_byte_stream_split=float_columns or False,
-    )
-    with open(tmp, "rb+") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    with _Temporary(path) as tmp:
+        pq.write_table(
+            table, tmp, compression="zstd",
+            use_dictionary=string_like or False,
+            use_byte_stream_split=float_columns or False,
+        )
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
 
 
 def write_clip_shard(dataset: Path, rows: list[dict]) -> Path:
@@ -142,13 +176,102 @@ def write_reject_shard(dataset: Path, rows: list[dict]) -> Path:
     return path
 
 
-def remove_stale_temporaries(dataset: Path) -> int:
-    """Delete temporaries a killed run left behind; returns how many."""
-    count = 0
-    for tmp in Path(dataset).rglob(".*.tmp"):
+LOCK_FILENAME = ".lock"
+
+
+class FolderBusy(RuntimeError):
+    """Another process holds the folder's write lock."""
+
+
+class FolderLock:
+    """An exclusive, non-blocking ``flock`` on ``FOLDER/.lock``, held by the one process that
+    writes the folder (a dataset or a results folder) for the whole of its run.
+
+        with FolderLock(dataset, "ingest"):   # raises FolderBusy while another process holds it
+            ...
+
+    The file keeps the holder's pid (for the message a second writer gets); the lock itself
+    is the kernel's, released when the holder closes it or dies, so a stale ``.lock`` file
+    left by a killed run never blocks. Re-entrant within one process (a nested use of one
+    folder does not refuse itself); the folder stays locked until the outermost release.
+    """
+
+    _held: dict[tuple[int, int], int] = {}
+    _guard = threading.Lock()
+
+    def __init__(self, folder: str | os.PathLike, command: str = "palum-batch"):
+        self.folder = Path(folder)
+        self.command = command
+        self._fd: int | None = None
+        self._key: tuple[int, int] | None = None
+
+    def acquire(self) -> "FolderLock":
+        path = self.folder / LOCK_FILENAME
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            stat = os.fstat(fd)
+            key = (stat.st_dev, stat.st_ino)
+            with self._guard:
+                if key in self._held:  # this process holds it already
+                    self._held[key] += 1
+                    self._key = key
+                    os.close(fd)
+                    return self
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+                    pid = holder[0] if holder and holder[0].isdigit() else "unknown"
+                    what = f", {' '.join(holder[1:])}" if len(holder) > 1 else ""
+                    raise FolderBusy(
+                        f"{self.folder} is being written by another palum-batch process (pid {pid}{what}); "
+                        "wait for it to finish, or write into another folder") from None
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()} {self.command}\n".encode(), 0)
+                self._held[key] = 1
+                self._key, self._fd = key, fd
+                return self
+        except BaseException:
+            if self._fd is None:
+                os.close(fd)
+            raise
+
+    def release(self) -> None:
+        if self._key is None:
+            return
+        with self._guard:
+            self._held[self._key] -= 1
+            if self._held[self._key] == 0:
+                del self._held[self._key]
+                if self._fd is not None:
+                    os.close(self._fd)  # drops the flock
+            self._fd, self._key = None, None
+
+    def __enter__(self) -> "FolderLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+DATASET_FILES = ("manifest.json", "skeletons.parquet", "clips", "rejects")  # what `ingest` writes
+
+
+def remove_stale_temporaries(dataset: Path, owned: tuple[str, ...] | list[str] = DATASET_FILES) -> int:
+    """Delete the temporaries a killed run left behind; returns how many. Only those of the
+    files and folders the caller writes (``owned``: top-level file names, and folders whose
+    temporaries are all its own), never another writer's (the name-embedding cache's), and only
+    while holding the folder's :class:`FolderLock` (a live writer's temporary is not stale)."""
+    root = Path(dataset)
+    stale: list[Path] = []
+    for name in owned:
+        if (root / name).is_dir():
+            stale.extend((root / name).rglob(".*.tmp"))
+        else:
+            stale.extend(root.glob(f".{glob.escape(name)}.*.tmp"))
+    for tmp in stale:
         tmp.unlink(missing_ok=True)
-        count += 1
-    return count
+    return len(stale)
 
 
 def shard_paths(dataset: Path, kind: str) -> list[Path]:

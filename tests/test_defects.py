@@ -31,6 +31,7 @@ from pipeline.dataset import open_dataset
 from pipeline.ingest import ingest
 from pipeline.names import CACHE_FILENAME, NameEmbeddingCache, cache_path
 from pipeline.policy import load_policy
+from pipeline.shards import FolderBusy, FolderLock
 from pipeline.synthetic import BUILTIN_CHARACTERS, humanoid_skeleton, procedural_motion, write_example_library
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,6 +72,136 @@ def small(tmp_path_factory):
     return {"root": root, "library": library, "dataset": dataset, "checkpoint": checkpoint}
 
 
+# ---------------------------------------------------------------- 2. one writer per dataset / results folder
+
+# Runs a palum-batch command with the function that does the work paused until GATE exists,
+# so this process holds the folder while another one tries to write it.
+_PAUSED = """
+import pathlib, sys, time
+started, gate, module, name = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]), sys.argv[3], sys.argv[4]
+import importlib
+mod = importlib.import_module(module)
+real = getattr(mod, name)
+def paused(*args, **kwargs):
+    started.touch()
+    while not gate.exists():
+        time.sleep(0.05)
+    return real(*args, **kwargs)
+setattr(mod, name, paused)
+from cli.main import cli
+cli(sys.argv[5:], prog_name="palum-batch")
+"""
+
+
+def _start_paused(tmp_path: Path, module: str, name: str, args: list[str]):
+    started, gate = tmp_path / "started", tmp_path / "gate"
+    proc = subprocess.Popen([sys.executable, "-c", _PAUSED, str(started), str(gate), module, name, *args],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not started.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the first writer did not start"
+        time.sleep(0.05)
+    return proc, gate
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cli.main", *args], env=ENV, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_a_second_ingest_into_a_dataset_is_refused_while_the_first_runs(tmp_path):
+    robo = write_example_library(tmp_path / "robo", frames=20, characters={"Robo": BUILTIN_CHARACTERS["Robo"]})
+    stretch = write_example_library(tmp_path / "stretch", frames=20,
+                                    characters={"Stretch": BUILTIN_CHARACTERS["Stretch"]})
+    out = tmp_path / "ds"
+    first, gate = _start_paused(tmp_path, "pipeline.ingest", "process_file",
+                                ["ingest", str(robo), "--out", str(out), "--quiet"])
+    try:
+        # the first run's in-flight temporary must survive the second's start
+        in_flight = out / "clips" / ".part-0123456789abcdef.parquet.feedface.tmp"
+        in_flight.parent.mkdir(parents=True, exist_ok=True)
+        in_flight.write_bytes(b"being written")
+        second = _run(["ingest", str(stretch), "--out", str(out), "--quiet"])
+        assert second.returncode == 1, second.stderr
+        assert (f"Error: {out} is being written by another palum-batch process (pid {first.pid}, ingest)"
+                in second.stderr), second.stderr
+        assert "Traceback" not in second.stderr
+        assert in_flight.exists()
+        in_flight.unlink()
+    finally:
+        gate.touch()
+        stdout, stderr = first.communicate(timeout=300)
+    assert first.returncode == 0, stderr
+    again = _run(["ingest", str(stretch), "--out", str(out), "--quiet"])
+    assert again.returncode == 0, again.stderr
+    ds, clips, rejects = _dataset_rows(out)
+    assert ds.characters == ["Robo", "Stretch"]  # the first run's skeleton is not lost
+    assert len(clips) == 6 and not clips.duplicated(["character", "clip"]).any() and len(rejects) == 0
+    assert ds.manifest["complete"] is True and ds.manifest["counts"]["characters"] == 2
+
+
+def test_a_second_retarget_into_a_results_folder_is_refused_while_the_first_runs(small, tmp_path):
+    out = tmp_path / "results"
+    args = ["retarget", "--method", "copy", "--motions", str(small["dataset"]), "--characters", "Robo",
+            "--to", "Stretch", "--out", str(out), "--quiet", "--batch-clips", "1"]
+    first, gate = _start_paused(tmp_path, "palum.retarget", "run_task", args)
+    try:
+        second = _run(args)
+        assert second.returncode == 1, second.stderr
+        assert (f"Error: {out} is being written by another palum-batch process (pid {first.pid}, retarget)"
+                in second.stderr), second.stderr
+    finally:
+        gate.touch()
+        _, stderr = first.communicate(timeout=300)
+    assert first.returncode == 0, stderr
+    again = _run(args)
+    assert again.returncode == 0 and "0 parts written, 3 already there" in again.stdout, again.stderr
+    rows = read_results(out, columns=["source_character", "clip", "target", "status"])
+    assert len(rows) == 3 and {r["status"] for r in rows} == {"ok"}
+
+
+_LOCK_AND_DIE = """
+import os, signal, sys
+from pipeline.shards import FolderLock
+FolderLock(sys.argv[1], "ingest").acquire()
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_the_lock_of_a_killed_run_does_not_block(small, tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    died = subprocess.run([sys.executable, "-c", _LOCK_AND_DIE, str(out)], env=ENV, capture_output=True,
+                          timeout=120)
+    assert died.returncode == -signal.SIGKILL, died.stderr
+    assert (out / ".lock").read_text().split()[1] == "ingest"  # the stale file is there, with a dead pid
+    result = CliRunner().invoke(cli, ["ingest", str(small["library"]), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert len(open_dataset(out).clip_table()) == 6
+
+
+def test_folder_lock_refuses_a_second_holder_and_is_reentrant_in_one_process(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom pipeline.shards import FolderLock\n"
+                               "FolderLock(sys.argv[1], 'test').acquire()\nprint('held', flush=True)\n"
+                               "sys.stdin.read()", str(tmp_path)], env=ENV, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(FolderBusy, match=f"pid {holder.pid}, test"):
+            FolderLock(tmp_path).acquire()
+    finally:
+        holder.communicate("", timeout=60)
+    with FolderLock(tmp_path, "outer"):
+        with FolderLock(tmp_path, "inner"):
+            pass
+        probe = subprocess.run([sys.executable, "-c", "import sys\nfrom pipeline.shards import FolderLock\n"
+                                "FolderLock(sys.argv[1]).acquire()", str(tmp_path)], env=ENV,
+                               capture_output=True, text=True, timeout=120)
+        assert probe.returncode != 0 and "FolderBusy" in probe.stderr  # still held after the inner release
+    FolderLock(tmp_path).acquire().release()
+
+
 # ---------------------------------------------------------------- 5. export names that would collide
 
 def test_export_names_are_unique_and_the_count_is_true(tmp_path):
@@ -96,6 +227,59 @@ def test_export_names_are_unique_and_the_count_is_true(tmp_path):
     assert len(renamed) == 3 and all(len(f.split("~")[1]) == len("12345678.bvh") for f in renamed)
     again = runner.invoke(cli, ["export-bvh", str(results), "--out", str(bvh)])
     assert again.exit_code == 0 and sorted(p.name for p in (bvh / "A").iterdir()) == files  # stable names
+
+
+# ---------------------------------------------------------------- 6. a full disk, --out under a file
+
+def _disk_full_for(monkeypatch, folder: str):
+    real = pipeline.shards.pq.write_table
+
+    def write_table(table, where, *args, **kwargs):
+        if f"/{folder}/" in str(where):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(table, where, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline.shards.pq, "write_table", write_table)
+    return real
+
+
+def test_ingest_on_a_full_disk_says_so_and_a_rerun_completes(small, tmp_path, monkeypatch):
+    out = tmp_path / "ds"
+    real = _disk_full_for(monkeypatch, "clips")
+    result = CliRunner().invoke(cli, ["ingest", str(small["library"]), "--out", str(out), "--quiet"])
+    _no_traceback(result)
+    assert f"Error: {out}/clips/part-" in result.output and "No space left on device" in result.output
+    assert not list(out.rglob(".*.tmp"))  # the failed temporary is removed
+    monkeypatch.setattr(pipeline.shards.pq, "write_table", real)
+    assert open_dataset(out).manifest["complete"] is False
+    again = CliRunner().invoke(cli, ["ingest", str(small["library"]), "--out", str(out), "--quiet"])
+    assert again.exit_code == 0 and "6 clips written" in again.output, again.output
+
+
+def test_retarget_on_a_full_disk_says_so_and_a_rerun_completes(small, tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    args = ["retarget", "--method", "copy", "--motions", str(small["dataset"]), "--to", "Stretch", "--out",
+            str(out), "--quiet"]
+    real = _disk_full_for(monkeypatch, "parts")
+    result = CliRunner().invoke(cli, args)
+    _no_traceback(result)
+    assert f"Error: {out.resolve()}/parts/part-" in result.output and "No space left on device" in result.output
+    monkeypatch.setattr(pipeline.shards.pq, "write_table", real)
+    again = CliRunner().invoke(cli, args)
+    assert again.exit_code == 0 and "6 rows (6 ok, 0 errors)" in again.output, again.output
+
+
+def test_out_under_a_regular_file_is_an_error_message(small, tmp_path):
+    (tmp_path / "file").write_text("a regular file")
+    runner = CliRunner()
+    result = runner.invoke(cli, ["ingest", str(small["library"]), "--out", str(tmp_path / "file" / "ds"),
+                                 "--quiet"])
+    _no_traceback(result)
+    assert f"Error: {tmp_path / 'file' / 'ds'}: cannot create the dataset folder: Not a directory" in result.output
+    result = runner.invoke(cli, ["retarget", "--method", "copy", "--motions", str(small["dataset"]), "--to",
+                                 "Stretch", "--out", str(tmp_path / "file" / "results"), "--quiet"])
+    _no_traceback(result)
+    assert "file/results: cannot create the results folder: Not a directory" in result.output
 
 
 # ---------------------------------------------------------------- 6. split manifests of wrong types
