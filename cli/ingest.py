@@ -43,10 +43,10 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     """Ingest Mixamo-style BVH LIBRARIES (folders of <Character>/<Clip>.bvh, or files) into a
     Parquet dataset.
 
-    Every input file becomes exactly one clip row or one reject row with a reason.
-    Re-running adds only files not yet in the dataset; a killed run is completed
-    by the next one. One ingest at a time per dataset: a second one is refused
-    while the first runs.
+    Every input file becomes exactly one clip row or one reject row with a reason;
+    a file name that is not UTF-8 is recorded with \\xNN escapes. Re-running adds
+    only files not yet in the dataset; a killed run is completed by the next one.
+    One ingest at a time per dataset: a second one is refused while the first runs.
 
     \b
     Exit status: 0 all files ingested; 3 some files rejected (listed by
@@ -89,6 +89,9 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     click.echo(f"{summary.dataset}: {summary.clips_written} clips written, {summary.rejects_written} rejected, "
                f"{summary.files_skipped} already ingested, of {summary.files_seen} files "
                f"({len(summary.characters)} characters, {summary.seconds:.1f}s)")
+    if summary.escaped_names:
+        click.echo(f"note: {summary.escaped_names} file name(s) are not UTF-8; recorded with \\xNN escapes for "
+                   "the undecodable bytes (clip and character names too)", err=True)
     if summary.stopped_early:
         click.echo("stopped at the first rejected file (--strict); `palum-batch inspect` lists it", err=True)
         sys.exit(EXIT_STRICT_STOP)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -64,9 +65,29 @@ class IngestOptions:
 
 @dataclass(frozen=True)
 class FileTask:
-    path: str
+    path: str             # as recorded in the dataset (valid UTF-8, see :func:`recorded_name`)
     character: str
     clip: str
+    read_path: str = ""   # the file system's name when it differs from ``path`` (a non-UTF-8 name)
+
+    @property
+    def file(self) -> str:
+        """The path to open."""
+        return self.read_path or self.path
+
+
+def recorded_name(name: str) -> str:
+    """``name`` as the dataset records it. File names are bytes; Python hands undecodable ones
+    over with lone surrogates, which Parquet (UTF-8) cannot store. Those bytes become ``\\xNN``
+    escapes (``Caf\\xe9``): the file is ingested under that name, and every other name is kept as is."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        try:
+            return os.fsencode(name).decode("utf-8", "backslashreplace")
+        except UnicodeError:
+            return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 @dataclass
@@ -122,7 +143,7 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
 def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     """Read one BVH file into clip rows (and skeleton rows), or a reject."""
     try:
-        data = Path(task.path).read_bytes()
+        data = Path(task.file).read_bytes()
     except OSError as error:
         return FileResult(task.path, "", reject=f"{task.path}: cannot read: {error.strerror or error}")
     sha = sha256_bytes(data)
@@ -191,7 +212,7 @@ def discover(libraries: Iterable[str | Path], character_from: str = "folder") ->
         elif root.is_dir():
             files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() == ".bvh")
         else:
-            raise IngestError(f"{library}: no such file or folder")
+            raise IngestError(f"{recorded_name(str(library))}: no such file or folder")
         for f in files:
             resolved = str(f.resolve())
             if character_from == "folder":
@@ -200,7 +221,9 @@ def discover(libraries: Iterable[str | Path], character_from: str = "folder") ->
                 character = f.stem
             else:
                 raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
-            tasks[resolved] = FileTask(resolved, character, f.stem)
+            path = recorded_name(resolved)
+            tasks[resolved] = FileTask(path, recorded_name(character), recorded_name(f.stem),
+                                       read_path=resolved if path != resolved else "")
     return sorted(tasks.values(), key=lambda t: t.path)
 
 
@@ -223,6 +246,7 @@ class IngestSummary:
     clips_written: int = 0
     rejects_written: int = 0
     rejects_earlier: int = 0    # inputs skipped because an earlier run rejected them
+    escaped_names: int = 0      # inputs whose file name is not UTF-8, recorded with \xNN escapes
     characters: list[str] = field(default_factory=list)
     stopped_early: bool = False
     seconds: float = 0.0
@@ -310,12 +334,13 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
     if not manifest_path.exists():
         atomic_write_json(manifest_path, {**manifest, "complete": False})
 
-    summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks))
+    summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks),
+                            escaped_names=sum(1 for t in tasks if t.read_path))
     todo = []
     done_paths = {p for p, _ in done}  # a set: checking each task against a list is quadratic
     for task in tasks:
         try:
-            sha = sha256_bytes(Path(task.path).read_bytes()) if task.path in done_paths else None
+            sha = sha256_bytes(Path(task.file).read_bytes()) if task.path in done_paths else None
         except OSError:
             sha = ""  # still unreadable: skipped when it was already rejected as unreadable (sha "")
         if sha is not None and (task.path, sha) in done:

@@ -202,6 +202,26 @@ def test_folder_lock_refuses_a_second_holder_and_is_reentrant_in_one_process(tmp
     FolderLock(tmp_path).acquire().release()
 
 
+# ---------------------------------------------------------------- 3. file names that are not UTF-8
+
+def test_a_file_name_that_is_not_utf8_is_ingested_under_an_escaped_name(tmp_path):
+    library = tmp_path / "lib"
+    _write_clip(library / "Robo" / "Walk.bvh", seed=0)
+    _write_clip(library / "Robo" / os.fsdecode(b"Caf\xe9.bvh"), seed=1)
+    _write_clip(library / os.fsdecode(b"R\xf6bo") / "Walk.bvh", seed=2)
+    out = tmp_path / "ds"
+    result = CliRunner().invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert "2 file name(s) are not UTF-8" in result.output
+    ds, clips, rejects = _dataset_rows(out)
+    assert set(zip(clips["character"], clips["clip"])) == {("Robo", "Caf\\xe9"), ("Robo", "Walk"),
+                                                           ("R\\xf6bo", "Walk")}
+    assert str(library.resolve() / "Robo" / "Caf\\xe9.bvh") in set(clips.source_path)
+    assert len(rejects) == 0 and ds.manifest["complete"] is True
+    again = CliRunner().invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
+    assert again.exit_code == 0 and "0 clips written, 0 rejected, 3 already ingested" in again.output
+
+
 # ---------------------------------------------------------------- 5. export names that would collide
 
 def test_export_names_are_unique_and_the_count_is_true(tmp_path):
