@@ -43,16 +43,17 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     """Ingest Mixamo-style BVH LIBRARIES (folders of <Character>/<Clip>.bvh, or files) into a
     Parquet dataset.
 
-    Every input file becomes exactly one clip row or one reject row with a reason;
-    a file name that is not UTF-8 is recorded with \\xNN escapes. Re-running adds
-    only files not yet in the dataset; a killed run is completed by the next one.
-    One ingest at a time per dataset: a second one is refused while the first runs.
+    Every input file becomes exactly one clip row or one reject row with a reason.
+    Folders are searched recursively, following symbolic links; a file name that is
+    not UTF-8 is recorded with \\xNN escapes. Re-running adds only files not yet in
+    the dataset; a killed run is completed by the next one. One ingest at a time per
+    dataset: a second one is refused while the first runs.
 
     \b
     Exit status: 0 all files ingested; 3 some files rejected (listed by
     `palum-batch inspect`); 4 --strict stopped at a rejected file; 1 the run
     could not start or stopped (bad option, unreadable policy, dataset of other
-    options, another process writing the dataset, a full disk).
+    options, no BVH file found, another process writing the dataset, a full disk).
     """
     try:
         joint_policy = load_policy(policy)

@@ -145,7 +145,13 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     try:
         data = Path(task.file).read_bytes()
     except OSError as error:
-        return FileResult(task.path, "", reject=f"{task.path}: cannot read: {error.strerror or error}")
+        why = error.strerror or str(error)
+        if os.path.islink(task.file):
+            try:
+                why += f" (a symbolic link to {recorded_name(os.readlink(task.file))})"
+            except OSError:
+                why += " (a symbolic link)"
+        return FileResult(task.path, "", reject=f"{task.path}: cannot read: {why}")
     sha = sha256_bytes(data)
     result = FileResult(task.path, sha)
     try:
@@ -202,28 +208,61 @@ def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
 
 # ---------------------------------------------------------------- the run
 
+def _bvh_files(root: Path) -> list[Path]:
+    """``*.bvh`` under ``root``, recursively, following symbolic links to folders (a link back to
+    a folder of its own path is a loop and is not followed). Regular files, and broken links
+    named ``*.bvh`` (they become reject rows); no FIFOs or devices."""
+    found: list[Path] = []
+    top = os.stat(root)
+    stack = [(Path(root), frozenset({(top.st_dev, top.st_ino)}))]
+    while stack:
+        folder, ancestors = stack.pop()
+        try:
+            with os.scandir(folder) as scan:
+                entries = sorted(scan, key=lambda e: e.name)
+        except OSError:
+            continue
+        subfolders = []
+        for entry in entries:
+            path = folder / entry.name
+            try:
+                is_dir = entry.is_dir()  # follows links
+            except OSError:
+                is_dir = False
+            if is_dir:
+                try:
+                    info = os.stat(path)
+                except OSError:
+                    continue
+                key = (info.st_dev, info.st_ino)
+                if key not in ancestors:
+                    subfolders.append((path, ancestors | {key}))
+            elif path.suffix.lower() == ".bvh" and (path.is_file() or (path.is_symlink() and not path.exists())):
+                found.append(path)
+        stack.extend(reversed(subfolders))
+    return sorted(found)
+
+
 def discover(libraries: Iterable[str | Path], character_from: str = "folder") -> list[FileTask]:
-    """BVH files under the given folders (recursively) or given directly, sorted."""
+    """BVH files under the given folders (recursively, following symbolic links) or given
+    directly, sorted."""
+    if character_from not in ("folder", "file"):
+        raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
     tasks: dict[str, FileTask] = {}
     for library in libraries:
         root = Path(library)
         if root.is_file():
             files = [root]
         elif root.is_dir():
-            files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() == ".bvh")
+            files = _bvh_files(root)
         else:
             raise IngestError(f"{recorded_name(str(library))}: no such file or folder")
         for f in files:
-            resolved = str(f.resolve())
-            if character_from == "folder":
-                character = f.parent.name
-            elif character_from == "file":
-                character = f.stem
-            else:
-                raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
-            path = recorded_name(resolved)
-            tasks[resolved] = FileTask(path, recorded_name(character), recorded_name(f.stem),
-                                       read_path=resolved if path != resolved else "")
+            real = str(f.resolve()) if f.exists() else os.path.abspath(f)  # a broken link: the link itself
+            character = f.parent.name if character_from == "folder" else f.stem
+            path = recorded_name(real)
+            tasks.setdefault(real, FileTask(path, recorded_name(character), recorded_name(f.stem),
+                                            read_path=real if path != real else ""))  # first found wins
     return sorted(tasks.values(), key=lambda t: t.path)
 
 
@@ -298,7 +337,11 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     started = time.perf_counter()
     dataset = Path(out)
     options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
+    libraries = list(libraries)
     tasks = discover(libraries, character_from)
+    if not tasks:
+        raise IngestError(f"no BVH files in {', '.join(recorded_name(str(l)) for l in libraries)} (folders are "
+                          "searched recursively, following symbolic links, for *.bvh); nothing was ingested")
     try:
         dataset.mkdir(parents=True, exist_ok=True)
     except OSError as error:

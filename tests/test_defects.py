@@ -222,6 +222,39 @@ def test_a_file_name_that_is_not_utf8_is_ingested_under_an_escaped_name(tmp_path
     assert again.exit_code == 0 and "0 clips written, 0 rejected, 3 already ingested" in again.output
 
 
+# ---------------------------------------------------------------- 4. symbolic links, and no BVH at all
+
+def test_symlinked_character_folders_are_followed_and_a_dangling_link_is_a_reject(small, tmp_path):
+    library = tmp_path / "lib"
+    library.mkdir()
+    for character in ("Robo", "Stretch"):
+        (library / character).symlink_to(small["library"] / character, target_is_directory=True)
+    (library / "Robo-again").symlink_to(small["library"] / "Robo", target_is_directory=True)  # same files
+    loop = tmp_path / "looping"
+    loop.mkdir()
+    (loop / "back").symlink_to(loop, target_is_directory=True)  # a link loop must end
+    (library / "looping").symlink_to(loop, target_is_directory=True)
+    (library / "Ghost.bvh").symlink_to(tmp_path / "nowhere.bvh")
+    out = tmp_path / "ds"
+    result = CliRunner().invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
+    assert result.exit_code == 3, result.output  # finished, one file rejected
+    assert "6 clips written, 1 rejected" in result.output
+    ds, clips, rejects = _dataset_rows(out)
+    assert ds.characters == ["Robo", "Stretch"] and len(clips) == 6
+    assert list(rejects.path) == [str(library.absolute() / "Ghost.bvh")]
+    assert "cannot read" in rejects.reason[0] and "symbolic link to" in rejects.reason[0]
+
+
+def test_an_ingest_that_finds_no_bvh_file_is_an_error(tmp_path):
+    (tmp_path / "empty" / "Robo").mkdir(parents=True)
+    (tmp_path / "empty" / "Robo" / "notes.txt").write_text("no motion here")
+    out = tmp_path / "ds"
+    result = CliRunner().invoke(cli, ["ingest", str(tmp_path / "empty"), "--out", str(out), "--quiet"])
+    _no_traceback(result)
+    assert "no BVH files in" in result.output and str(tmp_path / "empty") in result.output
+    assert not out.exists()  # no empty dataset marked complete
+
+
 # ---------------------------------------------------------------- 5. export names that would collide
 
 def test_export_names_are_unique_and_the_count_is_true(tmp_path):
