@@ -46,8 +46,10 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
     manifest.json (docs/CONVENTIONS.md). Re-running the same command completes a killed
     run; parts already written are skipped; a second run into the same --out is refused
-    while the first runs. A clip that cannot be retargeted becomes an error row with the
-    reason; `palum-batch export-bvh RESULTS --out DIR` writes BVH files.
+    while the first runs. With the built-in name encoder, joint names of --motions not
+    embedded yet are embedded on the way (and said so). A clip that cannot be retargeted
+    becomes an error row with the reason; `palum-batch export-bvh RESULTS --out DIR`
+    writes BVH files.
 
     \b
     Exit status: 0 every row ok; 3 some rows are errors (listed); 1 the run could not
@@ -86,6 +88,10 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
         if bar is not None:
             bar.close()
 
+    if summary.get("names_embedded"):
+        click.echo(f"embedded {summary['names_embedded']} joint names of {motions} that were not embedded yet, "
+                   "with the checkpoint's name encoder, into its name cache (as `palum-batch embed-names` would)",
+                   err=True)
     click.echo(f"{summary['results']}: {summary['rows']} rows ({summary['ok']} ok, {summary['errors']} errors) "
                f"for {summary['clips']} clips x {len(summary['targets'])} targets, method {summary['method']}; "
                f"{summary['parts_written']} parts written, {summary['parts_skipped']} already there "

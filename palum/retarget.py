@@ -14,6 +14,10 @@ is lost or written twice. A results folder belongs to one plan: a run with anoth
 one run at a time: the run holds ``RESULTS/.lock`` (pipeline.shards.FolderLock) throughout, and a
 second run into the same folder is refused while the first is alive.
 
+With the built-in name encoder (or ``encoder`` given), source joint names the dataset's name
+cache lacks are embedded on the way, into that cache as `embed-names` would (the summary's
+``names_embedded`` says how many); otherwise they must be embedded first.
+
 Tasks run in this process (``workers=1``), on a local Dask cluster of ``workers`` processes
 (one thread each), or on an existing scheduler (its workers must see the dataset, checkpoint and
 results paths: a task reads its clips and writes its part itself, and sends back only a small
@@ -48,7 +52,8 @@ import pyarrow.parquet as pq
 from pipeline.dataset import Dataset, DatasetError, _clip_from_row, open_dataset
 from pipeline.distributed import map_in_order
 from pipeline.names import (
-    BUILTIN_ID, BuiltinNameEncoder, NameEmbeddingCache, NameEmbeddingError, cache_path, load_encoder,
+    BUILTIN_ID, BuiltinNameEncoder, NameEmbeddingCache, NameEmbeddingError, cache_path, embed_dataset_names,
+    load_encoder,
 )
 from pipeline.rotations import rotation_6d_to_matrix
 from pipeline.shards import (
@@ -493,6 +498,27 @@ def _encoder_for(encoder_id: str, spec: str | None):
         f"(encoder='t5:/path/to/dir', --encoder t5:/path/to/dir) to embed target joint names")
 
 
+def _embed_source_names(dataset: Dataset, encoder_id: str, encoder_spec: str | None) -> int:
+    """Embed the dataset's joint names the cache lacks for ``encoder_id``, when that needs no
+    weights to find (the built-in encoder) or ``encoder_spec`` names the encoder; the cache is
+    filled as `embed-names` would. Returns how many names were embedded (0 when none were
+    missing, or when the encoder is not at hand: then a missing name is reported as before)."""
+    if encoder_id != BUILTIN_ID and encoder_spec is None:
+        return 0
+    names = [n for c in dataset.characters for n in dataset.character(c).skeleton.names]
+    if not NameEmbeddingCache(cache_path(dataset.root)).missing(encoder_id, names):
+        return 0
+    encoder = _encoder_for(encoder_id, encoder_spec)
+    try:
+        return int(embed_dataset_names(dataset.root, encoder=encoder)["computed"])
+    except NameEmbeddingError as error:
+        raise RetargetError(f"{dataset.root}: cannot embed the joint names with the checkpoint's name encoder "
+                            f"{encoder_id!r}: {error}") from None
+    except OSError as error:
+        raise RetargetError(f"{error.filename or cache_path(dataset.root)}: cannot write the name embeddings: "
+                            f"{error.strerror or error}") from None
+
+
 def target_name_embeddings(rigs: list[TargetRig], dataset: Dataset, encoder_id: str, dim: int,
                            encoder_spec: str | None = None) -> dict[str, np.ndarray]:
     """(J, dim) name embeddings per target: the dataset's cache where it has them, else computed
@@ -664,6 +690,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     in_process = scheduler is None and workers <= 1
 
     encoder_id, name_dim, checkpoint_path, ck_id = None, None, None, "copy"
+    names_embedded = 0
     if method == "palum":
         if checkpoint is None:
             raise RetargetError("--method palum needs --checkpoint (or use --method copy)")
@@ -690,6 +717,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
             raise RetargetError(f"{checkpoint_path}: the checkpoint records no name encoder "
                                 "(meta name_encoder_id / name_encoder_dim)")
         name_dim = int(name_dim)
+        names_embedded = _embed_source_names(dataset, encoder_id, encoder)
         cached = NameEmbeddingCache(cache_path(dataset.root))
         cached_dim = cached.dim(encoder_id)
         if cached_dim is None:
@@ -790,7 +818,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
             **{k: v for k, v in counts.items() if k != "targets"}, "targets": [r.name for r in rigs],
             "error_rows": error_rows,
             "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
-            "clips_retargeted": state.clips_done, "model_loads": model_loads,
+            "clips_retargeted": state.clips_done, "model_loads": model_loads, "names_embedded": names_embedded,
             "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
             "clips_per_s": state.clips_done / max(seconds, 1e-9),
         }

@@ -103,6 +103,8 @@ Checkpoints record ``name_encoder_id`` and ``name_encoder_dim``
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import inspect
 import os
@@ -653,24 +655,33 @@ class NameEmbeddingCache:
     Columns: encoder_id (str), raw_name (str), text (normalised str), vector
     (list<float32>), dim (int32); rows sorted by (encoder_id, raw_name).
     Writes go to a temporary file beside the cache and are moved in place
-    with ``os.replace``, so readers never see a half-written file. Two
-    processes filling at once do not corrupt it, but the later writer may
-    drop rows the other added (re-run to fill them).
+    with ``os.replace``, so readers never see a half-written file. Writers
+    take turns (a blocking ``flock`` on the cache's folder while they encode
+    and write), so two processes filling at once (embed-names, training ranks,
+    retargeting) never drop each other's rows. The file is written with the
+    permissions of any other new file (0644 under the usual umask).
     """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self._rows: dict[tuple[str, str], tuple[str, np.ndarray]] = {}
-        self._mtime: int | None = None
+        self._mtime: tuple | None = None  # the file version read: (inode, mtime_ns, size)
         self._reload()
 
     # -- reading
     def _reload(self) -> None:
-        if not self.path.exists():
+        try:
+            handle = open(self.path, "rb")
+        except FileNotFoundError:
             self._rows, self._mtime = {}, None
             return
+        except OSError as e:
+            raise NameCacheError(f"{self.path}: cannot read the name-embedding cache: {e}") from e
         try:
-            table = pq.read_table(self.path)
+            with handle:
+                # the version of the file read, not of whatever replaced it since
+                version = self._version(os.fstat(handle.fileno()))
+                table = pq.read_table(handle)
         except Exception as e:
             raise NameCacheError(f"{self.path}: cannot read the name-embedding cache: {e}") from e
         missing = [c for c in _CACHE_SCHEMA.names if c not in table.column_names]
@@ -688,11 +699,19 @@ class NameEmbeddingCache:
                     f"{vec.size} but dim {dim}")
             rows[(eid, raw)] = (text, vec)
         self._rows = rows
-        self._mtime = self.path.stat().st_mtime_ns
+        self._mtime = version
+
+    def _version(self, info: os.stat_result | None = None) -> tuple | None:
+        """(inode, mtime_ns, size): a replaced file has a new inode even within one mtime tick."""
+        if info is None:
+            try:
+                info = self.path.stat()
+            except FileNotFoundError:
+                return None
+        return (info.st_ino, info.st_mtime_ns, info.st_size)
 
     def _refresh(self) -> None:
-        mtime = self.path.stat().st_mtime_ns if self.path.exists() else None
-        if mtime != self._mtime:
+        if self._version() != self._mtime:
             self._reload()
 
     def __len__(self) -> int:
@@ -749,6 +768,15 @@ class NameEmbeddingCache:
             if not isinstance(n, str):
                 raise TypeError(f"joint names must be str, got {type(n).__name__}: {n!r}")
         self._refresh()
+        if not self.missing(encoder.encoder_id, names):
+            return 0
+        with _folder_write_lock(self.path.parent):
+            return self._fill_locked(encoder, names)
+
+    def _fill_locked(self, encoder: NameEncoder, names: list[str]) -> int:
+        self._refresh()  # another writer may have filled them while this one waited
+        for stale in self.path.parent.glob(f".{self.path.name}.*.tmp"):  # a killed writer's
+            stale.unlink(missing_ok=True)
         todo = self.missing(encoder.encoder_id, names)
         if not todo:
             return 0
@@ -764,7 +792,6 @@ class NameEmbeddingCache:
                 f"({len(todo)}, {encoder.dim})")
         if not np.isfinite(vectors).all():
             raise NameEmbeddingError(f"encoder {encoder.encoder_id!r} returned non-finite values")
-        self._refresh()  # merge with rows another process may have written meanwhile
         for n, v in zip(todo, vectors):
             self._rows[(encoder.encoder_id, n)] = (normalize_name(n), v.copy())
         self._write()
@@ -783,13 +810,40 @@ class NameEmbeddingCache:
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
         os.close(fd)
         try:
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; the cache is shared like the dataset
             pq.write_table(table, tmp, compression="zstd")
             os.replace(tmp, self.path)
         except BaseException:
             if os.path.exists(tmp):
                 os.unlink(tmp)
             raise
-        self._mtime = self.path.stat().st_mtime_ns
+        self._mtime = self._version()
+
+
+def _umask() -> int:
+    try:  # read it without setting it (os.umask is process-wide)
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def _folder_write_lock(folder: Path):
+    """A blocking exclusive ``flock`` on the folder itself (no lock file to leave behind);
+    released when the block ends or the process dies."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
 
 
 # --------------------------------------------------------------------------- dataset stage

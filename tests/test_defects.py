@@ -384,3 +384,53 @@ def test_a_split_manifest_of_wrong_types_is_an_error_message(small, manifest, tm
         result = runner.invoke(cli, args)
         _no_traceback(result)
         assert f"Error: {path}: {says}" in result.output, (name, result.output)
+
+
+# ---------------------------------------------------------------- 7. name embeddings
+
+def test_retarget_with_a_builtin_encoder_embeds_missing_names_on_the_way(small, tmp_path):
+    import shutil
+
+    dataset = tmp_path / "ds"
+    shutil.copytree(small["dataset"], dataset)
+    assert not cache_path(dataset).exists()  # never embedded
+    result = CliRunner().invoke(cli, ["retarget", "--checkpoint", str(small["checkpoint"]), "--motions",
+                                      str(dataset), "--characters", "Robo", "--to", "Stretch", "--out",
+                                      str(tmp_path / "results"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert "embedded 44 joint names of" in result.output and "not embedded yet" in result.output
+    assert "3 rows (3 ok, 0 errors)" in result.output
+    names = open_dataset(dataset).character("Stretch").skeleton.names
+    assert not NameEmbeddingCache(cache_path(dataset)).missing("builtin:v1", names)
+    again = CliRunner().invoke(cli, ["retarget", "--checkpoint", str(small["checkpoint"]), "--motions",
+                                     str(dataset), "--characters", "Robo", "--to", "Stretch", "--out",
+                                     str(tmp_path / "results"), "--quiet"])
+    assert again.exit_code == 0 and "embedded" not in again.output, again.output
+
+
+def test_the_name_cache_has_the_permissions_of_every_other_dataset_file(small, tmp_path):
+    import shutil
+
+    dataset = tmp_path / "ds"
+    shutil.copytree(small["dataset"], dataset)
+    previous = os.umask(0o022)
+    try:
+        (dataset / "probe").write_text("a file like any other")
+        result = CliRunner().invoke(cli, ["embed-names", str(dataset)])
+        assert result.exit_code == 0, result.output
+    finally:
+        os.umask(previous)
+    mode = stat.S_IMODE((dataset / CACHE_FILENAME).stat().st_mode)
+    assert mode == stat.S_IMODE((dataset / "probe").stat().st_mode) == 0o644
+    assert mode == stat.S_IMODE((dataset / "skeletons.parquet").stat().st_mode)
+
+
+def test_two_processes_filling_the_name_cache_keep_each_others_names(tmp_path):
+    script = ("import sys\nfrom pipeline.names import BuiltinNameEncoder, NameEmbeddingCache\n"
+              "cache = NameEmbeddingCache(sys.argv[1])\n"
+              "for i in range(12):\n    cache.fill(BuiltinNameEncoder(), [f'{sys.argv[2]}Joint{i}'])\n")
+    path = tmp_path / CACHE_FILENAME
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(path), side], env=ENV) for side in ("Left", "Right")]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0]
+    names = NameEmbeddingCache(path).names("builtin:v1")
+    assert len(names) == 24 and pq.read_table(path).num_rows == 24
