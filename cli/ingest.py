@@ -44,13 +44,16 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     Parquet dataset.
 
     Every input file becomes exactly one clip row or one reject row with a reason.
-    Re-running adds only files not yet in the dataset; a killed run is completed
-    by the next one.
+    Folders are searched recursively, following symbolic links; a file name that is
+    not UTF-8 is recorded with \\xNN escapes. Re-running adds only files not yet in
+    the dataset; a killed run is completed by the next one. One ingest at a time per
+    dataset: a second one is refused while the first runs.
 
     \b
     Exit status: 0 all files ingested; 3 some files rejected (listed by
     `palum-batch inspect`); 4 --strict stopped at a rejected file; 1 the run
-    could not start (bad option, unreadable policy, dataset of other options).
+    could not start or stopped (bad option, unreadable policy, dataset of other
+    options, no BVH file found, another process writing the dataset, a full disk).
     """
     try:
         joint_policy = load_policy(policy)
@@ -77,6 +80,9 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
                          progress=progress)
     except (IngestError, DatasetError) as error:
         raise click.ClickException(str(error)) from None
+    except OSError as error:  # a full disk, a read-only folder: what was written stays consistent
+        raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the files written so far "
+                                   "are kept, and re-running ingest completes the dataset") from None
     finally:
         if bar is not None:
             bar.close()
@@ -84,6 +90,9 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     click.echo(f"{summary.dataset}: {summary.clips_written} clips written, {summary.rejects_written} rejected, "
                f"{summary.files_skipped} already ingested, of {summary.files_seen} files "
                f"({len(summary.characters)} characters, {summary.seconds:.1f}s)")
+    if summary.escaped_names:
+        click.echo(f"note: {summary.escaped_names} file name(s) are not UTF-8; recorded with \\xNN escapes for "
+                   "the undecodable bytes (clip and character names too)", err=True)
     if summary.stopped_early:
         click.echo("stopped at the first rejected file (--strict); `palum-batch inspect` lists it", err=True)
         sys.exit(EXIT_STRICT_STOP)

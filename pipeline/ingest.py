@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -38,7 +39,8 @@ from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, se
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
-    read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard, write_reject_shard,
+    FolderBusy, FolderLock, read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard,
+    write_reject_shard,
 )
 from .skeleton import Skeleton, forward_kinematics
 from .split import can_san_split, san_split
@@ -63,9 +65,29 @@ class IngestOptions:
 
 @dataclass(frozen=True)
 class FileTask:
-    path: str
+    path: str             # as recorded in the dataset (valid UTF-8, see :func:`recorded_name`)
     character: str
     clip: str
+    read_path: str = ""   # the file system's name when it differs from ``path`` (a non-UTF-8 name)
+
+    @property
+    def file(self) -> str:
+        """The path to open."""
+        return self.read_path or self.path
+
+
+def recorded_name(name: str) -> str:
+    """``name`` as the dataset records it. File names are bytes; Python hands undecodable ones
+    over with lone surrogates, which Parquet (UTF-8) cannot store. Those bytes become ``\\xNN``
+    escapes (``Caf\\xe9``): the file is ingested under that name, and every other name is kept as is."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        try:
+            return os.fsencode(name).decode("utf-8", "backslashreplace")
+        except UnicodeError:
+            return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 @dataclass
@@ -121,9 +143,15 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
 def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     """Read one BVH file into clip rows (and skeleton rows), or a reject."""
     try:
-        data = Path(task.path).read_bytes()
+        data = Path(task.file).read_bytes()
     except OSError as error:
-        return FileResult(task.path, "", reject=f"{task.path}: cannot read: {error.strerror or error}")
+        why = error.strerror or str(error)
+        if os.path.islink(task.file):
+            try:
+                why += f" (a symbolic link to {recorded_name(os.readlink(task.file))})"
+            except OSError:
+                why += " (a symbolic link)"
+        return FileResult(task.path, "", reject=f"{task.path}: cannot read: {why}")
     sha = sha256_bytes(data)
     result = FileResult(task.path, sha)
     try:
@@ -180,26 +208,61 @@ def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
 
 # ---------------------------------------------------------------- the run
 
+def _bvh_files(root: Path) -> list[Path]:
+    """``*.bvh`` under ``root``, recursively, following symbolic links to folders (a link back to
+    a folder of its own path is a loop and is not followed). Regular files, and broken links
+    named ``*.bvh`` (they become reject rows); no FIFOs or devices."""
+    found: list[Path] = []
+    top = os.stat(root)
+    stack = [(Path(root), frozenset({(top.st_dev, top.st_ino)}))]
+    while stack:
+        folder, ancestors = stack.pop()
+        try:
+            with os.scandir(folder) as scan:
+                entries = sorted(scan, key=lambda e: e.name)
+        except OSError:
+            continue
+        subfolders = []
+        for entry in entries:
+            path = folder / entry.name
+            try:
+                is_dir = entry.is_dir()  # follows links
+            except OSError:
+                is_dir = False
+            if is_dir:
+                try:
+                    info = os.stat(path)
+                except OSError:
+                    continue
+                key = (info.st_dev, info.st_ino)
+                if key not in ancestors:
+                    subfolders.append((path, ancestors | {key}))
+            elif path.suffix.lower() == ".bvh" and (path.is_file() or (path.is_symlink() and not path.exists())):
+                found.append(path)
+        stack.extend(reversed(subfolders))
+    return sorted(found)
+
+
 def discover(libraries: Iterable[str | Path], character_from: str = "folder") -> list[FileTask]:
-    """BVH files under the given folders (recursively) or given directly, sorted."""
+    """BVH files under the given folders (recursively, following symbolic links) or given
+    directly, sorted."""
+    if character_from not in ("folder", "file"):
+        raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
     tasks: dict[str, FileTask] = {}
     for library in libraries:
         root = Path(library)
         if root.is_file():
             files = [root]
         elif root.is_dir():
-            files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() == ".bvh")
+            files = _bvh_files(root)
         else:
-            raise IngestError(f"{library}: no such file or folder")
+            raise IngestError(f"{recorded_name(str(library))}: no such file or folder")
         for f in files:
-            resolved = str(f.resolve())
-            if character_from == "folder":
-                character = f.parent.name
-            elif character_from == "file":
-                character = f.stem
-            else:
-                raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
-            tasks[resolved] = FileTask(resolved, character, f.stem)
+            real = str(f.resolve()) if f.exists() else os.path.abspath(f)  # a broken link: the link itself
+            character = f.parent.name if character_from == "folder" else f.stem
+            path = recorded_name(real)
+            tasks.setdefault(real, FileTask(path, recorded_name(character), recorded_name(f.stem),
+                                            read_path=real if path != real else ""))  # first found wins
     return sorted(tasks.values(), key=lambda t: t.path)
 
 
@@ -222,6 +285,7 @@ class IngestSummary:
     clips_written: int = 0
     rejects_written: int = 0
     rejects_earlier: int = 0    # inputs skipped because an earlier run rejected them
+    escaped_names: int = 0      # inputs whose file name is not UTF-8, recorded with \xNN escapes
     characters: list[str] = field(default_factory=list)
     stopped_early: bool = False
     seconds: float = 0.0
@@ -273,27 +337,53 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     started = time.perf_counter()
     dataset = Path(out)
     options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
+    libraries = list(libraries)
     tasks = discover(libraries, character_from)
+    if not tasks:
+        raise IngestError(f"no BVH files in {', '.join(recorded_name(str(l)) for l in libraries)} (folders are "
+                          "searched recursively, following symbolic links, for *.bvh); nothing was ingested")
+    try:
+        dataset.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise IngestError(f"{dataset}: cannot create the dataset folder: {error.strerror or error}") from None
+    try:
+        lock = FolderLock(dataset, "ingest").acquire()  # one writer per dataset, for the whole run
+    except FolderBusy as error:
+        raise IngestError(str(error)) from None
+    try:
+        return _ingest_locked(dataset, tasks, options, started, workers=workers, scheduler=scheduler,
+                              strict=strict, shard_size=shard_size, progress=progress)
+    finally:
+        lock.release()
+
+
+def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions, started: float, *, workers: int,
+                   scheduler: str | None, strict: bool, shard_size: int,
+                   progress: Callable[[FileResult, IngestSummary], None] | None) -> IngestSummary:
     manifest_path = dataset / "manifest.json"
     if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        if previous.get("options") != options.comparable():
+        try:
+            previous = json.loads(manifest_path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise IngestError(f"{manifest_path}: not a palum-batch dataset manifest ({error})") from None
+        if not isinstance(previous, dict) or previous.get("options") != options.comparable():
             raise IngestError(
                 f"{manifest_path}: the dataset was ingested with other options "
-                f"({previous.get('options')}); ingest into a new --out or use the same options")
-    dataset.mkdir(parents=True, exist_ok=True)
+                f"({previous.get('options') if isinstance(previous, dict) else previous}); "
+                "ingest into a new --out or use the same options")
     remove_stale_temporaries(dataset)
     done, clip_keys, contents, rejected, skeletons = _load_existing(dataset)
     manifest = {"format": 1, "options": options.comparable(), "versions": _versions()}
     if not manifest_path.exists():
         atomic_write_json(manifest_path, {**manifest, "complete": False})
 
-    summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks))
+    summary = IngestSummary(dataset=str(dataset), files_seen=len(tasks),
+                            escaped_names=sum(1 for t in tasks if t.read_path))
     todo = []
     done_paths = {p for p, _ in done}  # a set: checking each task against a list is quadratic
     for task in tasks:
         try:
-            sha = sha256_bytes(Path(task.path).read_bytes()) if task.path in done_paths else None
+            sha = sha256_bytes(Path(task.file).read_bytes()) if task.path in done_paths else None
         except OSError:
             sha = ""  # still unreadable: skipped when it was already rejected as unreadable (sha "")
         if sha is not None and (task.path, sha) in done:
