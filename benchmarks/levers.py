@@ -36,6 +36,13 @@ LEVERS = {
     "paired (positions + rotations), lr 1e-3 cosine": dict(**NO_PAPER, **PAIRED, **FAST),
     "paired + velocity (x10), lr 1e-3 cosine": dict(**NO_PAPER, **PAIRED, **FAST, lambda_paired_vel=10.0),
     "paired, rotations only, lr 1e-3 cosine": dict(**NO_PAPER, lambda_paired_rot=1.0, **FAST),
+    "paired, no decoder noise, lr 1e-3 cosine": dict(**NO_PAPER, **PAIRED, **FAST, decoder_noise_scale=0.0),
+    "paired, 8 queries per group, lr 1e-3 cosine": dict(**NO_PAPER, **PAIRED, **FAST, queries_per_group=8),
+    "paired, lr 3e-4 cosine": dict(**NO_PAPER, **PAIRED, lr=3e-4, lr_schedule="cosine"),
+    "paired, decoder also attends to the source joint tokens, lr 1e-3 cosine":
+        dict(**NO_PAPER, **PAIRED, **FAST, decoder_joint_memory=True),
+    "paired, root as a displacement from the source's root, lr 1e-3 cosine":
+        dict(**NO_PAPER, **PAIRED, **FAST, root_residual=True),
     "paired + paper terms (stop-grad), lr 1e-3 cosine":
         dict(**PAPER, **PAIRED, **FAST, cyc_stop_gradient=True, cyc_warmup_steps=100),
 }

@@ -41,6 +41,15 @@ class PalumConfig:
     #                 O(T^2 + M^2) instead of O((T*M)^2): the practical choice on CPU.
     attention: str = "joint"
 
+    # Scale of the decoder's uniform input noise (1 = the paper's U[0, 1); 0 = a learned
+    # constant query per joint, so the output is deterministic without a seed).
+    decoder_noise_scale: float = 1.0
+    # Beyond the paper (both off = Figure 2): let D cross-attend to the source's joint tokens
+    # (before pooling) beside MLP(H), a direct path for per-joint detail; and predict the
+    # root as a displacement from the source's root path (both in root-height units).
+    decoder_joint_memory: bool = False
+    root_residual: bool = False
+
     # --- ablation switches (paper, Ablation Study) -------------------------------
     # False = disjoint groups: a joint shared by several groups (root, spine top)
     # stays only in the first group that holds it, which is the torso.

@@ -134,9 +134,9 @@ def _retarget_batch(model, root, rot, src, tgt, source_of, seed):
     noise_one = torch.rand(1, t, joints, FEATURE_DIM, generator=generator)[:, :, : tgt.max_joints]
     noise = noise_one.expand(len(source_of), -1, -1, -1).to(root.device)
     with torch.no_grad():
-        H = model.encoder(motion_features(root, rot, src), src)  # (u, t, M, d)
-        H = H[torch.as_tensor(source_of, device=H.device)]        # (b, t, M, d)
-        return model.decoder(H, tgt, noise=noise)
+        H, context = model.encoder.encode(motion_features(root, rot, src), src)  # H (u, t, M, d)
+        index = torch.as_tensor(source_of, device=H.device)
+        return model.decoder(H[index], tgt, noise=noise, source=context.select(index))  # H (b, t, M, d)
 
 
 def _stitch(job: RetargetJob, k: int, outputs, window: int, overlap: int) -> RetargetResult:

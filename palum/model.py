@@ -17,6 +17,8 @@ the way in and multiplied by the target's on the way out).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
@@ -56,6 +58,24 @@ def without_joint_positions(features: torch.Tensor) -> torch.Tensor:
     return features
 
 
+class SourceContext(NamedTuple):
+    """What the decoder may read of the source besides H (config switches, both off in the paper).
+
+    joint_tokens: (b, t, j_A, d) the encoder's joint tokens before pooling (``decoder_joint_memory``);
+    joint_mask: (b, j_A) real source joints;
+    root: (b, t, 3) source root positions in units of the source's rest root height
+    (``root_residual``).
+    """
+
+    joint_tokens: torch.Tensor | None
+    joint_mask: torch.Tensor | None
+    root: torch.Tensor | None
+
+    def select(self, index: torch.Tensor) -> "SourceContext":
+        """The contexts at ``index`` (b',) along the batch (one source window, many targets)."""
+        return SourceContext(*(None if x is None else x[index] for x in self))
+
+
 class MotionEncoder(nn.Module):
     """E: skeleton-agnostic motion representation H (paper, Figure 2a left).
 
@@ -79,8 +99,20 @@ class MotionEncoder(nn.Module):
 
     def forward(self, features: torch.Tensor, skeleton: SkeletonBatch) -> torch.Tensor:
         """Features (b, t, j, 12) of a motion on ``skeleton`` -> H (b, t, M, d)."""
+        return self.encode(features, skeleton)[0]
+
+    def encode(self, features: torch.Tensor, skeleton: SkeletonBatch) -> tuple[torch.Tensor, SourceContext]:
+        """H (b, t, M, d) and the :class:`SourceContext` the config lets the decoder read."""
         tokens = self.joint_tokens(features, skeleton)  # (b, t, j, d)
-        x = self.pool_parts(tokens, skeleton)  # (b, t, M, d)
+        H = self.temporal(self.pool_parts(tokens, skeleton))
+        context = SourceContext(
+            tokens if self.config.decoder_joint_memory else None,
+            skeleton.joint_mask if self.config.decoder_joint_memory else None,
+            features[:, :, 0, POSITION] if self.config.root_residual else None)
+        return H, context
+
+    def temporal(self, x: torch.Tensor) -> torch.Tensor:
+        """Part tokens (b, t, M, d) + time encoding -> the temporal transformer -> H (b, t, M, d)."""
         time = sinusoidal_encoding(torch.arange(x.shape[1], device=x.device), x.shape[3], x.dtype)  # (t, d)
         x = x + time[:, None]
         for block in self.blocks:
@@ -128,12 +160,15 @@ class RetargetingDecoder(nn.Module):
         # Tells slots of different groups apart (a shared joint has a slot in each).
         self.group_embedding = nn.Parameter(torch.randn(NUM_GROUPS, d) * 0.02)
         self.memory = MLP(d, config.ff_dim, d)
+        # Optional second memory: the source's joint tokens (config.decoder_joint_memory).
+        self.joint_memory = MLP(d, config.ff_dim, d) if config.decoder_joint_memory else None
         self.blocks = nn.ModuleList(
             DecoderBlock(d, config.n_heads, config.ff_dim, config.dropout) for _ in range(config.decoder_layers))
         self.head = MotionHead(d)
 
     def forward(self, H: torch.Tensor, skeleton: SkeletonBatch, noise: torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                generator: torch.Generator | None = None,
+                source: SourceContext | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """H (b, t, M, d) -> root positions (b, t, 3) in BVH units of ``skeleton`` and 6D local rotations (b, t, j, 6).
 
         ``noise`` (b, t, j, 12) replaces the uniform draw; otherwise it is drawn with
@@ -144,12 +179,24 @@ class RetargetingDecoder(nn.Module):
         if noise is None:
             noise = torch.rand(b, t, skeleton.max_joints, FEATURE_DIM, generator=generator,
                                device=H.device, dtype=H.dtype)
+        if self.config.decoder_noise_scale != 1.0:
+            noise = noise * self.config.decoder_noise_scale
         tokens = self.lift(noise) + self.skeleton_embedding(skeleton)[:, None]  # (b, t, j, d)
         slots = pack_slots(*skeleton.group_slots(self.config.shared_joints))  # (b, s) slot layout
         x = gather_joints(tokens, slots.joint) + self.slot_embedding(slots)[:, None]  # (b, t, s, d)
-        x = self.attend(x, slots.mask, self.memory(H))  # (b, t, s, d)
+        memory, memory_mask = self.memory(H), None  # (b, t, M, d)
+        if self.joint_memory is not None:
+            if source is None or source.joint_tokens is None:
+                raise ValueError("decoder_joint_memory needs the source's joint tokens (MotionEncoder.encode)")
+            memory = torch.cat((memory, self.joint_memory(source.joint_tokens)), dim=2)  # (b, t, M + j_A, d)
+            memory_mask = torch.cat((source.joint_mask.new_ones(b, H.shape[2]), source.joint_mask), dim=1)
+        x = self.attend(x, slots.mask, memory, memory_mask)  # (b, t, s, d)
         joints = scatter_to_joints(x, slots.joint, slots.mask, skeleton.max_joints)  # (b, t, j, d)
         root_pos, rot6d = self.head(joints, skeleton.joint_mask)
+        if self.config.root_residual:
+            if source is None or source.root is None:
+                raise ValueError("root_residual needs the source's root (MotionEncoder.encode)")
+            root_pos = root_pos + source.root  # a displacement from the source's path, root heights
         return root_pos * skeleton.root_height[:, None, None], rot6d
 
     def slot_embedding(self, slots: PackedSlots) -> torch.Tensor:
@@ -157,14 +204,18 @@ class RetargetingDecoder(nn.Module):
         group = self.group_embedding[slots.group]
         return sinusoidal_encoding(slots.position, group.shape[-1], group.dtype) + group
 
-    def attend(self, x: torch.Tensor, slot_mask: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        """Decoder blocks, frame by frame: slots x (b, t, s, d), slot_mask (b, s), memory (b, t, M, d)."""
+    def attend(self, x: torch.Tensor, slot_mask: torch.Tensor, memory: torch.Tensor,
+               memory_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Decoder blocks, frame by frame: slots x (b, t, s, d), slot_mask (b, s), memory (b, t, K, d),
+        memory_mask (b, K) or None (every memory token real)."""
         b, t, s, d = x.shape
         frame_mask = slot_mask[:, None].expand(b, t, s).reshape(b * t, s)
         frame_memory = memory.reshape(b * t, memory.shape[2], d)
+        frame_memory_mask = (None if memory_mask is None else
+                             memory_mask[:, None].expand(b, t, memory.shape[2]).reshape(b * t, memory.shape[2]))
         x = x.reshape(b * t, s, d)
         for block in self.blocks:
-            x = block(x, frame_mask, frame_memory)
+            x = block(x, frame_mask, frame_memory, frame_memory_mask)
         return x.view(b, t, s, d)
 
 
@@ -191,8 +242,8 @@ class PalumModel(nn.Module):
             ``H_A`` (b, t, M, d); ``root_pos`` (b, t, 3) and ``global_pos`` (b, t, j_B, 3) in
             BVH units of the target; ``rot6d`` (b, t, j_B, 6) 6D local rotations.
         """
-        H_A = self.encoder(motion_features(src_root_pos, src_rot6d, src_skel), src_skel)
-        root_pos, rot6d = self.decoder(H_A, tgt_skel, noise=noise, generator=generator)
+        H_A, context = self.encoder.encode(motion_features(src_root_pos, src_rot6d, src_skel), src_skel)
+        root_pos, rot6d = self.decoder(H_A, tgt_skel, noise=noise, generator=generator, source=context)
         global_pos, _ = forward_kinematics(rotation_6d_to_matrix(rot6d), root_pos, tgt_skel.offsets_bvh(),
                                            tgt_skel.parents)
         return {"H_A": H_A, "root_pos": root_pos, "rot6d": rot6d, "global_pos": global_pos}
@@ -226,13 +277,13 @@ class PalumModel(nn.Module):
         config = self.config
         source, target = batch.source, batch.target
         features_A = motion_features(batch.root_pos, batch.rot6d, source)  # (b, t, j_A, 12)
-        H_A = self.encoder(features_A, source)
-        root_pos_B, rot6d_B = self.decoder(H_A, target, noise=batch.noise_target)  # retarget A -> B
+        H_A, context = self.encoder.encode(features_A, source)
+        root_pos_B, rot6d_B = self.decoder(H_A, target, noise=batch.noise_target, source=context)  # A -> B
         terms: dict[str, torch.Tensor] = {}
         total = H_A.new_zeros(())
         if config.unpaired_terms:
             H_B = self.encoder(motion_features(root_pos_B, rot6d_B, target), target)
-            root_pos_A, rot6d_A = self.decoder(H_A, source, noise=batch.noise_source)  # reconstruct A
+            root_pos_A, rot6d_A = self.decoder(H_A, source, noise=batch.noise_source, source=context)  # A -> A
             features_A_rec = motion_features(root_pos_A, rot6d_A, source)
             H_A_cyc = H_A.detach() if config.cyc_stop_gradient else H_A
             unpaired = losses.palum_losses(features_A_rec, features_A, source.joint_mask, H_A_cyc, H_B, config)

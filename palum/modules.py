@@ -159,8 +159,8 @@ class CrossAttention(nn.Module):
         self.attention = MultiHeadAttention(d_model, n_heads)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        return x + self.drop(self.attention(self.norm(x), memory))
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor | None = None) -> torch.Tensor:
+        return x + self.drop(self.attention(self.norm(x), memory, memory_mask))
 
 
 class FeedForward(nn.Module):
@@ -247,9 +247,10 @@ class DecoderBlock(nn.Module):
         self.cross_attention = CrossAttention(d_model, n_heads, dropout)
         self.feed_forward = FeedForward(d_model, ff_dim, dropout)
 
-    def forward(self, x: torch.Tensor, slot_mask: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, slot_mask: torch.Tensor, memory: torch.Tensor,
+                memory_mask: torch.Tensor | None = None) -> torch.Tensor:
         x = self.self_attention(x, slot_mask)
-        x = self.cross_attention(x, memory)
+        x = self.cross_attention(x, memory, memory_mask)
         return self.feed_forward(x)
 
 

@@ -142,13 +142,13 @@ def representation_spread(model: PalumModel, root_pos: torch.Tensor, rot6d: torc
     was_training = model.training
     model.eval()
     try:
-        H = model.encoder(motion_features(root_pos, rot6d, skeleton), skeleton)  # (b, t, M, d)
+        H, context = model.encoder.encode(motion_features(root_pos, rot6d, skeleton), skeleton)  # (b, t, M, d)
         generator = torch.Generator(device="cpu").manual_seed(seed)
         noise = torch.rand(1, H.shape[1], skeleton.max_joints, 12, generator=generator).expand(
             H.shape[0], -1, -1, -1).to(H.device)
-        _, rot = model.decoder(H, skeleton, noise=noise)
+        _, rot = model.decoder(H, skeleton, noise=noise, source=context)
         shift = torch.roll(torch.arange(H.shape[0]), 1)
-        _, rot_shuffled = model.decoder(H[shift], skeleton, noise=noise)
+        _, rot_shuffled = model.decoder(H[shift], skeleton, noise=noise, source=context.select(shift))
     finally:
         model.train(was_training)
     mask = skeleton.joint_mask[:, None, :, None]

@@ -245,14 +245,16 @@ def test_retarget_is_deterministic_and_keeps_mode(skeletons):
         assert torch.equal(first[key], second[key])
 
 
-@pytest.mark.parametrize("attention", ["joint", "factorised"])
-def test_padding_never_changes_results(attention):
+@pytest.mark.parametrize("attention,extra", [("joint", {}), ("factorised", {}),
+                                            ("factorised", dict(decoder_joint_memory=True, root_residual=True,
+                                                                decoder_noise_scale=0.5))])
+def test_padding_never_changes_results(attention, extra):
     """One sample alone vs padded by a larger skeleton, eval mode, same noise.
 
     Run in float64, where padding must change nothing beyond rounding (float32 differs by
     ~3e-5 because attention over more slots sums in another order).
     """
-    model = tiny_model(attention=attention).eval().double()
+    model = tiny_model(attention=attention, **extra).eval().double()
     alone = SkeletonBatch.from_skeletons([humanoid(0)]).to(dtype=torch.float64)
     padded = SkeletonBatch.from_skeletons([humanoid(0), humanoid(1, spine=6, arm=6, leg=5)]).to(dtype=torch.float64)
     root_pos, rot6d = (x.double() for x in periodic_motion(padded, seed=5))
@@ -285,7 +287,9 @@ def test_every_parameter_gets_a_gradient(skeletons):
 
 
 @pytest.mark.parametrize("overrides", [dict(shared_joints=False), dict(use_position_features=False),
-                                       dict(joint_mask_prob=0.3), dict(attention="joint")])
+                                       dict(joint_mask_prob=0.3), dict(attention="joint"),
+                                       dict(decoder_joint_memory=True), dict(root_residual=True),
+                                       dict(decoder_noise_scale=0.0)])
 def test_ablation_switches_run(skeletons, overrides):
     model = tiny_model(**overrides)
     batch = make_training_batch(skeletons)
@@ -331,3 +335,31 @@ def test_overfits_one_batch():
         optimizer.step()
         history.append(losses["rec"].item())
     assert history[-1] < history[0] / 10
+
+
+def test_root_residual_starts_on_the_source_path_scaled_to_the_target(skeletons):
+    """With root_residual, an untrained model (root head at zero) puts the target's root on the
+    source's path in root-height units: the source's root scaled by the ratio of rest root heights."""
+    model = tiny_model(root_residual=True).eval()
+    root_pos, rot6d = periodic_motion(skeletons, seed=2)
+    target = skeletons.index_select([1, 2, 0])
+    out = model.retarget(root_pos, rot6d, skeletons, target)
+    expected = root_pos / skeletons.root_height[:, None, None] * target.root_height[:, None, None]
+    torch.testing.assert_close(out["root_pos"], expected, atol=1e-5, rtol=1e-5)
+
+
+def test_joint_memory_lets_the_output_depend_on_the_source_joints(skeletons):
+    """The decoder with joint memory reads the source's joint tokens: changing one source joint's
+    rotation changes the output even when H is held fixed."""
+    model = tiny_model(decoder_joint_memory=True).eval()
+    root_pos, rot6d = periodic_motion(skeletons, seed=3)
+    from palum.kinematics import motion_features
+    with torch.no_grad():
+        H, context = model.encoder.encode(motion_features(root_pos, rot6d, skeletons), skeletons)
+        changed = rot6d.clone()
+        changed[:, :, 3] = changed[:, :, 3].flip(-1)
+        _, context2 = model.encoder.encode(motion_features(root_pos, changed, skeletons), skeletons)
+        noise = torch.zeros(3, FRAMES, skeletons.max_joints, FEATURE_DIM)
+        _, a = model.decoder(H, skeletons, noise=noise, source=context)
+        _, b = model.decoder(H, skeletons, noise=noise, source=context2)
+    assert not torch.allclose(a, b)
