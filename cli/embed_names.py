@@ -6,8 +6,6 @@ from pathlib import Path
 
 import click
 
-from pipeline.names import CACHE_FILENAME, NameEmbeddingError, embed_dataset_names
-
 
 @click.command("embed-names")
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
@@ -49,6 +47,8 @@ def embed_names_command(dataset: Path, encoder_spec: str, allow_download: bool,
       palum-batch embed-names data/mixamo --encoder t5:/models/t5-base
       palum-batch embed-names data/mixamo --encoder t5:t5-base --allow-download
     """
+    from pipeline.names import CACHE_FILENAME, NameEmbeddingError, embed_dataset_names
+
     try:
         summary = embed_dataset_names(dataset, encoder_spec=encoder_spec,
                                       allow_download=allow_download, extra_names=extra_names)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import click
 
-from palum.evaluate import COLUMNS, EvalOptions, EvaluationError, evaluate, format_value
-from pipeline.dataset import DatasetError
-from pipeline.splits import KINDS, SplitError
+from palum.options import EvalOptions
 
 
 def format_table(report) -> str:
     """The error table as aligned text (rows: method; columns: intra and cross scenarios + mean)."""
+    from palum.evaluate import COLUMNS, format_value
+    from pipeline.splits import KINDS
+
     table = report.table
     header = ["method"] + [f"{k} {c}" for k in KINDS for c in COLUMNS]
     rows = [header] + [[m] + [format_value(table.loc[m, (k, c)]) for k in KINDS for c in COLUMNS]
@@ -65,6 +66,10 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
       palum-batch evaluate --checkpoint runs/small/checkpoint.pt --splits splits.json \\
           --dataset data/mixamo --out reports/small
     """
+    from palum.evaluate import EvaluationError, evaluate
+    from pipeline.dataset import DatasetError
+    from pipeline.splits import SplitError
+
     options = EvalOptions(contact_height=contact_height, contact_speed=contact_speed)
     try:
         report = evaluate(splits, out, dataset=dataset, checkpoint=checkpoint, method=method, workers=workers,

@@ -7,12 +7,8 @@ import sys
 import time
 
 import click
-from tqdm import tqdm
 
-from pipeline.dataset import DatasetError, open_dataset
-from pipeline.groups import GROUP_NAMES
-from pipeline.ingest import IngestError, ingest
-from pipeline.policy import PolicyError, builtin_policies, load_policy
+from pipeline.options import builtin_policies
 
 EXIT_OK = 0
 EXIT_REJECTS = 3  # the run finished, some files were rejected (see `inspect`)
@@ -55,6 +51,12 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     could not start or stopped (bad option, unreadable policy, dataset of other
     options, no BVH file found, another process writing the dataset, a full disk).
     """
+    from tqdm import tqdm
+
+    from pipeline.dataset import DatasetError
+    from pipeline.ingest import IngestError, ingest
+    from pipeline.policy import PolicyError, load_policy
+
     try:
         joint_policy = load_policy(policy)
     except PolicyError as error:
@@ -105,6 +107,9 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
 
 def dataset_summary(path: str) -> dict:
     """The machine summary `inspect --json` prints."""
+    from pipeline.dataset import open_dataset
+    from pipeline.groups import GROUP_NAMES
+
     ds = open_dataset(path)
     table = ds.clip_table()
     counts = table.groupby("character").size().to_dict() if len(table) else {}
@@ -134,6 +139,8 @@ def dataset_summary(path: str) -> dict:
 def inspect_command(dataset, as_json):
     """Summarise an ingested DATASET: clips and joints per character, heights, groups,
     rejects with reasons, and the manifest."""
+    from pipeline.dataset import DatasetError
+
     try:
         summary = dataset_summary(dataset)
     except DatasetError as error:

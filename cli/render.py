@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import click
 
-from palum.render import ADDRESS_NOTES, VIEWS, RenderError, render_addresses
-from pipeline.dataset import DatasetError
+from palum.options import ADDRESS_NOTES, VIEWS
 
 
 @click.command("render", help=f"""Render CLIP_OR_RESULT (and each --vs) as stick figures side by side.
@@ -37,6 +36,9 @@ Example:
               help="Dataset for a results row's source and ground truth (default: the one the results record).")
 @click.option("--view", type=click.Choice(sorted(VIEWS)), default="three-quarter", show_default=True)
 def render_command(address, others, out, fps, max_frames, dataset, view):
+    from palum.render import RenderError, render_addresses
+    from pipeline.dataset import DatasetError
+
     try:
         path, panels = render_addresses(address, others, out, fps=fps, max_frames=max_frames, dataset=dataset,
                                         view=view)

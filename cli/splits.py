@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from pipeline.splits import KINDS, SCENARIOS, SplitError, split_dataset, write_manifest
-
 
 def format_split_table(manifest: dict) -> str:
     """A per-scenario table of pair counts (intra, cross, total, excluded)."""
+    from pipeline.splits import KINDS, SCENARIOS
+
     counts = manifest["header"]["counts"]
     header = ("scenario",) + KINDS + ("total", "excluded")
     rows = [header]
@@ -64,6 +64,8 @@ def splits_command(dataset: str, spec_path: str, out_path: str) -> None:
 
         palum-batch splits DATASET --spec data_manifests/mixamo.toml --out data_manifests/mixamo-splits.json
     """
+    from pipeline.splits import SplitError, split_dataset, write_manifest
+
     try:
         manifest = split_dataset(dataset, spec_path)
         write_manifest(manifest, out_path)

@@ -7,12 +7,6 @@ import tomllib
 
 import click
 
-from palum.config import PalumConfig
-from palum.train import TrainingError, TrainOptions, train
-from pipeline.dataset import DatasetError
-from pipeline.names import NameEmbeddingError
-from pipeline.splits import SplitError
-
 
 def _parse_override(text: str):
     key, sep, value = text.partition("=")
@@ -64,6 +58,12 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
     \b
       torchrun --nproc-per-node 8 -m cli.main train DATA --splits S.json --preset paper --out runs/paper
     """
+    from palum.config import PalumConfig
+    from palum.train import TrainingError, TrainOptions, train
+    from pipeline.dataset import DatasetError
+    from pipeline.names import NameEmbeddingError
+    from pipeline.splits import SplitError
+
     values: dict = {}
     if config_file:
         text = open(config_file, "rb").read()

@@ -62,6 +62,7 @@ from pipeline.skeleton import Skeleton, forward_kinematics
 from pipeline.splits import KINDS, SCENARIOS, SplitError, read_manifest
 
 from .checkpoint import checkpoint_id
+from .options import EvalOptions
 
 __all__ = [
     "METHODS", "PAPER_TABLE1", "EvaluationError", "EvalOptions", "EvaluationReport",
@@ -100,15 +101,6 @@ RESULT_SCHEMA = pa.schema([
 
 class EvaluationError(ValueError):
     """Bad input to an evaluation (missing file, mismatched dataset, unknown method)."""
-
-
-@dataclass(frozen=True)
-class EvalOptions:
-    """Thresholds of the secondary metrics (fractions of the target's height, heights per second)."""
-
-    contact_height: float = 0.02   # foot within 2 % of the height above its lowest point in the clip
-    contact_speed: float = 0.15    # and moving slower than 0.15 heights/s in the ground truth
-    up_axis: int = 1               # Y-up (Mixamo, BVH default)
 
 
 # ----------------------------------------------------------------------------

@@ -32,6 +32,8 @@ from PIL import Image, ImageDraw, ImageFont
 from pipeline.dataset import CharacterInfo, DatasetError, _skeleton_from_row, open_dataset
 from pipeline.groups import GROUP_NAMES
 
+from .options import ADDRESS_HELP, ADDRESS_NOTES, VIEWS  # noqa: F401  (also palum.render's names)
+
 __all__ = ["GROUP_COLOURS", "Panel", "RenderError", "Address", "joint_group_ids", "character_panel",
            "project", "render_frames", "render_panels", "parse_address", "address_panels", "render_addresses"]
 
@@ -44,7 +46,6 @@ GROUP_COLOURS = {
     "head": (148, 103, 189),
 }
 
-VIEWS = {"three-quarter": (35.0, 15.0), "side": (90.0, 0.0), "front": (0.0, 0.0)}
 
 # Palette indices.
 _BG, _GRID, _FLOOR, _TEXT, _OUTLINE = 0, 1, 2, 3, 4
@@ -287,11 +288,6 @@ class Address:
     source: str = ""     # results: the source character
 
 
-ADDRESS_NOTES = ("The directory decides which: a dataset has manifest.json + skeletons.parquet, a results "
-                 "directory has parts/. Clip names may contain spaces (quote the address) and '::'.")
-ADDRESS_HELP = ("DATASET::CHARACTER::CLIP (a clip of an ingested dataset) or "
-                "RESULTS::TARGET::SOURCE_CHARACTER::CLIP (a `retarget` results row: source, result and ground "
-                "truth). " + ADDRESS_NOTES)
 
 
 def _is_results(root: Path) -> bool:

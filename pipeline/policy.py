@@ -25,9 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .options import BUILTIN_DIR, builtin_policies  # noqa: F401  (also pipeline.policy's names)
 from .skeleton import Motion, Skeleton, forward_kinematics, strip_namespace
-
-BUILTIN_DIR = Path(__file__).parent / "builtin"
 
 
 class PolicyError(ValueError):
@@ -56,10 +55,6 @@ class JointPolicy:
             "drop_substrings": list(self.drop_substrings),
             "keep_substrings": list(self.keep_substrings),
         }
-
-
-def builtin_policies() -> list[str]:
-    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
 
 
 def load_policy(name_or_path: str | Path) -> JointPolicy:
