@@ -48,11 +48,18 @@ def _parse_override(text: str):
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
                   resume, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
-    """Train PALUM on DATASET's training clips (L = L_rec + 20 L_cyc + 7 L_root, a random
-    training character as target skeleton per sample, no paired data).
+    """Train PALUM on DATASET's training clips (the objective the config weights: the paper's
+    L_rec + 20 L_cyc + 7 L_root by default, or the paired terms of docs/TRAINING.md).
+
+    
+    The shipped model's recipe (docs/TRAINING.md, models/palum-small/README.md):
+      palum-batch train DATA --splits S.json --preset small \
+          --config models/palum-small/train-config.toml --out runs/cpu --threads 1
 
     Writes OUT/checkpoint.pt (config, encoder id, dataset and split hashes, step,
-    optimiser state), OUT/losses.csv, OUT/losses.png and OUT/run.json.
+    optimiser state), OUT/best.pt (the weights that scored best on the manifest's
+    validation pairs), OUT/losses.csv (losses, lr and the validation error),
+    OUT/losses.png and OUT/run.json.
     For several GPUs (or CPU processes) launch it with torchrun:
 
     \b
