@@ -44,7 +44,6 @@ report counts them next to the manifest's excluded pairs (frame mismatches).
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,16 +51,22 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
+from pipeline import results as results_folder
 from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset
-from pipeline.groups import GROUP_NAMES, name_tokens
-from pipeline.rotations import rotation_6d_to_matrix
-from pipeline.skeleton import Skeleton, forward_kinematics
+from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, write_result_rows: also palum.evaluate.*)
+    RESULT_SCHEMA, ResultsError, index_results, load_rows, recorded_method, write_result_rows,
+)
 from pipeline.splits import KINDS, SCENARIOS, SplitError, read_manifest
 
 from .checkpoint import checkpoint_id
+from .metrics import (  # noqa: F401  (the kernels: also palum.evaluate.*)
+    EvalOptions, clip_error, end_effector_joints, fk_positions, foot_contacts, foot_joints, foot_sliding,
+)
+from .report import (  # noqa: F401  (format_value: also palum.evaluate.format_value)
+    COLUMNS, PAPER_TABLE1, count_json, format_value, nan_to_none, plot_table, report_markdown, table_json,
+    write_parquet, write_text,
+)
 
 __all__ = [
     "METHODS", "PAPER_TABLE1", "EvaluationError", "EvalOptions", "EvaluationReport",
@@ -69,144 +74,19 @@ __all__ = [
     "fk_positions", "manifest_pairs", "manifest_excluded", "limit_pairs", "resolve_dataset",
     "read_result_rows", "score_results", "aggregate_character_pairs", "aggregate_cells", "error_table",
     "count_table", "worst_clips", "run_retarget", "evaluate", "checkpoint_id", "RESULT_SCHEMA",
-    "write_result_rows",
+    "write_result_rows", "COLUMNS", "format_value", "plot_table", "write_report",
 ]
 
 METHODS = ("palum", "copy")
-COLUMNS = tuple(SCENARIOS) + ("mean",)
-
-# Paper Table 1, PALUM row (for reference in the report).
-PAPER_TABLE1 = {
-    "intra": {"sc+sm": 0.00214, "sc+um": 0.00343, "uc+sm": 0.00341, "uc+um": 0.00188, "mean": 0.00272},
-    "cross": {"sc+sm": 0.00225, "sc+um": 0.00755, "uc+sm": 0.00492, "uc+um": 0.00795, "mean": 0.00567},
-}
-
 PAIR_KEY = ["source_character", "clip", "target_character"]
 SCORE_COLUMNS = ["method", "scenario", "kind", "source_character", "clip", "target_character", "status", "reason",
                  "checkpoint_id", "frames", "fps", "error", "end_effector_error", "foot_sliding",
                  "gt_foot_sliding", "contact_frames"]
 VALUES = ("error", "end_effector_error", "foot_sliding", "gt_foot_sliding")
 
-_F32 = pa.list_(pa.field("element", pa.float32()))
-RESULT_SCHEMA = pa.schema([
-    ("source_character", pa.string()), ("clip", pa.string()), ("target", pa.string()),
-    ("method", pa.string()), ("checkpoint_id", pa.string()), ("status", pa.string()), ("error", pa.string()),
-    ("frames", pa.int32()), ("joints", pa.int32()), ("fps", pa.float64()), ("frame_time", pa.float64()),
-    ("root_position", _F32), ("rotation_6d", _F32), ("positions", _F32),
-])
-"""A results row as docs/CONVENTIONS.md ("Retargeting results on disk") describes it;
-:func:`read_result_rows` accepts any superset and integer/float widths other than these."""
-
 
 class EvaluationError(ValueError):
     """Bad input to an evaluation (missing file, mismatched dataset, unknown method)."""
-
-
-@dataclass(frozen=True)
-class EvalOptions:
-    """Thresholds of the secondary metrics (fractions of the target's height, heights per second)."""
-
-    contact_height: float = 0.02   # foot within 2 % of the height above its lowest point in the clip
-    contact_speed: float = 0.15    # and moving slower than 0.15 heights/s in the ground truth
-    up_axis: int = 1               # Y-up (Mixamo, BVH default)
-
-
-# ----------------------------------------------------------------------------
-# Metric kernels (pure numpy)
-
-
-def clip_error(pred: np.ndarray, gt: np.ndarray, height: float, joints: Sequence[int] | None = None) -> float:
-    """mean over frames, joints and xyz of ((pred - gt) / height)**2 (SAN's error)."""
-    pred = np.asarray(pred, dtype=np.float64)
-    gt = np.asarray(gt, dtype=np.float64)
-    if pred.shape != gt.shape:
-        raise ValueError(f"prediction {pred.shape} and ground truth {gt.shape} differ in shape")
-    if joints is not None:
-        pred, gt = pred[:, list(joints)], gt[:, list(joints)]
-    if pred.size == 0:
-        return float("nan")
-    return float(np.mean(((pred - gt) / float(height)) ** 2))
-
-
-def _children(parents: np.ndarray) -> list[list[int]]:
-    kids: list[list[int]] = [[] for _ in range(len(parents))]
-    for j in range(1, len(parents)):
-        kids[int(parents[j])].append(j)
-    return kids
-
-
-def end_effector_joints(parents: np.ndarray, groups: Sequence[Sequence[int]]) -> list[int]:
-    """Leaf joints of the leg, arm and head groups (feet/toes, hands, head end), sorted."""
-    kids = _children(np.asarray(parents))
-    out: set[int] = set()
-    for g in range(1, len(GROUP_NAMES)):
-        out.update(j for j in groups[g] if j > 0 and not kids[j])
-    return sorted(out)
-
-
-_FOOT_WORDS = {"foot", "ankle", "toe", "toebase", "ball", "toes"}
-
-
-def foot_joints(names: Sequence[str], parents: np.ndarray, groups: Sequence[Sequence[int]]) -> list[int]:
-    """Foot joints of both legs: leg-group joints named foot/ankle/toe/ball, else each leg's leaf and its parent."""
-    kids = _children(np.asarray(parents))
-    out: set[int] = set()
-    for g in (GROUP_NAMES.index("left_leg"), GROUP_NAMES.index("right_leg")):
-        named = [j for j in groups[g] if j > 0 and (set(name_tokens(names[j])) & _FOOT_WORDS
-                                                    or any(w in "".join(name_tokens(names[j]))
-                                                           for w in ("foot", "ankle", "toe")))]
-        if named:
-            out.update(named)
-        else:
-            for leaf in (j for j in groups[g] if j > 0 and not kids[j]):
-                out.add(leaf)
-                if int(parents[leaf]) > 0:
-                    out.add(int(parents[leaf]))
-    return sorted(out)
-
-
-def foot_contacts(gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
-                  options: EvalOptions = EvalOptions()) -> np.ndarray:
-    """(F - 1, len(feet)) bool: ground-truth contact of each foot joint on frame t (for the step t -> t+1)."""
-    gt = np.asarray(gt, dtype=np.float64)[:, list(feet)]
-    if gt.shape[0] < 2 or not len(feet):
-        return np.zeros((max(gt.shape[0] - 1, 0), len(feet)), dtype=bool)
-    up = gt[..., options.up_axis]
-    low = up.min(axis=0, keepdims=True)
-    near = (up[:-1] - low) <= options.contact_height * height
-    speed = np.linalg.norm(np.diff(gt, axis=0), axis=-1) * fps / height
-    return near & (speed <= options.contact_speed)
-
-
-def _horizontal_speed(positions: np.ndarray, fps: float, height: float, up_axis: int) -> np.ndarray:
-    step = np.diff(np.asarray(positions, dtype=np.float64), axis=0)
-    keep = [a for a in range(3) if a != up_axis]
-    return np.linalg.norm(step[..., keep], axis=-1) * fps / height
-
-
-def foot_sliding(pred: np.ndarray, gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
-                 options: EvalOptions = EvalOptions()) -> tuple[float, float, int]:
-    """(predicted sliding, ground-truth sliding, contact samples) in target heights per second.
-
-    NaN sliding when the ground truth has no contact frame.
-    """
-    contact = foot_contacts(gt, feet, fps, height, options)
-    n = int(contact.sum())
-    if n == 0:
-        return float("nan"), float("nan"), 0
-    feet = list(feet)
-    pred_speed = _horizontal_speed(np.asarray(pred)[:, feet], fps, height, options.up_axis)
-    gt_speed = _horizontal_speed(np.asarray(gt)[:, feet], fps, height, options.up_axis)
-    return float(pred_speed[contact].mean()), float(gt_speed[contact].mean()), n
-
-
-def fk_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
-    """(F, J, 3) global positions from a root trajectory and local 6D rotations on ``skeleton``."""
-    rot = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
-    frames = rot.shape[0]
-    trans = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
-    trans[:, 0] = np.asarray(root_position, dtype=np.float64).reshape(frames, 3)
-    return forward_kinematics(skeleton.parents, rot, trans)[0]
 
 
 # ----------------------------------------------------------------------------
@@ -261,116 +141,16 @@ def resolve_dataset(manifest: Mapping[str, Any], dataset: str | os.PathLike | No
 
 
 # ----------------------------------------------------------------------------
-# Results on disk
-
-
-def _result_parts(results_dir: Path) -> list[Path]:
-    return sorted((results_dir / "parts").glob("*.parquet"))
-
-
-def write_result_rows(results_dir: str | os.PathLike, rows: list[dict], name: str | None = None) -> Path:
-    """Write results rows (CONVENTIONS schema) as one part file, atomically. Arrays may be numpy
-    arrays of any shape (flattened). Used by tests and tools that produce results outside
-    ``retarget_library``."""
-    parts = Path(results_dir) / "parts"
-    parts.mkdir(parents=True, exist_ok=True)
-    clean = []
-    for row in rows:
-        r = dict(row)
-        for col in ("root_position", "rotation_6d", "positions"):
-            value = r.get(col)
-            r[col] = [] if value is None else np.asarray(value, dtype=np.float32).reshape(-1)
-        r.setdefault("checkpoint_id", "")
-        r.setdefault("status", "ok")
-        r.setdefault("error", "")
-        clean.append(r)
-    table = pa.Table.from_pylist(clean, schema=RESULT_SCHEMA)
-    path = parts / (name or f"part-{len(list(parts.glob('*.parquet'))):06d}.parquet")
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
-    return path
-
-
-def _results_method(results_dir: Path) -> str | None:
-    from .retarget import results_manifest
-
-    info = results_manifest(results_dir)
-    if info is None:
-        return None
-    method = info.get("method")
-    if isinstance(method, str):
-        return method
-    if info.get("checkpoint") == "copy" or info.get("checkpoint_id") == "copy":
-        return "copy"
-    return None
-
-
-def _index_results(results_dir: Path, wanted: set[tuple[str, str, str]] | None, method: str | None,
-                   checkpoint: str | None) -> tuple[dict, int]:
-    """{(src, clip, tgt): (part, row, method, status, reason, checkpoint_id)} choosing, per key, the
-    last ok row (else the last row) of the right method/checkpoint; and how many rows were skipped
-    for another checkpoint."""
-    chosen: dict[tuple[str, str, str], tuple] = {}
-    skipped = 0
-    for part in _result_parts(results_dir):
-        schema = pq.read_schema(part)
-        cols = [c for c in ("source_character", "clip", "target", "method", "checkpoint_id", "status", "error")
-                if c in schema.names]
-        missing = {"source_character", "clip", "target"} - set(cols)
-        if missing:
-            raise EvaluationError(f"{part}: not a results part (lacks column(s) {', '.join(sorted(missing))})")
-        table = pq.read_table(part, columns=cols).to_pydict()
-        n = len(table["clip"])
-        for i in range(n):
-            key = (table["source_character"][i], table["clip"][i], table["target"][i])
-            if wanted is not None and key not in wanted:
-                continue
-            row_method = table["method"][i] if "method" in table else (method or "")
-            if method is not None and row_method and row_method != method:
-                continue
-            ckpt = table["checkpoint_id"][i] if "checkpoint_id" in table else ""
-            if checkpoint is not None and ckpt and ckpt != checkpoint:
-                skipped += 1
-                continue
-            status = table["status"][i] if "status" in table else "ok"
-            reason = table["error"][i] if "error" in table else ""
-            entry = (part, i, row_method, status or "ok", reason or "", ckpt or "")
-            previous = chosen.get(key)
-            if previous is None or entry[3] == "ok" or previous[3] != "ok":
-                chosen[key] = entry
-    return chosen, skipped
+# Results on disk (pipeline.results owns the folder)
 
 
 def read_result_rows(results_dir: str | os.PathLike, keys: Iterable[tuple[str, str, str]] | None = None,
                      method: str | None = None, columns: Sequence[str] = ("positions",)) -> dict:
-    """{(source_character, clip, target): row dict} for the chosen row of each key (last ok row wins).
-
-    Row dicts hold the metadata columns plus ``columns`` (as flat float32 arrays)."""
-    results_dir = Path(results_dir)
-    wanted = set(keys) if keys is not None else None
-    chosen, _ = _index_results(results_dir, wanted, method, None)
-    return _load_rows(chosen, columns)
-
-
-def _load_rows(chosen: dict, columns: Sequence[str]) -> dict:
-    by_part: dict[Path, list[tuple]] = {}
-    for key, entry in chosen.items():
-        by_part.setdefault(entry[0], []).append((key, entry))
-    out = {}
-    for part, entries in by_part.items():
-        schema = pq.read_schema(part)
-        cols = [c for c in ("frames", "joints", "fps", "frame_time", *columns) if c in schema.names]
-        table = pq.read_table(part, columns=cols)
-        taken = table.take(pa.array([e[1] for _, e in entries], type=pa.int64())).to_pydict()
-        for k, (key, entry) in enumerate(entries):
-            row = {"source_character": key[0], "clip": key[1], "target": key[2], "method": entry[2],
-                   "status": entry[3], "error": entry[4], "checkpoint_id": entry[5]}
-            for c in cols:
-                value = taken[c][k]
-                row[c] = np.asarray(value if value is not None else [], dtype=np.float32) if c in columns else value
-            out[key] = row
-    return out
+    """pipeline.results.read_result_rows, with an unreadable part as an :class:`EvaluationError`."""
+    try:
+        return results_folder.read_result_rows(results_dir, keys, method, columns)
+    except ResultsError as exc:
+        raise EvaluationError(str(exc)) from None
 
 
 def _frames_of(row: dict, arr: np.ndarray, width: int) -> int:
@@ -401,15 +181,18 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
         manifest = read_manifest(manifest)
     if pairs is None:
         pairs = manifest_pairs(manifest)
-    method = method or _results_method(results_dir)
+    method = method or recorded_method(results_dir)
     keys = [tuple(k) for k in pairs[PAIR_KEY].itertuples(index=False, name=None)]
-    chosen, _ = _index_results(results_dir, set(keys), method, checkpoint)
+    try:
+        chosen, _ = index_results(results_dir, set(keys), method, checkpoint)
+    except ResultsError as exc:
+        raise EvaluationError(str(exc)) from None
     if method is None:
         found = sorted({e[2] for e in chosen.values() if e[2]})
         method = found[0] if len(found) == 1 else ("+".join(found) or "unknown")
 
     ok = {k: e for k, e in chosen.items() if e[3] == "ok"}
-    rows_data = _load_rows(ok, ("positions", "root_position", "rotation_6d"))
+    rows_data = load_rows(ok, ("positions", "root_position", "rotation_6d"))
 
     # Ground truth: the target's own clip, loaded once per (target, clip).
     needed = {(k[2], k[1]) for k in ok}
@@ -695,121 +478,6 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
                         options=options, renders=renders, render_frames=render_frames, notes=notes)
 
 
-def _nan_to_none(value):
-    if isinstance(value, float) and math.isnan(value):
-        return None
-    if isinstance(value, (np.floating,)):
-        return None if np.isnan(value) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
-def _table_json(table: pd.DataFrame) -> dict:
-    return {m: {k: {c: _nan_to_none(float(table.loc[m, (k, c)])) for c in COLUMNS} for k in KINDS}
-            for m in table.index}
-
-
-def _count_json(table: pd.DataFrame) -> dict:
-    return {m: {k: {c: int(table.loc[m, (k, c)]) for c in COLUMNS} for k in KINDS} for m in table.index}
-
-
-def format_value(value, digits: int = 5) -> str:
-    """'–' for NaN/None; fixed ``digits`` decimals like the paper; scientific for tiny non-zero values."""
-    if value is None or (isinstance(value, (float, np.floating)) and np.isnan(value)):
-        return "–"
-    value = float(value)
-    if value != 0 and abs(value) < 0.5 * 10 ** -digits:
-        return f"{value:.2e}"
-    return f"{value:.{digits}f}"
-
-
-def _markdown_table(table: pd.DataFrame, counts: pd.DataFrame | None, paper: bool, digits: int = 5,
-                    extra_rows: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None) -> str:
-    head = "| method | " + " | ".join(f"{k} {c}" for k in KINDS for c in COLUMNS) + " |"
-    sep = "|---|" + "---:|" * (len(KINDS) * len(COLUMNS))
-    lines = [head, sep]
-    for m in table.index:
-        cells = []
-        for k in KINDS:
-            for c in COLUMNS:
-                text = format_value(table.loc[m, (k, c)], digits)
-                if counts is not None and c == "mean":
-                    n = int(counts.loc[m, (k, c)])
-                    if 0 < n < len(SCENARIOS):
-                        text += f" ({n}/{len(SCENARIOS)})"
-                cells.append(text)
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    for name, values in (extra_rows or {}).items():
-        lines.append(f"| {name} | " + " | ".join(format_value(values[k][c], digits) for k in KINDS for c in COLUMNS)
-                     + " |")
-    if paper:
-        lines.append("| PALUM (paper, Table 1) | "
-                     + " | ".join(f"{PAPER_TABLE1[k][c]:.5f}" for k in KINDS for c in COLUMNS) + " |")
-    return "\n".join(lines)
-
-
-def _count_markdown(pairs: pd.DataFrame, clips: pd.DataFrame) -> str:
-    head = "| method | " + " | ".join(f"{k} {s}" for k in KINDS for s in SCENARIOS) + " |"
-    sep = "|---|" + "---:|" * (len(KINDS) * len(SCENARIOS))
-    lines = [head, sep]
-    for m in pairs.index:
-        lines.append(f"| {m} | " + " | ".join(f"{int(pairs.loc[m, (k, s)])} / {int(clips.loc[m, (k, s)])}"
-                                              for k in KINDS for s in SCENARIOS) + " |")
-    return "\n".join(lines)
-
-
-def plot_table(table: pd.DataFrame, path: str | os.PathLike, title: str = "Retargeting error (Table 1 layout)",
-               paper: bool = True) -> Path:
-    """Grouped bar chart of an :func:`error_table` (plus the paper's PALUM row); empty cells get no bar
-    and a '–' mark."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    labels = [f"{k}\n{c}" for k in KINDS for c in COLUMNS]
-    rows = [(m, [table.loc[m, (k, c)] for k in KINDS for c in COLUMNS]) for m in table.index]
-    if paper:
-        rows.append(("PALUM (paper)", [PAPER_TABLE1[k][c] for k in KINDS for c in COLUMNS]))
-    x = np.arange(len(labels))
-    width = 0.8 / max(len(rows), 1)
-    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=100)
-    fixed = {"palum": "#1f77b4", "copy": "#ff7f0e", "PALUM (paper)": "#b0b0b0"}
-    spare = iter(["#2ca02c", "#d62728", "#9467bd", "#8c564b"] * 4)
-    colours = [fixed.get(name) or next(spare) for name, _ in rows]
-    for i, (name, values) in enumerate(rows):
-        vals = np.array(values, dtype=float)
-        pos = x - 0.4 + width * (i + 0.5)
-        ax.bar(pos[~np.isnan(vals)], vals[~np.isnan(vals)], width, label=name, color=colours[i],
-               hatch="//" if name.endswith("(paper)") else None, edgecolor="white", linewidth=0.5)
-        for p in pos[np.isnan(vals)]:
-            ax.text(p, 0, "–", ha="center", va="bottom", fontsize=9, color=colours[i])
-    ax.axvline(len(COLUMNS) - 0.5, color="#bbbbbb", linewidth=1)
-    ax.set_xticks(x)
-    ax.set_xticklabels(labels, fontsize=8)
-    ax.set_ylabel("mean squared error / height²")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(pa.Table.from_pandas(frame.reset_index(drop=True), preserve_index=False), tmp)
-    os.replace(tmp, path)
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping[str, Any] | None = None, *,
                  methods: Sequence[str] | None = None, excluded: pd.DataFrame | None = None,
                  dataset: Dataset | None = None, info: Mapping[str, Any] | None = None,
@@ -839,15 +507,17 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping
 
     files: dict[str, Path] = {}
     files["pairs"] = out / "pairs.parquet"
-    _write_parquet(scores, files["pairs"])
+    write_parquet(scores, files["pairs"])
     files["character_pairs"] = out / "character_pairs.parquet"
-    _write_parquet(char_pairs, files["character_pairs"])
+    write_parquet(char_pairs, files["character_pairs"])
     files["table_png"] = plot_table(tables["error"], out / "table.png")
 
     render_files: list[tuple[str, Path, dict]] = []
     if renders and dataset is not None and not scores.empty:
         try:
-            render_files = _render_examples(out, scores, dataset, methods, renders, render_frames)
+            from .render import render_examples
+
+            render_files = render_examples(out, scores, dataset, methods, renders, render_frames)
         except Exception as exc:  # a render must never lose the numbers
             notes.append(f"renders failed: {type(exc).__name__}: {exc}")
     for label, path, _ in render_files:
@@ -858,14 +528,14 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping
         "metric": ("mean over frames, joints and xyz of ((predicted - ground truth global position) / target "
                    "height)^2, averaged per clip, then per character pair, then over character pairs; mean column "
                    "= mean of the non-empty scenario cells"),
-        "inputs": {k: _nan_to_none(v) for k, v in (info or {}).items()},
+        "inputs": {k: nan_to_none(v) for k, v in (info or {}).items()},
         "methods": list(methods),
-        "table": _table_json(tables["error"]),
-        "end_effector_error": _table_json(tables["end_effector_error"]),
-        "foot_sliding": _table_json(tables["foot_sliding"]),
-        "gt_foot_sliding": _table_json(tables["gt_foot_sliding"]),
-        "character_pairs": _count_json(pair_counts),
-        "clips": _count_json(clip_counts),
+        "table": table_json(tables["error"]),
+        "end_effector_error": table_json(tables["end_effector_error"]),
+        "foot_sliding": table_json(tables["foot_sliding"]),
+        "gt_foot_sliding": table_json(tables["gt_foot_sliding"]),
+        "character_pairs": count_json(pair_counts),
+        "clips": count_json(clip_counts),
         "paper_table1_palum": PAPER_TABLE1,
         "evaluated_pairs": evaluated,
         "failed_pairs": failed,
@@ -874,129 +544,16 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping
         if len(excluded) else {s: 0 for s in SCENARIOS},
         "options": {"contact_height": options.contact_height, "contact_speed": options.contact_speed,
                     "up_axis": options.up_axis},
-        "worst_clips": [{k: _nan_to_none(v) for k, v in r.items()} for r in worst.to_dict("records")],
+        "worst_clips": [{k: nan_to_none(v) for k, v in r.items()} for r in worst.to_dict("records")],
         "renders": [{"file": p.name, **meta} for _, p, meta in render_files],
         "notes": notes,
     }
     files["metrics"] = out / "metrics.json"
-    _atomic_text(files["metrics"], json.dumps(metrics, indent=1, sort_keys=False, allow_nan=False) + "\n")
+    write_text(files["metrics"], json.dumps(metrics, indent=1, sort_keys=False, allow_nan=False) + "\n")
 
-    md = _report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files,
-                          options, notes)
+    md = report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files,
+                         options, notes)
     files["report"] = out / "report.md"
-    _atomic_text(files["report"], md)
+    write_text(files["report"], md)
     return EvaluationReport(out=out, scores=scores, character_pairs=char_pairs, cells=cells, table=tables["error"],
                             metrics=metrics, files=files, warnings=notes)
-
-
-def _report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files, options,
-                     notes) -> str:
-    inputs = metrics["inputs"]
-    lines = ["# Retargeting evaluation", ""]
-    for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs"):
-        if inputs.get(key) is not None:
-            lines.append(f"- {key.replace('_', ' ')}: `{inputs[key]}`")
-    lines.append(f"- methods: {', '.join(metrics['methods'])} (copy = copy-rotation baseline)")
-    lines += ["", "## Error (Table 1 layout)", "",
-              "Mean over frames, joints and xyz of the squared difference between retargeted and "
-              "ground-truth global joint positions, each divided by the target's height; averaged per clip, "
-              "then per character pair (source, target), then over the character pairs of the cell. "
-              "`mean` = mean of the scenario cells (a suffix (n/4) marks a mean over fewer non-empty cells). "
-              "– = no pairs.", "",
-              _markdown_table(tables["error"], pair_counts, paper=True), "",
-              "Character pairs / clips each cell averages:", "",
-              _count_markdown(pair_counts, clip_counts), ""]
-    exc_by = metrics["excluded_pairs_by_scenario"]
-    lines.append(f"Excluded pairs (from the split manifest: frame counts differ, or a character and its own "
-                 f"split variant): {metrics['excluded_pairs']} ({', '.join(f'{s}: {n}' for s, n in exc_by.items())}).")
-    for m in metrics["methods"]:
-        lines.append(f"- {m}: {metrics['evaluated_pairs'][m]} pairs scored, {metrics['failed_pairs'][m]} failed "
-                     "or missing (left out of the means; reasons in pairs.parquet)")
-    failed = scores[scores["status"] != "ok"]
-    if len(failed):
-        lines += ["", "First failures:", ""]
-        for r in failed.head(5).itertuples(index=False):
-            lines.append(f"- {r.method}: {r.source_character} -> {r.target_character} `{r.clip}`: {r.reason}")
-    lines += ["", "![error table](table.png)", "",
-              "## What the error hides", "",
-              "### End-effector error", "",
-              "Same formula on the end effectors only (leaf joints of the leg, arm and head groups: "
-              "toes/feet, hands, head end).", "",
-              _markdown_table(tables["end_effector_error"], pair_counts, paper=False), "",
-              "### Foot sliding (target heights per second)", "",
-              f"Contact: in the ground truth the foot joint is within {options.contact_height:g} x height of its "
-              f"lowest height in the clip and moves slower than {options.contact_speed:g} heights/s. Sliding: mean "
-              "horizontal speed of the predicted foot on those frames. The `ground truth` row is the ground truth's "
-              "own sliding on the same frames (what a perfect prediction scores).", "",
-              _markdown_table(tables["foot_sliding"], pair_counts, paper=False, digits=4,
-                              extra_rows={"ground truth": _table_json(tables["gt_foot_sliding"])[m]
-                                          for m in tables["gt_foot_sliding"].index[:1]}), "",
-              "### Worst clips (top 10 by error)", ""]
-    if len(worst):
-        lines += ["| # | method | scenario | kind | source | target | clip | error | end-effector | foot sliding |",
-                  "|---:|---|---|---|---|---|---|---:|---:|---:|"]
-        for i, r in enumerate(worst.itertuples(index=False), 1):
-            lines.append(f"| {i} | {r.method} | {r.scenario} | {r.kind} | {r.source_character} | "
-                         f"{r.target_character} | {r.clip} | {format_value(r.error)} | "
-                         f"{format_value(r.end_effector_error)} | {format_value(r.foot_sliding, 4)} |")
-    else:
-        lines.append("No scored clips.")
-    if render_files:
-        lines += ["", "## Renders", ""]
-        for _, path, meta in render_files:
-            lines.append(f"- {meta['label']}: {meta['source_character']} -> {meta['target_character']} "
-                         f"`{meta['clip']}` (error {format_value(meta['error'])}): [{path.name}]({path.name})")
-            lines.append(f"  ![{meta['label']}]({path.name})")
-    if notes:
-        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
-    return "\n".join(lines) + "\n"
-
-
-def _render_examples(out: Path, scores: pd.DataFrame, dataset: Dataset, methods: Sequence[str], n: int,
-                     max_frames: int | None) -> list[tuple[str, Path, dict]]:
-    """GIFs of the worst and best clips of the first method (alternating worst, best, 2nd worst, ...);
-    panels: source, each method's result, ground truth."""
-    from .render import character_panel, render_panels
-
-    primary = methods[0]
-    ok = scores[(scores["status"] == "ok") & (scores["method"] == primary)]
-    if ok.empty:
-        return []
-    ordered = ok.sort_values(["error", "target_character", "clip", "source_character"], kind="stable")
-    picks: list[tuple[str, pd.Series]] = []
-    worst_rows = list(ordered.iloc[::-1].itertuples(index=False))
-    best_rows = list(ordered.itertuples(index=False))
-    used = set()
-    for i in range(n):
-        rank = i // 2
-        rows, label = (worst_rows, "worst") if i % 2 == 0 else (best_rows, "best")
-        if rank >= len(rows):
-            continue
-        r = rows[rank]
-        key = (r.source_character, r.clip, r.target_character)
-        if key in used:
-            continue
-        used.add(key)
-        picks.append((f"{label}-{rank + 1}", r))
-    files = []
-    for label, r in picks:
-        key = (r.source_character, r.clip, r.target_character)
-        src_info = dataset.character(r.source_character)
-        tgt_info = dataset.character(r.target_character)
-        src_clip = dataset.load_clip(r.source_character, r.clip)
-        gt_clip = dataset.load_clip(r.target_character, r.clip)
-        panels = [character_panel(f"source: {r.source_character}", src_clip.positions, src_info)]
-        for m in methods:
-            rows = read_result_rows(out / f"results-{m}", [key], method=m)
-            row = rows.get(key)
-            if row is None or row["status"] != "ok" or row["positions"].size != gt_clip.positions.size:
-                continue
-            panels.append(character_panel(f"{m}: {r.source_character} -> {r.target_character}",
-                                          row["positions"].reshape(gt_clip.positions.shape), tgt_info))
-        panels.append(character_panel(f"ground truth: {r.target_character}", gt_clip.positions, tgt_info))
-        path = out / f"{label}.gif"
-        render_panels(panels, path, fps=float(gt_clip.fps), max_frames=max_frames)
-        files.append((label, path, {"label": label, "method": primary, "source_character": r.source_character,
-                                    "target_character": r.target_character, "clip": r.clip,
-                                    "error": float(r.error)}))
-    return files

@@ -23,17 +23,23 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
-from pipeline.dataset import CharacterInfo, DatasetError, _skeleton_from_row, open_dataset
+from pipeline.dataset import CharacterInfo, Dataset, DatasetError, _skeleton_from_row, open_dataset
 from pipeline.groups import GROUP_NAMES
+from pipeline.results import is_results_folder, read_result_rows, read_targets, recorded_dataset
+
+from .metrics import fk_positions
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["GROUP_COLOURS", "Panel", "RenderError", "Address", "joint_group_ids", "character_panel",
-           "project", "render_frames", "render_panels", "parse_address", "address_panels", "render_addresses"]
+           "project", "render_frames", "render_panels", "parse_address", "address_panels", "render_addresses",
+           "render_examples"]
 
 GROUP_COLOURS = {
     "torso": (90, 90, 90),
@@ -294,10 +300,6 @@ ADDRESS_HELP = ("DATASET::CHARACTER::CLIP (a clip of an ingested dataset) or "
                 "truth). " + ADDRESS_NOTES)
 
 
-def _is_results(root: Path) -> bool:
-    return (root / "parts").is_dir() or (root / "targets.parquet").is_file()
-
-
 def _is_dataset(root: Path) -> bool:
     return (root / "skeletons.parquet").is_file() or ((root / "manifest.json").is_file() and (root / "clips").is_dir())
 
@@ -310,7 +312,7 @@ def parse_address(text: str) -> Address:
     root = Path(root_text)
     if not root.is_dir():
         raise RenderError(f"{text!r}: directory {root_text!r} not found")
-    if _is_results(root):
+    if is_results_folder(root):
         parts = rest.split("::", 2)
         if len(parts) != 3 or not all(parts):
             raise RenderError(f"{text!r}: {root_text} is a results directory; address a row as "
@@ -325,31 +327,12 @@ def parse_address(text: str) -> Address:
                       f"results directory (no {root / 'parts'})")
 
 
-def _results_dataset(root: Path) -> Path | None:
-    from .retarget import results_manifest
-
-    info = results_manifest(root)
-    if info is None:
-        return None
-    value = info.get("dataset")
-    if isinstance(value, dict):
-        value = value.get("path")
-    if not isinstance(value, str) or not value:
-        return None
-    path = Path(value)
-    if not path.is_absolute() and not path.exists() and (root / path).exists():
-        path = root / path
-    return path
-
-
 def _target_rig(root: Path, target: str, dataset) -> tuple[np.ndarray, np.ndarray, object]:
     """(parents, joint_groups, skeleton) of a results target: RESULTS/targets.parquet, else the dataset."""
-    path = root / "targets.parquet"
-    if path.is_file():
-        for row in pq.read_table(path).to_pylist():
-            if row.get("character") == target:
-                skel = _skeleton_from_row(row)
-                return skel.parents, joint_group_ids(row["groups"], skel.num_joints), skel
+    for row in read_targets(root) or []:
+        if row.get("character") == target:
+            skel = _skeleton_from_row(row)
+            return skel.parents, joint_group_ids(row["groups"], skel.num_joints), skel
     if dataset is not None:
         info = dataset.character(target)
         return info.skeleton.parents, joint_group_ids(info.groups, info.skeleton.num_joints), info.skeleton
@@ -361,8 +344,6 @@ def address_panels(address: Address | str, *, dataset: str | os.PathLike | None 
     """Panels and fps for an address. A results row gives [source, result, ground truth] when ``full``
     (source and ground truth come from the dataset the results record, or ``dataset``; ground truth
     only when the target has the clip with the same frame count), else only the result."""
-    from .evaluate import fk_positions, read_result_rows
-
     if isinstance(address, str):
         address = parse_address(address)
     if address.kind == "dataset":
@@ -383,7 +364,7 @@ def address_panels(address: Address | str, *, dataset: str | os.PathLike | None 
     if row["status"] != "ok":
         raise RenderError(f"{address.root}: the row {address.source} -> {address.target} {address.clip!r} "
                           f"failed: {row['error']}")
-    ds_path = Path(dataset) if dataset is not None else _results_dataset(address.root)
+    ds_path = Path(dataset) if dataset is not None else recorded_dataset(address.root)
     ds = None
     if ds_path is not None and (ds_path / "manifest.json").is_file():
         ds = open_dataset(ds_path)
@@ -432,3 +413,53 @@ def render_addresses(address: str, vs: Sequence[str] = (), out: str | os.PathLik
         panels.extend(more)
     path = render_panels(panels, out, fps=fps or clip_fps, max_frames=max_frames, view=view, up_axis=up_axis)
     return path, panels
+
+
+def render_examples(out: Path, scores: pd.DataFrame, dataset: Dataset, methods: Sequence[str], n: int,
+                    max_frames: int | None) -> list[tuple[str, Path, dict]]:
+    """The evaluation report's GIFs: the worst and best clips of the first method in ``scores``
+    (palum.evaluate's per-pair scores; alternating worst, best, 2nd worst, ...), each
+    ``OUT/<worst|best>-<rank>.gif`` with panels source, each method's result (from
+    ``OUT/results-<method>``), ground truth. Returns (label, path, metadata) per file."""
+    primary = methods[0]
+    ok = scores[(scores["status"] == "ok") & (scores["method"] == primary)]
+    if ok.empty:
+        return []
+    ordered = ok.sort_values(["error", "target_character", "clip", "source_character"], kind="stable")
+    picks: list[tuple[str, pd.Series]] = []
+    worst_rows = list(ordered.iloc[::-1].itertuples(index=False))
+    best_rows = list(ordered.itertuples(index=False))
+    used = set()
+    for i in range(n):
+        rank = i // 2
+        rows, label = (worst_rows, "worst") if i % 2 == 0 else (best_rows, "best")
+        if rank >= len(rows):
+            continue
+        r = rows[rank]
+        key = (r.source_character, r.clip, r.target_character)
+        if key in used:
+            continue
+        used.add(key)
+        picks.append((f"{label}-{rank + 1}", r))
+    files = []
+    for label, r in picks:
+        key = (r.source_character, r.clip, r.target_character)
+        src_info = dataset.character(r.source_character)
+        tgt_info = dataset.character(r.target_character)
+        src_clip = dataset.load_clip(r.source_character, r.clip)
+        gt_clip = dataset.load_clip(r.target_character, r.clip)
+        panels = [character_panel(f"source: {r.source_character}", src_clip.positions, src_info)]
+        for m in methods:
+            rows = read_result_rows(out / f"results-{m}", [key], method=m)
+            row = rows.get(key)
+            if row is None or row["status"] != "ok" or row["positions"].size != gt_clip.positions.size:
+                continue
+            panels.append(character_panel(f"{m}: {r.source_character} -> {r.target_character}",
+                                          row["positions"].reshape(gt_clip.positions.shape), tgt_info))
+        panels.append(character_panel(f"ground truth: {r.target_character}", gt_clip.positions, tgt_info))
+        path = out / f"{label}.gif"
+        render_panels(panels, path, fps=float(gt_clip.fps), max_frames=max_frames)
+        files.append((label, path, {"label": label, "method": primary, "source_character": r.source_character,
+                                    "target_character": r.target_character, "clip": r.clip,
+                                    "error": float(r.error)}))
+    return files

@@ -29,7 +29,8 @@ batching, blended seams). A clip that cannot be retargeted (NaN in its arrays, j
 name embeddings, any exception while processing it) becomes an error row with the reason;
 the other clips go on.
 
-Results on disk: docs/CONVENTIONS.md, "Retargeting results on disk"; :data:`RESULT_SCHEMA`.
+Results on disk: docs/CONVENTIONS.md, "Retargeting results on disk"; pipeline.results owns the
+layout (:data:`RESULT_SCHEMA`, part names, manifest.json, targets.parquet, reading rows).
 """
 
 from __future__ import annotations
@@ -56,10 +57,12 @@ from pipeline.names import (
     load_encoder,
 )
 from pipeline.rotations import rotation_6d_to_matrix
-from pipeline.shards import (
-    FLOAT_LIST, SKELETON_SCHEMA, FolderBusy, FolderLock, atomic_write_json, atomic_write_table,
-    remove_stale_temporaries,
+from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, read_results, result_arrays: also palum.retarget.*)
+    RESULT_SCHEMA, RESULTS_FILES, RESULTS_FORMAT, part_file_name, part_files, read_manifest, read_results,
+    result_arrays, write_manifest, write_part, write_targets,
 )
+from pipeline.results import read_manifest as results_manifest  # noqa: F401  (the old name)
+from pipeline.shards import FolderBusy, FolderLock, remove_stale_temporaries
 from pipeline.skeleton import forward_kinematics
 from pipeline.targets import TargetError, TargetRig, resolve_targets
 
@@ -72,27 +75,6 @@ from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.che
 )
 
 METHODS = ("palum", "copy")
-RESULTS_FORMAT = 1
-RESULTS_FILES = ("manifest.json", "targets.parquet", "parts")  # what a run writes into RESULTS
-
-RESULT_SCHEMA = pa.schema([
-    ("source_character", pa.string()),
-    ("clip", pa.string()),
-    ("target", pa.string()),
-    ("method", pa.string()),           # "palum" | "copy"
-    ("checkpoint_id", pa.string()),    # sha256[:16] of the checkpoint file, or "copy"
-    ("status", pa.string()),           # "ok" | "error"
-    ("error", pa.string()),            # the reason, "" when ok
-    ("frames", pa.int32()),            # 0 on error rows (their arrays are empty)
-    ("joints", pa.int32()),            # the target's kept joints
-    ("fps", pa.float64()),
-    ("frame_time", pa.float64()),      # seconds, as ingested
-    ("root_position", FLOAT_LIST),     # (frames, 3) BVH units of the target
-    ("rotation_6d", FLOAT_LIST),       # (frames, joints, 6) local rotations on the target's kept skeleton
-    ("positions", FLOAT_LIST),         # (frames, joints, 3) global FK positions on the target's kept skeleton
-])
-_ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions")
-_FLOAT_COLUMNS = [f"{c}.list.element" for c in _ARRAY_COLUMNS]
 _CLIP_COLUMNS = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path",
                  "root_position", "rotation_6d"]
 
@@ -221,7 +203,8 @@ def target_identity(row: dict) -> str:
 
 def part_name(rows: Sequence[tuple], method: str, checkpoint: str) -> str:
     """``part-<hash>.parquet`` for a task's rows ((character, clip, clip sha, target, target identity))."""
-    return f"part-{_stable_hash({'rows': [list(r) for r in rows], 'method': method, 'checkpoint': checkpoint})[:16]}.parquet"
+    return part_file_name(_stable_hash({"rows": [list(r) for r in rows], "method": method,
+                                        "checkpoint": checkpoint})[:16])
 
 
 # ---------------------------------------------------------------- one task (runs on a worker)
@@ -432,33 +415,6 @@ def _row(task: RetargetTask, item: ClipItem, target: TargetInput, clip, out) -> 
     }
 
 
-def _float_lists(arrays: list[np.ndarray]) -> pa.Array:
-    """list<float32> column from flat float32 arrays, without going through Python lists."""
-    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([a.size for a in arrays])
-    if offsets[-1] > np.iinfo(np.int32).max:
-        raise ValueError("a result part holds more than 2**31 values; use a smaller batch_clips")
-    values = np.concatenate(arrays).astype(np.float32) if arrays else _EMPTY
-    return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), pa.array(values, pa.float32()),
-                                    type=FLOAT_LIST)
-
-
-def rows_to_table(rows: list[dict]) -> pa.Table:
-    columns = {}
-    for f in RESULT_SCHEMA:
-        if f.name in _ARRAY_COLUMNS:
-            columns[f.name] = _float_lists([np.asarray(r[f.name], dtype=np.float32).reshape(-1) for r in rows])
-        else:
-            columns[f.name] = pa.array([r[f.name] for r in rows], f.type)
-    return pa.Table.from_pydict(columns, schema=RESULT_SCHEMA)
-
-
-def write_part(path: Path, rows: list[dict]) -> Path:
-    """Write a task's rows as one Parquet part, atomically."""
-    atomic_write_table(Path(path), rows_to_table(rows), _FLOAT_COLUMNS)
-    return Path(path)
-
-
 def run_task(task: RetargetTask) -> TaskReport:
     """Compute and write one task's part (the function a Dask worker runs)."""
     started = time.perf_counter()
@@ -631,30 +587,6 @@ def _part_complete(path: Path, rows: int) -> bool:
         return False
 
 
-def read_results(results_dir: str | Path, columns: Sequence[str] | None = None) -> list[dict]:
-    """Every result row, in plan order (the manifest's part order), arrays as flat lists."""
-    results = Path(results_dir)
-    manifest_path = results / "manifest.json"
-    parts = None
-    if manifest_path.is_file():
-        parts = [results / "parts" / p for p in json.loads(manifest_path.read_text()).get("parts", [])]
-    if parts is None:
-        parts = sorted((results / "parts").glob("part-*.parquet"))
-    rows = []
-    for part in parts:
-        if part.exists():
-            rows.extend(pq.read_table(part, columns=list(columns) if columns else None).to_pylist())
-    return rows
-
-
-def result_arrays(row: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(root_position (F, 3), rotation_6d (F, J, 6), positions (F, J, 3)) of a result row."""
-    frames, joints = int(row["frames"]), int(row["joints"])
-    return (np.asarray(row["root_position"], dtype=np.float32).reshape(frames, 3),
-            np.asarray(row["rotation_6d"], dtype=np.float32).reshape(frames, joints, 6),
-            np.asarray(row["positions"], dtype=np.float32).reshape(frames, joints, 3))
-
-
 def _versions() -> dict:
     import torch
 
@@ -750,22 +682,18 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     except FolderBusy as error:
         raise RetargetError(str(error)) from None
     try:
-        manifest_path = results / "manifest.json"
-        if manifest_path.exists():
-            previous = json.loads(manifest_path.read_text())
-            if previous.get("run_id") != run_id:
-                raise RetargetError(
-                    f"{results} holds the results of another run (method {previous.get('method')!r}, checkpoint "
-                    f"{previous.get('checkpoint_id')!r}, targets {previous.get('targets')}, other clips or "
-                    "--batch-clips); retarget into a new --out, or repeat that run's options to complete it")
-        foreign = sorted(p.name for p in (results / "parts").glob("part-*.parquet")
-                         if p.name not in set(part_names)) if (results / "parts").is_dir() else []
+        previous = read_manifest(results, strict=True)
+        if previous is not None and previous.get("run_id") != run_id:
+            raise RetargetError(
+                f"{results} holds the results of another run (method {previous.get('method')!r}, checkpoint "
+                f"{previous.get('checkpoint_id')!r}, targets {previous.get('targets')}, other clips or "
+                "--batch-clips); retarget into a new --out, or repeat that run's options to complete it")
+        foreign = sorted(p.name for p in part_files(results) if p.name not in set(part_names))
         if foreign:
             raise RetargetError(f"{results}/parts holds {len(foreign)} part(s) of another run (e.g. {foreign[0]}); "
                                 "retarget into a new --out")
         remove_stale_temporaries(results, RESULTS_FILES)
-        atomic_write_table(results / "targets.parquet",
-                           pa.Table.from_pylist([r.row for r in rigs], schema=SKELETON_SCHEMA))
+        write_targets(results, [r.row for r in rigs])
         manifest = {
             "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
             "checkpoint": {"path": str(checkpoint_path) if checkpoint_path else None, "id": ck_id},
@@ -776,7 +704,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                           "clips_glob": clips_glob, "pairs": pairs is not None},
             "batch_clips": batch_clips, "parts": part_names, "versions": _versions(),
         }
-        atomic_write_json(manifest_path, {**manifest, "complete": False})
+        write_manifest(results, {**manifest, "complete": False})
 
         # ---- run what is missing
         todo = [t for t in tasks if not _part_complete(results / "parts" / t.part, t.num_rows)]
@@ -804,7 +732,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                       for r in status if r["status"] != "ok"]
         counts = {"rows": len(status), "ok": len(status) - len(error_rows), "errors": len(error_rows),
                   "clips": len({(r[0], r[1]) for r in rows}), "targets": len(rigs), "parts": len(part_names)}
-        atomic_write_json(manifest_path, {**manifest, "complete": counts["rows"] == len(rows), "counts": counts})
+        write_manifest(results, {**manifest, "complete": counts["rows"] == len(rows), "counts": counts})
         return {
             "results": str(results), "method": method, "checkpoint": manifest["checkpoint"]["path"],
             "checkpoint_id": ck_id, "dataset": str(dataset.root), "dataset_id": dataset.dataset_id,
@@ -817,15 +745,3 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         }
     finally:
         lock.release()
-
-
-def results_manifest(results_dir: str | Path) -> dict | None:
-    """RESULTS/manifest.json as a dict, or None when it is missing or unreadable."""
-    path = Path(results_dir) / "manifest.json"
-    if not path.is_file():
-        return None
-    try:
-        info = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return info if isinstance(info, dict) else None

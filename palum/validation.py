@@ -86,7 +86,7 @@ class Validator:
 
     def clip_errors(self, model: PalumModel, device: torch.device | str = "cpu") -> list[float]:
         """One evaluation error per pair, in ``self.pairs`` order."""
-        from .evaluate import clip_error, fk_positions
+        from .metrics import clip_error, fk_positions
 
         jobs = []
         for p in self.pairs:

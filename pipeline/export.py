@@ -30,10 +30,11 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from .bvh import write_bvh
 from .dataset import _skeleton_from_row
+from .results import result_parts  # noqa: F401  (also pipeline.export.result_parts)
+from .results import TARGETS_FILE, iter_results, read_targets
 from .rotations import identity, rotation_6d_to_matrix
 from .skeleton import Motion, Skeleton
 
@@ -92,45 +93,34 @@ def result_to_bvh(row: dict, target_row: dict) -> tuple[Skeleton, Motion]:
     return original, Motion(rotations, translations, frame_time)
 
 
-def result_parts(results_dir: str | Path) -> list[Path]:
-    """The results' parts, in the manifest's (plan) order when it lists them."""
-    results = Path(results_dir)
-    manifest = results / "manifest.json"
-    if manifest.is_file():
-        listed = json.loads(manifest.read_text()).get("parts")
-        if listed is not None:
-            return [results / "parts" / p for p in listed if (results / "parts" / p).exists()]
-    return sorted((results / "parts").glob("part-*.parquet"))
-
-
 def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list | None = None) -> list[Path]:
     """Write one BVH per ok row; returns the paths written. Error rows (and rows whose target is not
     in targets.parquet) are skipped; when ``skipped`` is a list, one dict per skipped row
     (source_character, clip, target, reason) is appended to it."""
     results = Path(results_dir)
-    targets_path = results / "targets.parquet"
-    if not targets_path.is_file():
+    targets_path = results / TARGETS_FILE
+    target_rows = read_targets(results)
+    if target_rows is None:
         raise ExportError(f"{results}: not a retargeting results folder (no targets.parquet); "
                           "run `palum-batch retarget` first")
-    targets = {row["character"]: row for row in pq.read_table(targets_path).to_pylist()}
+    targets = {row["character"]: row for row in target_rows}
     out = Path(out_dir)
     written: list[Path] = []
     taken: set[str] = set()
-    for part in result_parts(results):
-        for row in pq.read_table(part).to_pylist():
-            key = {k: row[k] for k in ("source_character", "clip", "target")}
-            if row["status"] != "ok":
-                if skipped is not None:
-                    skipped.append({**key, "reason": row["error"]})
-                continue
-            target_row = targets.get(row["target"])
-            if target_row is None:
-                if skipped is not None:
-                    skipped.append({**key, "reason": f"target {row['target']!r} is not in {targets_path}"})
-                continue
-            skeleton, motion = result_to_bvh(row, target_row)
-            path = out / export_file_name(row["target"], row["source_character"], row["clip"], taken)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_bvh(path, skeleton, motion)
-            written.append(path)
+    for row in iter_results(results):
+        key = {k: row[k] for k in ("source_character", "clip", "target")}
+        if row["status"] != "ok":
+            if skipped is not None:
+                skipped.append({**key, "reason": row["error"]})
+            continue
+        target_row = targets.get(row["target"])
+        if target_row is None:
+            if skipped is not None:
+                skipped.append({**key, "reason": f"target {row['target']!r} is not in {targets_path}"})
+            continue
+        skeleton, motion = result_to_bvh(row, target_row)
+        path = out / export_file_name(row["target"], row["source_character"], row["clip"], taken)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_bvh(path, skeleton, motion)
+        written.append(path)
     return written
