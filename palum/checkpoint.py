@@ -51,6 +51,7 @@ CONVERT_HINT = "convert it once with `palum-batch convert-checkpoint OLD NEW`"
 
 # What a format-1 training checkpoint's numpy RNG state (an ndarray) needs, and nothing more.
 _LEGACY_GLOBAL_NAMES = ("numpy._core.multiarray._reconstruct", "numpy.core.multiarray._reconstruct",
+                        "numpy._core.multiarray.scalar", "numpy.core.multiarray.scalar",
                         "numpy.ndarray", "numpy.dtype")
 _PAYLOAD_KEYS = ("format", "config", "meta", "model", "optimizer", "step", "rng")
 _RNG_TENSOR_KEYS = ("torch", "cuda")
@@ -355,13 +356,28 @@ def export_checkpoint(src: str | Path, dst: str | Path) -> dict:
 def _legacy_safe_globals() -> list:
     """numpy's array reconstructors, under the names numpy 1 and 2 pickle them with."""
     try:
-        from numpy._core.multiarray import _reconstruct
+        from numpy._core.multiarray import _reconstruct, scalar
     except ImportError:  # numpy 1.x
-        from numpy.core.multiarray import _reconstruct
+        from numpy.core.multiarray import _reconstruct, scalar
     return [(_reconstruct, "numpy._core.multiarray._reconstruct"),
             (_reconstruct, "numpy.core.multiarray._reconstruct"),
+            # a numpy float scalar (e.g. an lr a schedule computed with numpy, in the optimiser's
+            # param_groups): scalar(dtype, bytes) builds a number from its bytes, nothing else
+            (scalar, "numpy._core.multiarray.scalar"), (scalar, "numpy.core.multiarray.scalar"),
             (np.ndarray, "numpy.ndarray"), (np.dtype, "numpy.dtype"),
-            type(np.dtype(np.uint32))]  # numpy.dtypes.UInt32DType: the dtype's state is set on unpickling
+            type(np.dtype(np.uint32)),  # numpy.dtypes.UInt32DType: the dtype's state is set on unpickling
+            type(np.dtype(np.float64))]
+
+
+def _plain_numbers(value):
+    """``value`` with numpy scalars replaced by Python numbers, recursively through dicts and lists."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _plain_numbers(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain_numbers(v) for v in value)
+    return value
 
 
 def convert_legacy_checkpoint(src: str | Path, dst: str | Path) -> dict:
@@ -389,6 +405,8 @@ def convert_legacy_checkpoint(src: str | Path, dst: str | Path) -> dict:
     optimizer = payload.get("optimizer")
     if optimizer is not None and not isinstance(optimizer, dict):
         raise CheckpointError(f"{src}: damaged checkpoint: 'optimizer' is not a state dict")
+    if optimizer is not None:
+        optimizer = {**optimizer, "param_groups": _plain_numbers(optimizer.get("param_groups", []))}
     _check_builds(src, payload)
     step = int(payload.get("step") or 0)
     _write_payload(dst, _file_payload(dst, config=payload["config"], meta=meta, model=payload["model"],

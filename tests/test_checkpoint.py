@@ -271,6 +271,25 @@ def test_a_format_1_training_checkpoint_converts_exactly(tmp_path):
         convert_legacy_checkpoint(new, tmp_path / "again.pt")
 
 
+def test_a_format_1_checkpoint_with_a_numpy_lr_converts_to_plain_numbers(tmp_path):
+    """Format-1 training runs could store the lr of a numpy-computed schedule as a numpy float in
+    the optimiser's param_groups; conversion reads it (weights_only, numpy's scalar allowed) and
+    writes a plain Python float, so the result loads and resumes."""
+    model = tiny_model(4)
+    optimizer = torch.optim.AdamW(model.parameters())
+    for group in optimizer.param_groups:
+        group["lr"] = np.float64(3e-4)
+    old, new = tmp_path / "old.pt", tmp_path / "new.pt"
+    torch.save(legacy_payload(model, optimizer, {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}),
+               old)
+    with pytest.raises(CheckpointError):
+        load_checkpoint(old)
+    convert_legacy_checkpoint(old, new)
+    assert plain(torch.load(new, weights_only=True))
+    lr = load_checkpoint(new)["optimizer"]["param_groups"][0]["lr"]
+    assert type(lr) is float and lr == 3e-4
+
+
 def test_convert_checkpoint_command_in_place(tmp_path):
     model = tiny_model()
     old = tmp_path / "model.pt"
