@@ -31,7 +31,10 @@ def format_split_table(manifest: dict) -> str:
     if chars["ignored"]:
         lines.append(f"ignored (not in the spec): {', '.join(chars['ignored'])}")
     lines.append(f"motions: {motions['seen']} seen, {motions['unseen']} unseen, "
-                 f"{motions['excluded']} excluded")
+                 f"{motions.get('validation', 0)} validation, {motions['excluded']} excluded")
+    if counts.get("validation_pairs"):
+        lines.append(f"validation pairs (training characters, validation motions; model selection "
+                     f"only): {counts['validation_pairs']}")
     missing = manifest["missing_clips"]
     if missing:
         lines.append("missing clips: " + "; ".join(f"{c} lacks {len(v)}" for c, v in sorted(missing.items())))

@@ -31,7 +31,7 @@ def test_readme_commands_match_cli():
     ci = (REPO / ".ci" / "run").read_text()
     assert "pip install -e \".[test]\"" in ci and "palum-batch demo --out demo-out" in ci
     assert "python -m pytest -q" in ci
-    for verb in set(re.findall(r"`palum-batch ([a-z-]+)", readme)):
+    for verb in set(re.findall(r"`palum-batch ([a-z][a-z-]*)", readme)):  # a verb, not an option
         assert verb in cli.commands, f"README mentions `palum-batch {verb}`, which does not exist"
 
 

@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from palum.config import PalumConfig
 from palum.data import CharacterBank, open_training_data
@@ -21,7 +20,7 @@ from palum.paired import PairedWindowStream, load_training_clips, paired_batches
 from palum.train import TrainOptions, lr_at, train
 from palum.validation import Validator, collapse_check, select_pairs
 from pipeline.dataset import Dataset
-from pipeline.splits import SplitManifestError, build_split_manifest, parse_split_spec, read_split_inputs, \
+from pipeline.splits import SplitManifestError, SplitSpecError, build_split_manifest, parse_split_spec, read_split_inputs, \
     validate_manifest, write_manifest
 from pipeline.synthetic import BUILTIN_CHARACTERS, BUILTIN_CLIPS, write_example_library
 
@@ -81,13 +80,12 @@ def test_manifest_with_a_validation_pair_on_a_test_character_is_invalid(data):
 
 
 def test_a_validation_motion_cannot_be_an_unseen_one():
-    spec = parse_split_spec({**SPEC, "validation_motions": {"clips": ["Wave Walk"]}})
     import pandas as pd
     clips = pd.DataFrame([{"character": c, "clip": k, "frames": 10} for c in ("Robo", "Stretch")
                           for k in ("Walk", "Wave Walk")])
     spec = parse_split_spec({**SPEC, "train_characters": ["Robo"], "test_characters": ["Stretch"],
                              "validation_motions": {"clips": ["Wave Walk"]}})
-    with pytest.raises(Exception, match="unseen motion"):
+    with pytest.raises(SplitSpecError, match="unseen motion"):
         build_split_manifest(clips, {"Robo": "a", "Stretch": "a"}, spec)
 
 
