@@ -22,6 +22,7 @@ import re
 
 import numpy as np
 
+from .names.normalise import split_words
 from .skeleton import Skeleton, strip_namespace
 
 GROUP_NAMES = ("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head")
@@ -38,12 +39,10 @@ class GroupingError(ValueError):
 
 
 def name_tokens(name: str) -> list[str]:
-    """``mixamorig:LeftForeArm`` -> ["left", "fore", "arm"]; ``L_Clavicle`` -> ["l", "clavicle"]."""
-    name = strip_namespace(name)
-    name = re.sub(r"([a-z])([A-Z])", r"\1 \2", name)
-    name = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", name)
-    name = re.sub(r"(\d+)", r" \1 ", name)
-    return [t for t in re.split(r"[^A-Za-z0-9]+", name.lower()) if t]
+    """``mixamorig:LeftForeArm`` -> ["left", "fore", "arm"]; ``L_Clavicle`` -> ["l", "clavicle"].
+
+    :func:`pipeline.names.normalise.split_words` in its ASCII mode (non-ASCII letters separate)."""
+    return split_words(strip_namespace(name), ascii_only=True)
 
 
 def joint_side(name: str) -> str:

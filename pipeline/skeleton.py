@@ -12,6 +12,7 @@ Conventions: docs/CONVENTIONS.md (column vectors, ``G[j] = G[p] @ L[j]``,
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,8 +21,10 @@ from . import rotations
 
 
 def strip_namespace(name: str) -> str:
-    """``mixamorig:LeftArm`` -> ``LeftArm``; names without a namespace pass through."""
-    return name.rsplit(":", 1)[-1]
+    """``mixamorig:LeftArm`` -> ``LeftArm``; also Maya paths (``|root|hips`` -> ``hips``); the
+    rest of the name, stripped of surrounding whitespace. Names without a namespace pass through.
+    The one namespace rule (also ``pipeline.names.strip_namespace``)."""
+    return re.split(r"[:|]", name.strip())[-1]
 
 
 @dataclass

@@ -16,8 +16,9 @@ TORCH_FREE = ("pipeline.results", "pipeline.export", "palum.metrics", "palum.rep
 def _modules() -> dict[str, Path]:
     out = {}
     for package in PACKAGES:
-        for path in sorted((REPO / package).glob("*.py")):
-            out[package if path.stem == "__init__" else f"{package}.{path.stem}"] = path
+        for path in sorted((REPO / package).rglob("*.py")):  # subpackages too (pipeline.names)
+            parts = (package, *path.relative_to(REPO / package).with_suffix("").parts)
+            out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
     return out
 
 
@@ -79,6 +80,8 @@ def test_import_graph_has_no_cycle():
     assert {"pipeline.results", "palum.metrics"} <= graph["palum.render"]
     assert {"palum.metrics", "palum.report", "palum.render"} <= graph["palum.evaluate"]
     assert "pipeline.rotations" in graph["pipeline.skeleton"]  # `from . import rotations`
+    assert {"pipeline.names.cache", "pipeline.names.normalise"} <= graph["pipeline.names"]
+    assert "pipeline.skeleton" in graph["pipeline.names.normalise"]  # `from ..skeleton import ...`
     cycles = _cycles(graph)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
     # palum.options is the light module of plain option values (EvalOptions), nothing else of palum
