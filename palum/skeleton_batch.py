@@ -15,8 +15,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
-# Body-part groups, always in this order (docs/CONVENTIONS.md).
-GROUP_NAMES = ("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head")
+# Body-part groups, always in this order (docs/CONVENTIONS.md); defined in pipeline.groups.
+from pipeline.groups import GROUP_NAMES
+
 NUM_GROUPS = len(GROUP_NAMES)
 
 
