@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from pipeline.dataset import CharacterInfo, Dataset, DatasetError, _skeleton_from_row, open_dataset
+from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset, skeleton_from_row
 from pipeline.groups import GROUP_NAMES
 from pipeline.results import is_results_folder, read_result_rows, read_targets, recorded_dataset
 
@@ -327,7 +327,7 @@ def _target_rig(root: Path, target: str, dataset) -> tuple[np.ndarray, np.ndarra
     """(parents, joint_groups, skeleton) of a results target: RESULTS/targets.parquet, else the dataset."""
     for row in read_targets(root) or []:
         if row.get("character") == target:
-            skel = _skeleton_from_row(row)
+            skel = skeleton_from_row(row)
             return skel.parents, joint_group_ids(row["groups"], skel.num_joints), skel
     if dataset is not None:
         info = dataset.character(target)

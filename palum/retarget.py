@@ -50,7 +50,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.dataset import Dataset, DatasetError, _clip_from_row, open_dataset
+from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
 from pipeline.distributed import map_in_order
 from pipeline.names import (
     BUILTIN_ID, BuiltinNameEncoder, NameEmbeddingCache, NameEmbeddingError, cache_path, embed_dataset_names,
@@ -258,7 +258,7 @@ def _load_clips(dataset: Dataset, items: list[ClipItem]) -> tuple[dict, dict]:
             if key not in wanted:
                 continue
             try:
-                clips[key] = _clip_from_row(row)
+                clips[key] = clip_from_row(row)
             except Exception as error:
                 errors[key] = f"clip arrays do not match frames x joints: {_reason(error)}"
         for key in wanted - clips.keys() - errors.keys():

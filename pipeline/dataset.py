@@ -40,7 +40,8 @@ def _split_channels(joined: list[str]) -> list[tuple[str, ...]]:
     return [tuple(c.split()) for c in joined]
 
 
-def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
+def skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
+    """The kept (``prefix=""``) or original (``prefix="original_"``) Skeleton of a skeletons.parquet row."""
     names = row[f"{prefix}names" if prefix else "joint_names"]
     end_j = row[f"{prefix}end_site_joints"]
     end_off = np.array(row[f"{prefix}end_site_offsets"], dtype=np.float64).reshape(-1, 3)
@@ -51,6 +52,9 @@ def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
         channels=_split_channels(row[f"{prefix}channels"]),
         end_sites={int(j): end_off[k] for k, j in enumerate(end_j)},
     )
+
+
+_skeleton_from_row = skeleton_from_row  # the former private name
 
 
 @dataclass
@@ -102,7 +106,7 @@ class Clip:
         return int(self.root_position.shape[0])
 
 
-def _clip_from_row(row: dict) -> Clip:
+def clip_from_row(row: dict) -> Clip:
     """A Clip from a shard row; array columns that were not read come back empty."""
     frames, joints = int(row["frames"]), int(row["joints"])
 
@@ -120,6 +124,9 @@ def _clip_from_row(row: dict) -> Clip:
         features=array("features", (frames, -1)),
         source_path=row.get("source_path", ""),
     )
+
+
+_clip_from_row = clip_from_row  # the former private name
 
 
 class Dataset:
@@ -154,7 +161,7 @@ class Dataset:
                 f"{self.root}: no character {name!r} (have: {', '.join(self.characters) or 'none'})") from None
         return CharacterInfo(
             name=name, variant=row["variant"], base_character=row["base_character"],
-            skeleton=_skeleton_from_row(row), original=_skeleton_from_row(row, "original_"),
+            skeleton=skeleton_from_row(row), original=skeleton_from_row(row, "original_"),
             kept_index=np.array(row["kept_index"], dtype=np.int64),
             groups=[list(g) for g in row["groups"]],
             tpose=np.array(row["tpose"], dtype=np.float64).reshape(-1, 3),
@@ -198,7 +205,7 @@ class Dataset:
             if mask is not None:
                 table = table.filter(mask)
             for row in table.to_pylist():
-                yield _clip_from_row(row)
+                yield clip_from_row(row)
 
     @cached_property
     def _shard_of(self) -> dict[tuple[str, str], str]:
@@ -213,7 +220,7 @@ class Dataset:
         needed = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path", *columns]
         table = pq.read_table(self.root / "clips" / shard, columns=needed,
                               filters=[("character", "=", character), ("clip", "=", clip)])
-        return _clip_from_row(table.to_pylist()[0])
+        return clip_from_row(table.to_pylist()[0])
 
 
 def open_dataset(path: str | Path) -> Dataset:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .bvh import write_bvh
-from .dataset import _skeleton_from_row
+from .dataset import skeleton_from_row
 from .results import result_parts  # noqa: F401  (also pipeline.export.result_parts)
 from .results import TARGETS_FILE, iter_results, read_targets
 from .rotations import identity, rotation_6d_to_matrix
@@ -73,7 +73,7 @@ def result_to_bvh(row: dict, target_row: dict) -> tuple[Skeleton, Motion]:
     if row.get("status") != "ok":
         raise ExportError(f"{row.get('source_character')}/{row.get('clip')} -> {row.get('target')}: "
                           f"an error row has no motion ({row.get('error')})")
-    original = _skeleton_from_row(target_row, "original_")
+    original = skeleton_from_row(target_row, "original_")
     kept_index = np.asarray(target_row["kept_index"], dtype=np.int64)
     frames, joints = int(row["frames"]), int(row["joints"])
     if joints != len(kept_index):

@@ -101,8 +101,9 @@ class FileResult:
 
 # ---------------------------------------------------------------- one file
 
-def _skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
+def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
                   groups) -> dict:
+    """One skeletons.parquet row: the kept skeleton, the original one and the groups."""
     end_j = sorted(kept_skel.end_sites)
     orig_end = sorted(original.end_sites)
     return {
@@ -122,6 +123,9 @@ def _skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleto
         "original_end_site_joints": orig_end,
         "original_end_site_offsets": [float(v) for j in orig_end for v in original.end_sites[j]],
     }
+
+
+_skeleton_row = skeleton_row  # the former private name
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error) -> dict:
@@ -163,7 +167,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         groups = body_part_groups(kept_skel)
         fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion)
         out_motion = resample(kept_motion, options.fps)
-        result.skeletons.append(_skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
+        result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
                                               skeleton, groups))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, motion.fps,
                                       motion.num_frames, kept_skel, out_motion, fk_error))
@@ -171,7 +175,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
             split_skel, split_motion = san_split(kept_skel, out_motion)
             split_groups = body_part_groups(split_skel)
             name = f"{task.character}_m"
-            result.skeletons.append(_skeleton_row(name, "san_split", task.character, task.path, sha, split_skel,
+            result.skeletons.append(skeleton_row(name, "san_split", task.character, task.path, sha, split_skel,
                                                   range(split_skel.num_joints), split_skel, split_groups))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
                                           motion.num_frames, split_skel, split_motion, fk_error))

@@ -11,7 +11,7 @@ A BVH target goes through exactly what ingest does to a clip's rig: the
 dataset's joint policy (``manifest.json`` options.policy) via
 :func:`pipeline.policy.apply_policy`, body-part groups, SAN height and rest
 root height, and becomes a skeleton row of ``skeletons.parquet``'s schema
-(:func:`pipeline.ingest._skeleton_row`), so results and exports treat both
+(:func:`pipeline.ingest.skeleton_row`), so results and exports treat both
 kinds alike.
 """
 
@@ -24,9 +24,9 @@ from typing import Iterable
 import numpy as np
 
 from .bvh import BvhError, parse_bvh_bytes
-from .dataset import Dataset, DatasetError, _skeleton_from_row, open_dataset
+from .dataset import Dataset, DatasetError, open_dataset, skeleton_from_row
 from .groups import GroupingError, body_part_groups
-from .ingest import _skeleton_row
+from .ingest import skeleton_row
 from .policy import JointPolicy, PolicyError, apply_policy
 from .shards import sha256_bytes
 from .skeleton import Skeleton
@@ -76,7 +76,7 @@ def policy_from_manifest(dataset: Dataset) -> JointPolicy:
 def target_from_row(row: dict, origin: str = "dataset") -> TargetRig:
     """A TargetRig from a skeleton row (DATASET/skeletons.parquet or RESULTS/targets.parquet)."""
     return TargetRig(
-        name=row["character"], skeleton=_skeleton_from_row(row), original=_skeleton_from_row(row, "original_"),
+        name=row["character"], skeleton=skeleton_from_row(row), original=skeleton_from_row(row, "original_"),
         kept_index=np.array(row["kept_index"], dtype=np.int64), groups=[list(g) for g in row["groups"]],
         height=float(row["height"]), root_height=float(row["root_height"]), row=row, origin=origin,
     )
@@ -94,7 +94,7 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
         skeleton, _ = parse_bvh_bytes(data, str(path))
         kept, _, kept_index = apply_policy(skeleton, None, policy)
         groups = body_part_groups(kept)
-        row = _skeleton_row(name or path.stem, "", "", source, sha256_bytes(data), kept, kept_index, skeleton, groups)
+        row = skeleton_row(name or path.stem, "", "", source, sha256_bytes(data), kept, kept_index, skeleton, groups)
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)
         if not message.startswith(str(path)):
