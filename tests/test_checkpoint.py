@@ -312,5 +312,5 @@ def test_the_shipped_checkpoint_is_format_2():
     raw = torch.load(SHIPPED, weights_only=True)
     assert raw["format"] == CHECKPOINT_FORMAT and plain(raw)
     payload = load_checkpoint(SHIPPED)
-    assert payload["optimizer"] is None and payload["rng"] is None and payload["step"] == 2250
+    assert payload["optimizer"] is None and payload["rng"] is None and payload["step"] == 2500
     assert checkpoint_encoder(payload["meta"]) == ("builtin:v1", 64)
