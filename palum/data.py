@@ -154,13 +154,19 @@ class WindowStream(torch.utils.data.IterableDataset):
                     yield buffer[i]
 
 
-def collate_windows(windows: Sequence[Window], bank: CharacterBank, targets: Sequence[str]) -> TrainingBatch:
-    """Pad windows to one joint count (identity rotations) and pair each with a target skeleton."""
+def stack_rotations(windows: Sequence[Window]) -> np.ndarray:
+    """(B, T, J, 6) the windows' rotations, padded to the largest joint count with identity."""
     max_joints = max(w.rotation_6d.shape[1] for w in windows)
     length = windows[0].rotation_6d.shape[0]
     rot = np.broadcast_to(IDENTITY_6D, (len(windows), length, max_joints, 6)).copy()
     for b, w in enumerate(windows):
         rot[b, :, : w.rotation_6d.shape[1]] = w.rotation_6d
+    return rot
+
+
+def collate_windows(windows: Sequence[Window], bank: CharacterBank, targets: Sequence[str]) -> TrainingBatch:
+    """Pad windows to one joint count (identity rotations) and pair each with a target skeleton."""
+    rot = stack_rotations(windows)
     root = np.stack([w.root_position for w in windows])
     return TrainingBatch(torch.from_numpy(root), torch.from_numpy(rot),
                          bank.batch([w.character for w in windows]), bank.batch(targets))

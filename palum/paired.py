@@ -25,7 +25,7 @@ import torch
 
 from pipeline.dataset import open_dataset
 
-from .data import IDENTITY_6D, CharacterBank, Window, pad_frames, relative_root
+from .data import CharacterBank, Window, pad_frames, relative_root, stack_rotations
 from .skeleton_batch import TrainingBatch
 
 
@@ -109,24 +109,15 @@ class PairedWindowStream:
                 yield self._cut(character, clip, start), self._cut(partner, clip, start)
 
 
-def _stack_rotations(windows: Sequence[Window]) -> np.ndarray:
-    max_joints = max(w.rotation_6d.shape[1] for w in windows)
-    length = windows[0].rotation_6d.shape[0]
-    rot = np.broadcast_to(IDENTITY_6D, (len(windows), length, max_joints, 6)).copy()
-    for b, w in enumerate(windows):
-        rot[b, :, : w.rotation_6d.shape[1]] = w.rotation_6d
-    return rot
-
-
 def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank) -> TrainingBatch:
     """A TrainingBatch whose targets carry the paired ground truth."""
     sources = [a for a, _ in pairs]
     targets = [b for _, b in pairs]
     return TrainingBatch(
-        torch.from_numpy(np.stack([w.root_position for w in sources])), torch.from_numpy(_stack_rotations(sources)),
+        torch.from_numpy(np.stack([w.root_position for w in sources])), torch.from_numpy(stack_rotations(sources)),
         bank.batch([w.character for w in sources]), bank.batch([w.character for w in targets]),
         target_root_pos=torch.from_numpy(np.stack([w.root_position for w in targets])),
-        target_rot6d=torch.from_numpy(_stack_rotations(targets)))
+        target_rot6d=torch.from_numpy(stack_rotations(targets)))
 
 
 def paired_batches(stream: PairedWindowStream, bank: CharacterBank, batch_size: int) -> Iterator[TrainingBatch]:

@@ -27,6 +27,7 @@ from pipeline.dataset import open_dataset
 from .data import CharacterBank
 from .infer import RetargetJob, retarget_clips
 from .kinematics import motion_features
+from .metrics import clip_error, fk_positions
 from .model import PalumModel
 
 
@@ -86,8 +87,6 @@ class Validator:
 
     def clip_errors(self, model: PalumModel, device: torch.device | str = "cpu") -> list[float]:
         """One evaluation error per pair, in ``self.pairs`` order."""
-        from .metrics import clip_error, fk_positions
-
         jobs = []
         for p in self.pairs:
             clip = self.clips[(p.source, p.clip)]
@@ -105,10 +104,24 @@ class Validator:
             errors.append(clip_error(predicted, self.clips[(p.target, p.clip)].positions, info.height))
         return errors
 
-    def score(self, model: PalumModel, device: torch.device | str = "cpu") -> dict[str, float]:
+    def copy_clip_errors(self) -> list[float]:
+        """The copy-rotation baseline's error per pair (palum/baselines.py), in ``self.pairs`` order."""
+        from .baselines import copy_rotation_retarget
+
+        errors = []
+        for p in self.pairs:
+            source, target, clip = self.info[p.source], self.info[p.target], self.clips[(p.source, p.clip)]
+            root, rot = copy_rotation_retarget(source.skeleton.names, target.skeleton.names, clip.root_position,
+                                               clip.rotation_6d, source.root_height, target.root_height)
+            predicted = fk_positions(target.skeleton, root, rot)
+            errors.append(clip_error(predicted, self.clips[(p.target, p.clip)].positions, target.height))
+        return errors
+
+    def score(self, model: PalumModel | None, device: torch.device | str = "cpu") -> dict[str, float]:
         """``{"val_intra", "val_cross", "val_mean"}``: the report's averaging order (clip -> character
-        pair -> kind); NaN for a kind without pairs; ``val_mean`` is the mean of the non-empty kinds."""
-        errors = self.clip_errors(model, device)
+        pair -> kind); NaN for a kind without pairs; ``val_mean`` is the mean of the non-empty kinds.
+        ``model`` None scores the copy-rotation baseline on the same pairs."""
+        errors = self.copy_clip_errors() if model is None else self.clip_errors(model, device)
         per_pair: dict[tuple[str, str, str], list[float]] = {}
         for p, e in zip(self.pairs, errors):
             per_pair.setdefault((p.kind, p.source, p.target), []).append(e)

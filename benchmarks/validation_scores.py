@@ -1,0 +1,85 @@
+"""Model selection and training curves on the validation pairs (never a test cell).
+
+Scores each --checkpoint on ALL of the split manifest's validation pairs (held-out seen
+motions among training characters), beside the copy-rotation baseline on the same pairs,
+and prints the validation rows of each --curve (a run's losses.csv) with the minutes of
+training they took (summed from the logged samples/s, so validation time is left out).
+
+    python benchmarks/validation_scores.py --dataset data/mixamo --splits data_manifests/mixamo-splits.json \\
+        --checkpoint runs/a/best.pt --checkpoint runs/b/best.pt --json models/palum-small/selection.json \\
+        --curve models/palum-small/losses.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def curve_rows(losses_csv: str | Path) -> list[tuple[int, float, float, float, float]]:
+    """(step, minutes of training, val_intra, val_cross, val_mean) of every validated row."""
+    rows, minutes, previous, out = list(csv.DictReader(open(losses_csv))), 0.0, 0, []
+    batch = None
+    run_json = Path(losses_csv).with_name("run.json")
+    if run_json.exists():
+        batch = json.loads(run_json.read_text())["config"]["batch_size"]
+    for row in rows:
+        step = int(row["step"])
+        rate = float(row["samples_per_s"] or 0)
+        if rate > 0:
+            minutes += (step - previous) * (batch or 16) / rate / 60
+        previous = step
+        if row.get("val_mean"):
+            out.append((step, minutes, float(row["val_intra"]), float(row["val_cross"]), float(row["val_mean"])))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--dataset", default="data/mixamo")
+    parser.add_argument("--splits", default="data_manifests/mixamo-splits.json")
+    parser.add_argument("--checkpoint", action="append", default=[])
+    parser.add_argument("--curve", action="append", default=[], help="a run's losses.csv")
+    parser.add_argument("--json", help="write the checkpoint scores here")
+    args = parser.parse_args()
+
+    if args.checkpoint:
+        from palum.checkpoint import load_checkpoint, model_from_checkpoint
+        from palum.data import CharacterBank
+        from palum.validation import Validator
+        from pipeline.dataset import open_dataset
+        from pipeline.splits import read_manifest
+
+        manifest = read_manifest(args.splits)
+        dataset = open_dataset(args.dataset)
+        scores, validator = {}, None
+        print("| checkpoint | step | val intra | val cross | val mean |\n|---|---:|---:|---:|---:|")
+        for path in args.checkpoint:
+            payload = load_checkpoint(path)
+            bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
+                                              manifest["characters"]["train"])
+            validator = Validator(args.dataset, manifest, bank, max_pairs=None)
+            scores[path] = {"step": payload["step"], **validator.score(model_from_checkpoint(payload))}
+            s = scores[path]
+            print(f"| {path} | {s['step']} | {s['val_intra']:.5f} | {s['val_cross']:.5f} | {s['val_mean']:.5f} |",
+                  flush=True)
+        copy = validator.score(None)
+        scores["copy"] = copy
+        print(f"| copy-rotation baseline | – | {copy['val_intra']:.5f} | {copy['val_cross']:.5f} | "
+              f"{copy['val_mean']:.5f} |")
+        if args.json:
+            Path(args.json).write_text(json.dumps(scores, indent=1) + "\n")
+    for path in args.curve:
+        print(f"\n{path}\n\n| step | minutes of training | val intra | val cross | val mean |\n|---:|---:|---:|---:|---:|")
+        for step, minutes, intra, cross, mean in curve_rows(path):
+            print(f"| {step} | {minutes:.0f} | {intra:.5f} | {cross:.5f} | {mean:.5f} |")
+
+
+if __name__ == "__main__":
+    main()
