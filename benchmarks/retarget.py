@@ -383,7 +383,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
         raise BenchError(str(error)) from None
     target_inputs = {r.name: SkeletonInput(parents=r.skeleton.parents, offsets=r.skeleton.offsets,
                                            name_emb=target_emb[r.name], groups=r.groups,
-                                           root_height=r.root_height) for r in rigs}
+                                           root_height=r.root_height, height=r.height) for r in rigs}
     target_names = [r.name for r in rigs]
     pairs = [(c, k, t) for c, k in keys for t in target_names]  # targets by their resolved names
     bank = CharacterBank.from_dataset(dataset, encoder_id, sorted({c for c, _ in keys}))

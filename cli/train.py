@@ -36,6 +36,9 @@ def _parse_override(text: str):
 @click.option("--allow-download", is_flag=True, help="Let a t5:HUB_ID encoder download its weights.")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda or cuda:N.")
 @click.option("--resume", is_flag=True, help="Continue OUT/checkpoint.pt exactly where it stopped.")
+@click.option("--init-from", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="Fine-tune: start from this checkpoint's weights (same model shape and name encoder) "
+                   "with a new optimiser, schedule and step count.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=250, show_default=True)
 @click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
@@ -47,7 +50,7 @@ def _parse_override(text: str):
               help="How many validation pairs to score (an evenly spread, fixed subset).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
-                  resume, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
+                  resume, init_from, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
     """Train PALUM on DATASET's training clips (the objective the config weights: the paper's
     L_rec + 20 L_cyc + 7 L_root by default, or the paired terms of docs/TRAINING.md).
 
@@ -86,6 +89,7 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
     options = TrainOptions(dataset=dataset, splits=splits, out=out, steps=steps, encoder=encoder,
                            allow_download=allow_download, device=device, seed=seed,
                            checkpoint_every=checkpoint_every, log_every=log_every, resume=resume,
+                           init_from=init_from,
                            threads=threads, progress=not quiet, validate_every=validate_every,
                            validation_pairs=validation_pairs)
     try:

@@ -49,6 +49,12 @@ class PalumConfig:
     # root as a displacement from the source's root path (both in root-height units).
     decoder_joint_memory: bool = False
     root_residual: bool = False
+    # How the source's horizontal root path is scaled onto the target (inference always; the
+    # decoder's base path with root_residual): by (H_B / H_A)^w * (R_B / R_A)^(1 - w), H the
+    # SAN height and R the rest root height of each skeleton. w = 0 is the rest root height
+    # ratio of the paper and the copy baseline; w = 0.3 is the least-squares fit of the stride
+    # ratios among the training characters' paired training clips (docs/TRAINING.md).
+    root_scale_height_weight: float = 0.0
 
     # --- ablation switches (paper, Ablation Study) -------------------------------
     # False = disjoint groups: a joint shared by several groups (root, spine top)

@@ -59,7 +59,8 @@ class CharacterBank:
             embeddings = cache.get(encoder_id, info.skeleton.names)
             dim = embeddings.shape[1]
             inputs[name] = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
-                                         name_emb=embeddings, groups=info.groups, root_height=info.root_height)
+                                         name_emb=embeddings, groups=info.groups, root_height=info.root_height,
+                                         height=info.height)
         if dim is None:
             raise ValueError(f"{dataset.root}: no characters to build a character bank from")
         return cls(inputs, encoder_id, int(dim))

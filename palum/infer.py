@@ -5,7 +5,8 @@ A clip of F frames is cut into windows of ``window`` frames that start every
 clip shorter than a window is padded by holding its last frame, and the
 output cropped). Each window's root x/z are taken relative to its first
 frame, as in training (palum/data.py); the output adds back that start,
-scaled by the ratio of rest root heights (target / source). Where two
+scaled by :func:`palum.model.horizontal_root_scale` (the ratio of rest root
+heights, target / source, unless the config weights in the SAN heights). Where two
 windows overlap, their outputs are cross-faded linearly: root positions
 directly, rotations in 6D followed by Gram-Schmidt, so seams do not jump.
 
@@ -23,7 +24,7 @@ import torch
 
 from .data import IDENTITY_6D, pad_frames
 from .kinematics import FEATURE_DIM, matrix_to_rotation_6d, motion_features, rotation_6d_to_matrix
-from .model import PalumModel
+from .model import PalumModel, horizontal_root_scale
 from .skeleton_batch import SkeletonBatch, SkeletonInput
 
 NOISE_JOINTS = 128
@@ -113,7 +114,9 @@ def retarget_clips(model: PalumModel, jobs: list[RetargetJob], window: int | Non
         root_out = root_pred.float().cpu().numpy().astype(np.float64)
         rot_out = rot_pred.float().cpu().numpy().astype(np.float64)
         for i, ((k, start), key) in enumerate(zip(chunk, keys)):
-            scale = jobs[k].target.root_height / jobs[k].source.root_height
+            source, target = jobs[k].source, jobs[k].target
+            scale = horizontal_root_scale(model.config.root_scale_height_weight, source.root_height,
+                                          source.body_height(), target.root_height, target.body_height())
             root_i = root_out[i].copy()
             root_i[:, [0, 2]] += starts_xz[key] * scale
             outputs[(k, start)] = (root_i, rot_out[i, :, : jobs[k].target.num_joints])

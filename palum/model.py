@@ -58,18 +58,34 @@ def without_joint_positions(features: torch.Tensor) -> torch.Tensor:
     return features
 
 
+def horizontal_root_scale(height_weight: float, source_root_height, source_height, target_root_height,
+                          target_height):
+    """Factor from the source's horizontal root displacement to the target's, in BVH units:
+    (H_B / H_A)^w * (R_B / R_A)^(1 - w) with H the SAN heights, R the rest root heights and
+    w = ``height_weight`` (config.root_scale_height_weight; 0 = the rest root height ratio).
+    Floats or tensors of one shape."""
+    ratio = target_root_height / source_root_height
+    if height_weight == 0:
+        return ratio
+    return (target_height / source_height) ** height_weight * ratio ** (1.0 - height_weight)
+
+
 class SourceContext(NamedTuple):
     """What the decoder may read of the source besides H (config switches, both off in the paper).
 
     joint_tokens: (b, t, j_A, d) the encoder's joint tokens before pooling (``decoder_joint_memory``);
     joint_mask: (b, j_A) real source joints;
     root: (b, t, 3) source root positions in units of the source's rest root height
-    (``root_residual``).
+    (``root_residual``);
+    root_height, height: (b,) the source's rest root height and SAN height, BVH units
+    (``root_residual``; for :func:`horizontal_root_scale`).
     """
 
     joint_tokens: torch.Tensor | None
     joint_mask: torch.Tensor | None
     root: torch.Tensor | None
+    root_height: torch.Tensor | None = None
+    height: torch.Tensor | None = None
 
     def select(self, index: torch.Tensor) -> "SourceContext":
         """The contexts at ``index`` (b',) along the batch (one source window, many targets)."""
@@ -105,10 +121,11 @@ class MotionEncoder(nn.Module):
         """H (b, t, M, d) and the :class:`SourceContext` the config lets the decoder read."""
         tokens = self.joint_tokens(features, skeleton)  # (b, t, j, d)
         H = self.temporal(self.pool_parts(tokens, skeleton))
+        memory, residual = self.config.decoder_joint_memory, self.config.root_residual
         context = SourceContext(
-            tokens if self.config.decoder_joint_memory else None,
-            skeleton.joint_mask if self.config.decoder_joint_memory else None,
-            features[:, :, 0, POSITION] if self.config.root_residual else None)
+            tokens if memory else None, skeleton.joint_mask if memory else None,
+            features[:, :, 0, POSITION] if residual else None,
+            skeleton.root_height if residual else None, skeleton.body_height if residual else None)
         return H, context
 
     def temporal(self, x: torch.Tensor) -> torch.Tensor:
@@ -196,8 +213,22 @@ class RetargetingDecoder(nn.Module):
         if self.config.root_residual:
             if source is None or source.root is None:
                 raise ValueError("root_residual needs the source's root (MotionEncoder.encode)")
-            root_pos = root_pos + source.root  # a displacement from the source's path, root heights
+            root_pos = root_pos + self.base_root_path(source, skeleton)  # a displacement from it, root heights
         return root_pos * skeleton.root_height[:, None, None], rot6d
+
+    def base_root_path(self, source: SourceContext, skeleton: SkeletonBatch) -> torch.Tensor:
+        """The source's root path (b, t, 3) in the target's root heights: heights as they are (both
+        in root-height units), x/z by :func:`horizontal_root_scale` (converted to root heights)."""
+        weight = self.config.root_scale_height_weight
+        if weight == 0:
+            return source.root
+        if source.root_height is None or source.height is None:
+            raise ValueError("root_scale_height_weight needs the source's heights (MotionEncoder.encode)")
+        scale = horizontal_root_scale(weight, source.root_height, source.height, skeleton.root_height,
+                                      skeleton.body_height)  # (b,) BVH units
+        factor = scale * source.root_height / skeleton.root_height  # (b,) root heights A -> B
+        one = torch.ones_like(factor)
+        return source.root * torch.stack((factor, one, factor), dim=-1)[:, None, :]
 
     def slot_embedding(self, slots: PackedSlots) -> torch.Tensor:
         """(b, s, d): sinusoidal position within the group + learned group embedding."""

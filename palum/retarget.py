@@ -134,11 +134,12 @@ class TargetInput:
     groups: list[list[int]]
     root_height: float
     name_emb: np.ndarray | None = None  # (J, E), palum only
+    height: float = 0.0  # SAN height, BVH units
 
     @classmethod
     def from_rig(cls, rig: TargetRig, name_emb: np.ndarray | None = None) -> "TargetInput":
         return cls(rig.name, list(rig.skeleton.names), rig.skeleton.parents.copy(), rig.skeleton.offsets.copy(),
-                   [list(g) for g in rig.groups], float(rig.root_height), name_emb)
+                   [list(g) for g in rig.groups], float(rig.root_height), name_emb, float(rig.height))
 
 
 @dataclass
@@ -291,14 +292,15 @@ class _Source:
         if encoder_id is not None:
             embeddings = _name_cache(str(dataset.root)).get(encoder_id, self.names)
             self.input = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
-                                       name_emb=embeddings, groups=info.groups, root_height=info.root_height)
+                                       name_emb=embeddings, groups=info.groups, root_height=info.root_height,
+                                       height=info.height)
 
 
 def _target_input(target: TargetInput):
     from .skeleton_batch import SkeletonInput
 
     return SkeletonInput(parents=target.parents, offsets=target.offsets, name_emb=target.name_emb,
-                         groups=target.groups, root_height=target.root_height)
+                         groups=target.groups, root_height=target.root_height, height=target.height)
 
 
 def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:

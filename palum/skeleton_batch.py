@@ -32,6 +32,8 @@ class SkeletonInput:
         groups: six lists of joint indices in GROUP_NAMES order; shared joints (root,
             topmost spine joint) appear in several groups. Every joint is in some group.
         root_height: rest height of the root above the lowest joint, BVH units.
+        height: SAN height (pipeline.features.skeleton_height), BVH units; 0 = estimate it
+            from the bones (:meth:`body_height`).
     """
 
     parents: np.ndarray
@@ -39,6 +41,7 @@ class SkeletonInput:
     name_emb: np.ndarray
     groups: Sequence[Sequence[int]]
     root_height: float
+    height: float = 0.0
 
     def __post_init__(self) -> None:
         self.parents = np.asarray(self.parents, dtype=np.int64)
@@ -72,6 +75,23 @@ class SkeletonInput:
     def num_joints(self) -> int:
         return len(self.parents)
 
+    def body_height(self) -> float:
+        """The SAN height in BVH units: ``height`` when given, otherwise estimated as the rest bone
+        lengths from the deepest head joint down to the root plus from the root to the deepest
+        left-leg joint (SAN's height without End Sites)."""
+        if self.height > 0:
+            return float(self.height)
+        depth = np.zeros(self.num_joints, dtype=np.int64)
+        for j in range(1, self.num_joints):
+            depth[j] = depth[self.parents[j]] + 1
+        total = 0.0
+        for group in (self.groups[5], self.groups[1]):  # head, left leg
+            j = max(group, key=lambda k: (depth[k], -k))
+            while self.parents[j] >= 0:
+                total += float(np.linalg.norm(self.offsets[j]))
+                j = self.parents[j]
+        return total if total > 0 else self.root_height
+
     def rest_positions(self) -> np.ndarray:
         """(J, 3) root-relative joint positions of the rest pose (FK of identity rotations), BVH units."""
         positions = np.zeros((self.num_joints, 3))
@@ -93,6 +113,7 @@ class SkeletonBatch:
         group_index: (B, 6, G) long joint index of each group slot, 0 at padded slots.
         group_mask: (B, 6, G) bool, True at real slots.
         root_height: (B,) rest root height in BVH units.
+        body_height: (B,) :meth:`SkeletonInput.body_height` in BVH units.
     """
 
     parents: torch.Tensor
@@ -103,6 +124,7 @@ class SkeletonBatch:
     group_index: torch.Tensor
     group_mask: torch.Tensor
     root_height: torch.Tensor
+    body_height: torch.Tensor
 
     @classmethod
     def from_skeletons(cls, skeletons: Sequence[SkeletonInput]) -> "SkeletonBatch":
@@ -124,6 +146,7 @@ class SkeletonBatch:
         group_index = np.zeros((batch, NUM_GROUPS, group_size), dtype=np.int64)
         group_mask = np.zeros((batch, NUM_GROUPS, group_size), dtype=bool)
         root_height = np.array([s.root_height for s in skeletons], dtype=np.float32)
+        body_height = np.array([s.body_height() for s in skeletons], dtype=np.float32)
         for b, skeleton in enumerate(skeletons):
             n = skeleton.num_joints
             parents[b, :n] = skeleton.parents
@@ -135,7 +158,8 @@ class SkeletonBatch:
                 group_index[b, g, : len(group)] = group
                 group_mask[b, g, : len(group)] = True
         return cls(*(torch.from_numpy(a) for a in
-                     (parents, offsets, tpose, name_emb, joint_mask, group_index, group_mask, root_height)))
+                     (parents, offsets, tpose, name_emb, joint_mask, group_index, group_mask, root_height,
+                      body_height)))
 
     @property
     def batch_size(self) -> int:

@@ -28,6 +28,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Mapping
 
 import numpy as np
 import torch
@@ -39,6 +40,7 @@ from pipeline.splits import read_manifest
 from .checkpoint import (  # noqa: F401  (the checkpoint names stay importable from palum.train)
     CHECKPOINT_FORMAT,
     CheckpointError,
+    checkpoint_id,
     export_checkpoint,
     load_checkpoint,
     model_from_checkpoint,
@@ -82,6 +84,7 @@ class TrainOptions:
     checkpoint_every: int = 500
     log_every: int = 10
     resume: bool = False
+    init_from: str | None = None  # start from these weights (fine-tuning): new optimiser, step 0
     threads: int | None = None       # torch CPU threads (None: torch's default)
     progress: bool = True
     # Score the manifest's validation pairs every N steps (0: never); logged to losses.csv,
@@ -194,6 +197,20 @@ def _restore_rng(saved: dict, device: torch.device, context: DistributedContext,
                   "the data streams and noise differ from an uninterrupted run", file=sys.stderr)
         torch.manual_seed(seed + context.rank + 1_000_003 * step)
         np.random.set_state(saved["numpy"])
+
+
+def _initial_weights(path: str | Path, meta: Mapping) -> tuple[dict, int]:
+    """(state dict, step) of the checkpoint a fine-tuning run starts from; its name encoder must be
+    this run's (the name embeddings are its input)."""
+    try:
+        payload = load_checkpoint(path)
+    except CheckpointError as error:
+        raise TrainingError(str(error)) from None
+    encoder = (payload.get("meta") or {}).get("name_encoder_id")
+    if encoder != meta["name_encoder_id"]:
+        raise TrainingError(f"{path}: cannot start from it: trained with name encoder {encoder!r}, this run uses "
+                            f"{meta['name_encoder_id']!r}")
+    return payload["model"], int(payload.get("step") or 0)
 
 
 def _truncate_losses(csv_path: Path, step: int) -> None:
@@ -311,11 +328,22 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
                                 f"past --steps {options.steps}")
     elif checkpoint_path.exists() and not options.resume:
         raise TrainingError(f"{checkpoint_path} exists: pass --resume to continue it, or choose another --out")
+    initial_weights = None
+    if options.init_from and payload is None:
+        initial_weights = _initial_weights(options.init_from, meta)
+        meta["init_from"] = {"path": str(options.init_from), "checkpoint_id": checkpoint_id(options.init_from),
+                             "step": initial_weights[1]}
 
     torch.manual_seed(options.seed + context.rank)
     model = PalumModel(config).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, betas=config.betas,
                                   weight_decay=config.weight_decay)
+    if initial_weights is not None:
+        try:
+            model.load_state_dict(initial_weights[0])
+        except RuntimeError as error:
+            raise TrainingError(f"{options.init_from}: its weights do not fit this run's config (the model's "
+                                f"shape fields must match): {str(error).splitlines()[0]}") from None
     if payload is not None:
         model.load_state_dict(payload["model"])
         optimizer.load_state_dict(payload["optimizer"])

@@ -363,3 +363,53 @@ def test_joint_memory_lets_the_output_depend_on_the_source_joints(skeletons):
         _, a = model.decoder(H, skeletons, noise=noise, source=context)
         _, b = model.decoder(H, skeletons, noise=noise, source=context2)
     assert not torch.allclose(a, b)
+
+
+def test_horizontal_root_scale_defaults_to_the_root_height_ratio_and_weights_in_the_san_height():
+    from palum.model import horizontal_root_scale
+
+    assert horizontal_root_scale(0.0, 80.0, 160.0, 40.0, 150.0) == pytest.approx(0.5)
+    # w = 1: the SAN height ratio alone; w = 0.3: the geometric blend of both
+    assert horizontal_root_scale(1.0, 80.0, 160.0, 40.0, 150.0) == pytest.approx(150.0 / 160.0)
+    assert horizontal_root_scale(0.3, 80.0, 160.0, 40.0, 150.0) == pytest.approx(
+        (150.0 / 160.0) ** 0.3 * 0.5 ** 0.7)
+
+
+def test_body_height_is_the_given_san_height_or_the_head_and_leg_chains():
+    skeleton = humanoid(0)
+    depth = {0: 0}
+    for j in range(1, skeleton.num_joints):
+        depth[j] = depth[int(skeleton.parents[j])] + 1
+    lengths = np.linalg.norm(skeleton.offsets, axis=1)
+
+    def chain(tip):
+        total = 0.0
+        while skeleton.parents[tip] >= 0:
+            total, tip = total + lengths[tip], int(skeleton.parents[tip])
+        return total
+
+    tips = [max(skeleton.groups[g], key=lambda j: (depth[j], -j)) for g in (HEAD, LEFT_LEG)]
+    assert skeleton.body_height() == pytest.approx(sum(chain(t) for t in tips))
+    given = SkeletonInput(skeleton.parents, skeleton.offsets, skeleton.name_emb, skeleton.groups,
+                          skeleton.root_height, height=123.0)
+    assert given.body_height() == 123.0
+    assert SkeletonBatch.from_skeletons([skeleton, given]).body_height.tolist() == pytest.approx(
+        [skeleton.body_height(), 123.0])
+
+
+def test_root_residual_base_path_uses_the_stride_scale_on_x_and_z_only(skeletons):
+    """root_scale_height_weight w: an untrained root-residual model puts the target's root on the
+    source's path with x/z scaled by horizontal_root_scale and the height by the root heights."""
+    from palum.model import horizontal_root_scale
+
+    model = tiny_model(root_residual=True, root_scale_height_weight=0.3).eval()
+    root_pos, rot6d = periodic_motion(skeletons, seed=2)
+    target = skeletons.index_select([1, 2, 0])
+    out = model.retarget(root_pos, rot6d, skeletons, target)
+    scale = horizontal_root_scale(0.3, skeletons.root_height, skeletons.body_height, target.root_height,
+                                  target.body_height)
+    expected = root_pos / skeletons.root_height[:, None, None] * target.root_height[:, None, None]
+    expected[..., 0] = root_pos[..., 0] * scale[:, None]
+    expected[..., 2] = root_pos[..., 2] * scale[:, None]
+    torch.testing.assert_close(out["root_pos"], expected, atol=1e-4, rtol=1e-5)
+    assert not torch.allclose(scale, target.root_height / skeletons.root_height)  # the weight matters here

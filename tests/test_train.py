@@ -7,6 +7,7 @@ Everything runs the tiny preset on 16-frame windows, batches of 2, a handful of 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -23,6 +24,7 @@ from palum.config import PalumConfig
 from palum.data import CharacterBank, WindowStream, collate_windows, open_training_data
 from palum.checkpoint import (
     CheckpointError,
+    checkpoint_id,
     export_checkpoint,
     load_checkpoint,
     model_from_checkpoint,
@@ -385,3 +387,25 @@ def test_cli_cuda_on_a_cpu_machine(data, tmp_path):
     result = CliRunner().invoke(train_command, cli_args(data, tmp_path / "gpu", "--device", "cuda"))
     assert result.exit_code == 1
     assert "CUDA is not available on this machine" in result.output and "--device cpu" in result.output
+
+
+def test_init_from_starts_from_the_weights_with_a_new_optimiser(data, straight, tmp_path):
+    """--init-from: the fine-tuning run's first forward pass uses the given weights (step 0, new
+    optimiser and schedule), records where it started, and refuses weights of another shape."""
+    source = straight["out"] / "checkpoint.pt"
+    out = tmp_path / "fine-tune"
+    summary = train(options(data, out, steps=2, init_from=str(source)), CONFIG)
+    assert summary["start_step"] == 0
+    payload = load_checkpoint(out / "checkpoint.pt")
+    assert payload["step"] == 2
+    assert payload["meta"]["init_from"]["step"] == 4
+    assert payload["meta"]["init_from"]["checkpoint_id"] == checkpoint_id(source)
+    # zero steps of learning rate would leave the weights as they were: check against a tiny lr run
+    still = tmp_path / "still"
+    train(options(data, still, steps=1, init_from=str(source)), dataclasses.replace(CONFIG, lr=1e-12))
+    start, after = load_checkpoint(source)["model"], load_checkpoint(still / "checkpoint.pt")["model"]
+    for key in start:
+        torch.testing.assert_close(after[key], start[key], atol=1e-6, rtol=0)
+    with pytest.raises(TrainingError, match="do not fit"):
+        train(options(data, tmp_path / "wide", steps=1, init_from=str(source)),
+              dataclasses.replace(CONFIG, d_model=CONFIG.d_model * 2))
