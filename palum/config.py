@@ -87,6 +87,11 @@ class PalumConfig:
     lambda_paired_vel: float = 0.0
     # Probability that a paired sample's target is its own source character.
     paired_self_prob: float = 0.0
+    # Proportion augmentation of paired samples (palum/paired.py ProportionAugment): with
+    # probability augment_prob per side, the torso, legs, arms and head of the source and/or
+    # target are scaled by factors in [1 / (1 + s), 1 + s], s = augment_proportions (0 = off).
+    augment_proportions: float = 0.0
+    augment_prob: float = 0.5
 
     # --- optimisation (AdamW) ----------------------------------------------------
     lr: float = 1e-4
@@ -113,6 +118,9 @@ class PalumConfig:
             raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not 0.0 <= self.paired_self_prob <= 1.0:
             raise ValueError(f"paired_self_prob must be in [0, 1], got {self.paired_self_prob}")
+        if not 0.0 <= self.augment_prob <= 1.0 or self.augment_proportions < 0:
+            raise ValueError(f"augment_prob must be in [0, 1] and augment_proportions >= 0, got "
+                             f"{self.augment_prob} and {self.augment_proportions}")
         if not 0.0 <= self.joint_mask_prob < 1.0:
             raise ValueError(f"joint_mask_prob must be in [0, 1), got {self.joint_mask_prob}")
         object.__setattr__(self, "betas", tuple(self.betas))

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from .data import IDENTITY_6D, pad_frames
-from .kinematics import FEATURE_DIM, matrix_to_rotation_6d, motion_features, rotation_6d_to_matrix
+from .kinematics import FEATURE_DIM, matrix_to_rotation_6d, rotation_6d_to_matrix
 from .model import PalumModel, horizontal_root_scale
 from .skeleton_batch import SkeletonBatch, SkeletonInput
 
@@ -136,10 +136,10 @@ def _retarget_batch(model, root, rot, src, tgt, source_of, seed):
     joints = max(NOISE_JOINTS, tgt.max_joints)
     noise_one = torch.rand(1, t, joints, FEATURE_DIM, generator=generator)[:, :, : tgt.max_joints]
     noise = noise_one.expand(len(source_of), -1, -1, -1).to(root.device)
-    with torch.no_grad():
-        H, context = model.encoder.encode(motion_features(root, rot, src), src)  # H (u, t, M, d)
-        index = torch.as_tensor(source_of, device=H.device)
-        return model.decoder(H[index], tgt, noise=noise, source=context.select(index))  # H (b, t, M, d)
+    with torch.no_grad():  # Figure 2c: E once per source window, D once per target slot
+        out = model(root, rot, src, tgt, noise=noise, source_index=torch.as_tensor(source_of, device=root.device),
+                    with_positions=False)
+    return out["root_pos"], out["rot6d"]
 
 
 def _stitch(job: RetargetJob, k: int, outputs, window: int, overlap: int) -> RetargetResult:

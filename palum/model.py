@@ -24,7 +24,13 @@ from torch import nn
 
 from . import losses
 from .config import PalumConfig
-from .kinematics import FEATURE_DIM, POSITION, forward_kinematics, motion_features, rotation_6d_to_matrix
+from .kinematics import (
+    FEATURE_DIM,
+    POSITION,
+    forward_kinematics,
+    motion_features,
+    rotation_6d_to_matrix,
+)
 from .modules import (
     MLP,
     AttentionPooling,
@@ -261,23 +267,33 @@ class PalumModel(nn.Module):
 
     def forward(self, src_root_pos: torch.Tensor, src_rot6d: torch.Tensor, src_skel: SkeletonBatch,
                 tgt_skel: SkeletonBatch, noise: torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        """Retargets motions on ``src_skel`` to ``tgt_skel`` (Figure 2c).
+                generator: torch.Generator | None = None, source_index: torch.Tensor | None = None,
+                with_positions: bool = True) -> dict[str, torch.Tensor]:
+        """Retargets motions on ``src_skel`` to ``tgt_skel`` (Figure 2c); production inference
+        (palum/infer.py) runs this.
 
         Args:
-            src_root_pos: (b, t, 3) root positions, BVH units of the source.
-            src_rot6d: (b, t, j_A, 6) 6D local rotations on the source.
+            src_root_pos: (u, t, 3) root positions, BVH units of the source.
+            src_rot6d: (u, t, j_A, 6) 6D local rotations on the source.
+            source_index: (b,) long, the source row each of the b targets decodes (one motion
+                encoded once, sent to many targets); None = row k to target k (u == b).
             noise, generator: see :meth:`RetargetingDecoder.forward`; noise is (b, t, j_B, 12).
+            with_positions: False skips the target's forward kinematics (``global_pos``).
 
         Returns:
-            ``H_A`` (b, t, M, d); ``root_pos`` (b, t, 3) and ``global_pos`` (b, t, j_B, 3) in
+            ``H_A`` (u, t, M, d); ``root_pos`` (b, t, 3) and ``global_pos`` (b, t, j_B, 3) in
             BVH units of the target; ``rot6d`` (b, t, j_B, 6) 6D local rotations.
         """
         H_A, context = self.encoder.encode(motion_features(src_root_pos, src_rot6d, src_skel), src_skel)
-        root_pos, rot6d = self.decoder(H_A, tgt_skel, noise=noise, generator=generator, source=context)
-        global_pos, _ = forward_kinematics(rotation_6d_to_matrix(rot6d), root_pos, tgt_skel.offsets_bvh(),
-                                           tgt_skel.parents)
-        return {"H_A": H_A, "root_pos": root_pos, "rot6d": rot6d, "global_pos": global_pos}
+        H, source = H_A, context
+        if source_index is not None:
+            H, source = H_A[source_index], context.select(source_index)
+        root_pos, rot6d = self.decoder(H, tgt_skel, noise=noise, generator=generator, source=source)
+        out = {"H_A": H_A, "root_pos": root_pos, "rot6d": rot6d}
+        if with_positions:
+            out["global_pos"], _ = forward_kinematics(rotation_6d_to_matrix(rot6d), root_pos, tgt_skel.offsets_bvh(),
+                                                      tgt_skel.parents)
+        return out
 
     @torch.no_grad()
     def retarget(self, src_root_pos: torch.Tensor, src_rot6d: torch.Tensor, src_skel: SkeletonBatch,

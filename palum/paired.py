@@ -8,6 +8,13 @@ only: both characters are training characters and the clip is a training
 (seen, non-validation) motion, so no test character, unseen motion or
 validation motion is read.
 
+Proportion augmentation (``ProportionAugment``, config ``augment_proportions``) makes
+new characters out of the training ones: a sample's source and/or target skeleton gets
+its legs, arms, torso and head scaled (each limb pair by one factor, so the body stays
+symmetric), its rest root height and SAN height follow the legs and chains, and the
+root path follows :func:`palum.model.horizontal_root_scale` (x/z) and the root-height
+ratio (y). Local rotations stay as they are: the same motion on other proportions.
+
 The training clips (~100 MB of float32 for the shared Mixamo library) are held in
 memory; windows are cut on the fly. Window conventions are palum/data.py's: root
 x/z relative to the window's first frame, clips shorter than the window padded by
@@ -16,7 +23,7 @@ holding their last frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -26,7 +33,11 @@ import torch
 from pipeline.dataset import open_dataset
 
 from .data import CharacterBank, Window, pad_frames, relative_root, stack_rotations
-from .skeleton_batch import TrainingBatch
+from .model import horizontal_root_scale
+from .skeleton_batch import SkeletonBatch, SkeletonInput, TrainingBatch
+
+# Groups whose bones share one scale factor: torso, legs (left + right), arms, head (GROUP_NAMES order).
+_LIMB_OF_GROUP = (0, 1, 1, 2, 2, 3)
 
 
 @dataclass
@@ -109,22 +120,93 @@ class PairedWindowStream:
                 yield self._cut(character, clip, start), self._cut(partner, clip, start)
 
 
-def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank) -> TrainingBatch:
-    """A TrainingBatch whose targets carry the paired ground truth."""
+def scale_proportions(skeleton: SkeletonInput, limb_scales: Sequence[float]) -> SkeletonInput:
+    """The skeleton with each joint's offset scaled by its limb's factor (torso, legs, arms, head:
+    ``limb_scales`` (4,)); a joint in several groups (the root, the spine top) takes the torso's.
+    The rest root height follows the legs' drop below the root, the SAN height the change of the
+    head + left-leg chains (:meth:`SkeletonInput.body_height` without a given height)."""
+    factor = np.ones(skeleton.num_joints)
+    for group in reversed(range(len(skeleton.groups))):  # the torso (group 0) is applied last and wins
+        factor[list(skeleton.groups[group])] = limb_scales[_LIMB_OF_GROUP[group]]
+    offsets = skeleton.offsets * factor[:, None]
+    scaled = replace(skeleton, offsets=offsets, height=0.0)
+    legs = sorted({j for g in (1, 2) for j in skeleton.groups[g]})
+    old_drop = -skeleton.rest_positions()[legs, 1].min()
+    new_drop = -scaled.rest_positions()[legs, 1].min()
+    root_height = skeleton.root_height * (new_drop / old_drop if old_drop > 0 and new_drop > 0 else 1.0)
+    chains = replace(skeleton, height=0.0).body_height()
+    height = skeleton.body_height() * (scaled.body_height() / chains if chains > 0 else 1.0)
+    return replace(skeleton, offsets=offsets, root_height=float(root_height), height=float(height))
+
+
+def rescale_root_path(root_position: np.ndarray, before: SkeletonInput, after: SkeletonInput,
+                      height_weight: float) -> np.ndarray:
+    """A window's root path (T, 3) on ``before`` moved onto ``after``: x/z by
+    :func:`horizontal_root_scale`, y by the ratio of rest root heights."""
+    out = root_position.copy()
+    out[:, [0, 2]] *= horizontal_root_scale(height_weight, before.root_height, before.body_height(),
+                                            after.root_height, after.body_height())
+    out[:, 1] *= after.root_height / before.root_height
+    return out
+
+
+@dataclass
+class ProportionAugment:
+    """Random proportions for paired training samples (config ``augment_proportions``).
+
+    Each side (source, target) of a sample is re-proportioned with probability ``prob``:
+    four log-uniform factors in [1 / (1 + spread), 1 + spread] for the torso, legs, arms and head.
+    """
+
+    spread: float
+    prob: float = 0.5
+    height_weight: float = 0.0  # config.root_scale_height_weight, for the root path
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.seed + 7919)
+
+    def draw(self, skeleton: SkeletonInput) -> SkeletonInput | None:
+        """A re-proportioned copy of ``skeleton``, or None (this side stays as it is)."""
+        if self.spread <= 0 or self.rng.random() >= self.prob:
+            return None
+        bound = np.log1p(self.spread)
+        return scale_proportions(skeleton, np.exp(self.rng.uniform(-bound, bound, size=4)))
+
+
+def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank,
+                  augment: ProportionAugment | None = None) -> TrainingBatch:
+    """A TrainingBatch whose targets carry the paired ground truth (re-proportioned by ``augment``)."""
     sources = [a for a, _ in pairs]
     targets = [b for _, b in pairs]
+    source_roots = [w.root_position for w in sources]
+    target_roots = [w.root_position for w in targets]
+    if augment is None:
+        source_skeletons = bank.batch([w.character for w in sources])
+        target_skeletons = bank.batch([w.character for w in targets])
+    else:
+        inputs = [[], []]
+        for side, (windows, roots) in enumerate(((sources, source_roots), (targets, target_roots))):
+            for k, window in enumerate(windows):
+                original = bank.inputs[window.character]
+                changed = augment.draw(original)
+                if changed is not None:
+                    roots[k] = rescale_root_path(roots[k], original, changed, augment.height_weight)
+                inputs[side].append(changed or original)
+        source_skeletons, target_skeletons = (SkeletonBatch.from_skeletons(x) for x in inputs)
     return TrainingBatch(
-        torch.from_numpy(np.stack([w.root_position for w in sources])), torch.from_numpy(stack_rotations(sources)),
-        bank.batch([w.character for w in sources]), bank.batch([w.character for w in targets]),
-        target_root_pos=torch.from_numpy(np.stack([w.root_position for w in targets])),
+        torch.from_numpy(np.stack(source_roots)), torch.from_numpy(stack_rotations(sources)),
+        source_skeletons, target_skeletons,
+        target_root_pos=torch.from_numpy(np.stack(target_roots)),
         target_rot6d=torch.from_numpy(stack_rotations(targets)))
 
 
-def paired_batches(stream: PairedWindowStream, bank: CharacterBank, batch_size: int) -> Iterator[TrainingBatch]:
+def paired_batches(stream: PairedWindowStream, bank: CharacterBank, batch_size: int,
+                   augment: ProportionAugment | None = None) -> Iterator[TrainingBatch]:
     """Endless paired TrainingBatches of ``batch_size`` samples."""
     batch: list[tuple[Window, Window]] = []
     for pair in stream:
         batch.append(pair)
         if len(batch) == batch_size:
-            yield collate_pairs(batch, bank)
+            yield collate_pairs(batch, bank, augment)
             batch = []

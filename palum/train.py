@@ -49,7 +49,7 @@ from .checkpoint import (  # noqa: F401  (the checkpoint names stay importable f
 from .config import PalumConfig
 from .data import CharacterBank, WindowStream, open_training_data, training_batches
 from .model import PalumModel
-from .paired import PairedWindowStream, load_training_clips, paired_batches
+from .paired import PairedWindowStream, ProportionAugment, load_training_clips, paired_batches
 from .skeleton_batch import TrainingBatch
 
 
@@ -360,7 +360,10 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         paired_stream = PairedWindowStream(load_training_clips(options.dataset, clips), window=config.window,
                                            seed=options.seed, self_prob=config.paired_self_prob,
                                            rank=context.rank, world_size=context.world_size)
-        batches = paired_batches(paired_stream, bank, config.batch_size)
+        augment = (ProportionAugment(config.augment_proportions, config.augment_prob,
+                                     config.root_scale_height_weight, seed=options.seed + 1000 * context.rank)
+                   if config.augment_proportions > 0 else None)
+        batches = paired_batches(paired_stream, bank, config.batch_size, augment)
     else:
         stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
                               rank=context.rank, world_size=context.world_size)

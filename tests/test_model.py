@@ -413,3 +413,24 @@ def test_root_residual_base_path_uses_the_stride_scale_on_x_and_z_only(skeletons
     expected[..., 2] = root_pos[..., 2] * scale[:, None]
     torch.testing.assert_close(out["root_pos"], expected, atol=1e-4, rtol=1e-5)
     assert not torch.allclose(scale, target.root_height / skeletons.root_height)  # the weight matters here
+
+
+def test_production_inference_is_figure_2c_forward():
+    """palum.infer.retarget_clips runs PalumModel.forward: on a clip one window long whose root
+    starts at x = z = 0, its output equals forward() with the noise inference draws (seed 0)."""
+    from palum.infer import NOISE_JOINTS, RetargetJob, retarget_clips
+
+    model = tiny_model(root_residual=True, decoder_joint_memory=True, root_scale_height_weight=0.3).eval()
+    window = model.config.window
+    source, target = humanoid(0), humanoid(1, spine=5, arm=5, leg=5)
+    batch_src, batch_tgt = SkeletonBatch.from_skeletons([source]), SkeletonBatch.from_skeletons([target])
+    root_pos, rot6d = periodic_motion(batch_src, seed=4, frames=window)
+    root_pos[:, :, [0, 2]] -= root_pos[:, :1, [0, 2]]
+    [result] = retarget_clips(model, [RetargetJob(source, target, root_pos[0].numpy(), rot6d[0].numpy())])
+    generator = torch.Generator().manual_seed(0)
+    noise = torch.rand(1, window, max(NOISE_JOINTS, target.num_joints), FEATURE_DIM,
+                       generator=generator)[:, :, : target.num_joints]
+    with torch.no_grad():
+        out = model(root_pos, rot6d, batch_src, batch_tgt, noise=noise)
+    np.testing.assert_allclose(result.root_position, out["root_pos"][0].numpy(), atol=1e-4)
+    np.testing.assert_allclose(result.rotation_6d, out["rot6d"][0].numpy(), atol=1e-5)
