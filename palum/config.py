@@ -82,9 +82,11 @@ class PalumConfig:
     #   lambda_paired:     global joint positions, units of B's rest root height, squared
     #   lambda_paired_rot: 6D local rotations
     #   lambda_paired_vel: frame-to-frame joint displacements (smoothness, foot sliding)
+    #   lambda_paired_contact: horizontal foot displacement on B's planted-foot frames
     lambda_paired: float = 0.0
     lambda_paired_rot: float = 0.0
     lambda_paired_vel: float = 0.0
+    lambda_paired_contact: float = 0.0
     # Probability that a paired sample's target is its own source character.
     paired_self_prob: float = 0.0
     # Proportion augmentation of paired samples (palum/paired.py ProportionAugment): with
@@ -128,7 +130,8 @@ class PalumConfig:
     @property
     def paired(self) -> bool:
         """True when the objective has a paired term (training then reads paired windows)."""
-        return (self.lambda_paired + self.lambda_paired_rot + self.lambda_paired_vel) > 0
+        return (self.lambda_paired + self.lambda_paired_rot + self.lambda_paired_vel
+                + self.lambda_paired_contact) > 0
 
     @property
     def unpaired_terms(self) -> bool:

@@ -76,6 +76,40 @@ def global_positions(root_pos: torch.Tensor, rot6d: torch.Tensor, skeleton) -> t
     return positions
 
 
+def foot_joint_mask(skeleton) -> torch.Tensor:
+    """(b, j) bool: each leg group's leaf joints and their parents (toe and foot on a Mixamo rig)."""
+    b, j = skeleton.joint_mask.shape
+    real_child = skeleton.joint_mask.clone()
+    real_child[:, 0] = False  # the root is nobody's child
+    has_child = torch.zeros(b, j, dtype=torch.bool, device=skeleton.parents.device)
+    has_child.scatter_(1, skeleton.parents.clamp(min=0), real_child)
+    legs = skeleton.group_index[:, 1:3].flatten(1)  # (b, 2g) left + right leg slots
+    in_leg = torch.zeros(b, j, dtype=torch.bool, device=legs.device)
+    in_leg.scatter_(1, legs, skeleton.group_mask[:, 1:3].flatten(1))
+    in_leg[:, 0] = False
+    leaf = in_leg & ~has_child & skeleton.joint_mask
+    parent_of_leaf = torch.zeros_like(leaf)
+    parent_of_leaf.scatter_(1, torch.where(leaf, skeleton.parents, 0), leaf)
+    parent_of_leaf[:, 0] = False
+    return leaf | parent_of_leaf
+
+
+def contact_frames(truth: torch.Tensor, feet: torch.Tensor, height: torch.Tensor,
+                   contact_height: float = 0.02, contact_speed_per_frame: float = 0.005) -> torch.Tensor:
+    """(b, t-1, j) bool: ground-truth foot contact for the step t -> t+1, as the evaluation's
+    foot-sliding metric defines it (palum/metrics.py ``foot_contacts``) within one window.
+
+    truth: (b, t, j, 3) positions in root heights; feet: (b, j) the joints to test; height: (b,)
+    the SAN height in root heights. Thresholds are in SAN heights (0.02) and SAN heights per
+    frame (0.005 = 0.15 heights/s at 30 fps).
+    """
+    up = truth[..., 1]  # (b, t, j)
+    near = (up[:, :-1] - up.min(dim=1, keepdim=True).values) <= contact_height * height[:, None, None]
+    speed = (truth[:, 1:] - truth[:, :-1]).norm(dim=-1)
+    slow = speed <= contact_speed_per_frame * height[:, None, None]
+    return near & slow & feet[:, None, :]
+
+
 def paired_losses(root_pos: torch.Tensor, rot6d: torch.Tensor, true_root_pos: torch.Tensor,
                   true_rot6d: torch.Tensor, skeleton) -> dict[str, torch.Tensor]:
     """The paired terms: the retargeted motion against the target character's own take.
@@ -86,11 +120,19 @@ def paired_losses(root_pos: torch.Tensor, rot6d: torch.Tensor, true_root_pos: to
 
     Returns ``pos`` (MSE of global joint positions in B's rest-root-height units, what the
     evaluation error measures up to the height convention), ``rot`` (MSE of the 6D local
-    rotations) and ``vel`` (MSE of the frame-to-frame joint displacements, against jitter
-    and foot sliding), each over real joints only.
+    rotations), ``vel`` (MSE of the frame-to-frame joint displacements, against jitter
+    and foot sliding), each over real joints only, and ``contact`` (the horizontal
+    frame-to-frame displacement error of the foot joints on the frames where B's own foot
+    is planted, :func:`contact_frames`; 0 in a batch without contact).
     """
     mask = skeleton.joint_mask[:, None, :, None]  # (b, 1, j, 1)
     predicted = global_positions(root_pos, rot6d, skeleton)
     truth = global_positions(true_root_pos, true_rot6d, skeleton)
-    velocity = masked_mse(predicted[:, 1:] - predicted[:, :-1], truth[:, 1:] - truth[:, :-1], mask)
-    return {"pos": masked_mse(predicted, truth, mask), "rot": masked_mse(rot6d, true_rot6d, mask), "vel": velocity}
+    step_error = (predicted[:, 1:] - predicted[:, :-1]) - (truth[:, 1:] - truth[:, :-1])  # (b, t-1, j, 3)
+    velocity = masked_mse(step_error, torch.zeros_like(step_error), mask)
+    planted = contact_frames(truth, foot_joint_mask(skeleton), skeleton.body_height / skeleton.root_height)
+    weight = planted.to(step_error.dtype)
+    horizontal = step_error[..., 0] ** 2 + step_error[..., 2] ** 2  # (b, t-1, j)
+    contact = (horizontal * weight).sum() / weight.sum().clamp(min=1.0)
+    return {"pos": masked_mse(predicted, truth, mask), "rot": masked_mse(rot6d, true_rot6d, mask), "vel": velocity,
+            "contact": contact}

@@ -341,6 +341,7 @@ class PalumModel(nn.Module):
             paired = losses.paired_losses(root_pos_B, rot6d_B, batch.target_root_pos, batch.target_rot6d, target)
             terms.update(paired)
             total = total + (config.lambda_paired * paired["pos"] + config.lambda_paired_rot * paired["rot"]
-                             + config.lambda_paired_vel * paired["vel"])
+                             + config.lambda_paired_vel * paired["vel"]
+                             + config.lambda_paired_contact * paired["contact"])
         terms["total"] = total
         return terms

@@ -120,7 +120,7 @@ def lr_at(step: int, base_lr: float, warmup: int = 200, schedule: str = "constan
     return float(base_lr * (min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))))
 
 
-LOSS_TERMS = ("total", "rec", "cyc", "root", "pos", "rot", "vel")
+LOSS_TERMS = ("total", "rec", "cyc", "root", "pos", "rot", "vel", "contact")
 VALIDATION_COLUMNS = ("val_intra", "val_cross", "val_mean")
 CSV_HEADER = "step," + ",".join(LOSS_TERMS) + ",lr,samples_per_s," + ",".join(VALIDATION_COLUMNS) + "\n"
 

@@ -78,7 +78,7 @@ def test_collate_with_augmentation_changes_skeletons_and_root_paths_not_rotation
 def test_training_with_augmentation_runs_and_is_reproducible(tmp_path):
     dataset, splits = build_example_dataset(tmp_path / "data")
     config = PalumConfig.preset("tiny", batch_size=2, window=16, lambda_rec=0, lambda_cyc=0, lambda_root=0,
-                                lambda_paired=1.0, augment_proportions=0.25, augment_prob=0.5,
+                                lambda_paired=1.0, lambda_paired_contact=1.0, augment_proportions=0.25, augment_prob=0.5,
                                 root_residual=True, root_scale_height_weight=0.3)
     runs = []
     for name in ("one", "two"):

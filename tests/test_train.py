@@ -356,7 +356,7 @@ def test_cli_trains_and_writes_its_outputs(data, tmp_path):
     assert "trained to step 3" in result.output
     assert load_checkpoint(out / "checkpoint.pt")["step"] == 3
     lines = (out / "losses.csv").read_text().splitlines()
-    assert lines[0] == "step,total,rec,cyc,root,pos,rot,vel,lr,samples_per_s,val_intra,val_cross,val_mean" and [l.split(",")[0] for l in lines[1:]] == \
+    assert lines[0] == "step,total,rec,cyc,root,pos,rot,vel,contact,lr,samples_per_s,val_intra,val_cross,val_mean" and [l.split(",")[0] for l in lines[1:]] == \
         ["1", "2", "3"]
     with Image.open(out / "losses.png") as image:
         assert image.format == "PNG" and image.size[0] > 100
