@@ -17,7 +17,7 @@ from pipeline.policy import (JointPolicy, PolicyError, apply_policy, load_policy
                              select_joints)
 from pipeline.rotations import euler_to_matrix, matrix_to_rotation_6d
 from pipeline.skeleton import Skeleton, motion_positions, rest_motion
-from pipeline.split import can_san_split, san_split, split_bone
+from pipeline.bone_split import can_san_split, san_split, split_bone
 from pipeline.synthetic import humanoid_skeleton, procedural_motion, write_example_library
 
 MIXAMO = load_policy("mixamo")

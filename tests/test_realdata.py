@@ -13,7 +13,7 @@ from pipeline.dataset import open_dataset
 from pipeline.groups import GROUP_NAMES, body_part_groups
 from pipeline.ingest import ingest
 from pipeline.policy import apply_policy, load_policy, removal_fk_error
-from pipeline.split import san_split
+from pipeline.bone_split import san_split
 
 pytestmark = pytest.mark.realdata
 REPO_ROOT = Path(__file__).resolve().parents[1]

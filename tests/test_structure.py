@@ -100,3 +100,12 @@ def test_results_metrics_report_render_load_no_torch():
             "assert not loaded, loaded[:5]\n")
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_old_bone_split_name_has_no_new_importers():
+    """pipeline.split is only the old name of pipeline.bone_split, kept for pipeline.ingest (edited
+    elsewhere); nothing else may import it, so the alias can go once ingest imports bone_split."""
+    modules = _modules()
+    importers = sorted(name for name, path in modules.items()
+                       if "pipeline.split" in _imports(name, path, set(modules)))
+    assert importers in ([], ["pipeline.ingest"]), importers
