@@ -38,7 +38,7 @@ def child(args) -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     manifest = read_manifest(args.splits)
-    clips = [(c["character"], c["clip"]) for c in manifest["training_clips"]]
+    clips = manifest.training_clips
     characters = sorted({c for c, _ in clips})
     dataset, encoder_id, dim = open_training_data(args.dataset)
     config = PalumConfig.preset("small", attention=args.mode, name_emb_dim=dim, batch_size=args.batch)

@@ -63,7 +63,7 @@ def main() -> None:
         for path in args.checkpoint:
             payload = load_checkpoint(path)
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
-                                              manifest["characters"]["train"])
+                                              manifest.characters_train)
             validator = Validator(args.dataset, manifest, bank, max_pairs=None)
             scores[path] = {"step": payload["step"], **validator.score(model_from_checkpoint(payload))}
             s = scores[path]

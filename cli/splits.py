@@ -5,11 +5,11 @@ from __future__ import annotations
 import click
 
 
-def format_split_table(manifest: dict) -> str:
-    """A per-scenario table of pair counts (intra, cross, total, excluded)."""
+def format_split_table(manifest) -> str:
+    """A per-scenario table of pair counts (intra, cross, total, excluded) of a SplitManifest."""
     from pipeline.splits import KINDS, SCENARIOS
 
-    counts = manifest["header"]["counts"]
+    counts = manifest.counts
     header = ("scenario",) + KINDS + ("total", "excluded")
     rows = [header]
     for s in SCENARIOS:
@@ -19,23 +19,23 @@ def format_split_table(manifest: dict) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     lines = ["  ".join(r[0].ljust(widths[0]) if i == 0 else r[i].rjust(widths[i])
                        for i in range(len(header))) for r in rows]
-    chars, motions = manifest["characters"], counts["motions"]
+    train, test, motions = manifest.characters_train, manifest.characters_test, counts["motions"]
     lines.append("")
     lines.append(f"training clips: {counts['training_clips']} "
-                 f"({len(chars['train'])} training characters x {motions['seen']} seen motions, "
+                 f"({len(train)} training characters x {motions['seen']} seen motions, "
                  f"less missing clips)")
-    lines.append(f"characters: train {', '.join(chars['train']) or '-'}; "
-                 f"test {', '.join(chars['test']) or '-'}")
-    if chars["absent_optional"]:
-        lines.append(f"absent optional characters: {', '.join(chars['absent_optional'])}")
-    if chars["ignored"]:
-        lines.append(f"ignored (not in the spec): {', '.join(chars['ignored'])}")
+    lines.append(f"characters: train {', '.join(train) or '-'}; "
+                 f"test {', '.join(test) or '-'}")
+    if manifest.characters_absent_optional:
+        lines.append(f"absent optional characters: {', '.join(manifest.characters_absent_optional)}")
+    if manifest.characters_ignored:
+        lines.append(f"ignored (not in the spec): {', '.join(manifest.characters_ignored)}")
     lines.append(f"motions: {motions['seen']} seen, {motions['unseen']} unseen, "
                  f"{motions.get('validation', 0)} validation, {motions['excluded']} excluded")
     if counts.get("validation_pairs"):
         lines.append(f"validation pairs (training characters, validation motions; model selection "
                      f"only): {counts['validation_pairs']}")
-    missing = manifest["missing_clips"]
+    missing = manifest.missing_clips
     if missing:
         lines.append("missing clips: " + "; ".join(f"{c} lacks {len(v)}" for c, v in sorted(missing.items())))
     return "\n".join(lines)
@@ -67,10 +67,10 @@ def splits_command(dataset: str, spec_path: str, out_path: str) -> None:
 
         palum-batch splits DATASET --spec data_manifests/mixamo.toml --out data_manifests/mixamo-splits.json
     """
-    from pipeline.splits import SplitError, split_dataset, write_manifest
+    from pipeline.splits import SplitError, SplitManifest, split_dataset, write_manifest
 
     try:
-        manifest = split_dataset(dataset, spec_path)
+        manifest = SplitManifest.of(split_dataset(dataset, spec_path))
         write_manifest(manifest, out_path)
     except SplitError as exc:
         raise click.ClickException(str(exc)) from exc

@@ -57,7 +57,7 @@ from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset
 from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, write_result_rows: also palum.evaluate.*)
     RESULT_SCHEMA, ResultsError, index_results, load_rows, recorded_method, write_result_rows,
 )
-from pipeline.splits import KINDS, SCENARIOS, SplitError, read_manifest
+from pipeline.splits import KINDS, SCENARIOS, SplitError, SplitManifest, read_manifest
 
 from .checkpoint import checkpoint_id
 from .metrics import (  # noqa: F401  (the kernels: also palum.evaluate.*)
@@ -93,22 +93,16 @@ class EvaluationError(ValueError):
 # Manifest pairs
 
 
-def manifest_pairs(manifest: Mapping[str, Any]) -> pd.DataFrame:
+def manifest_pairs(manifest: SplitManifest | Mapping[str, Any]) -> pd.DataFrame:
     """Evaluation pairs: scenario, kind, source_character, clip, target_character (manifest order)."""
-    rows = []
-    for scenario in SCENARIOS:
-        for p in manifest["scenarios"].get(scenario, []):
-            rows.append({"scenario": scenario, "kind": p["kind"], "source_character": p["source_character"],
-                         "clip": p["source_clip"], "target_character": p["target_character"]})
+    rows = [p._asdict() for p in SplitManifest.of(manifest).pairs()]
     return pd.DataFrame(rows, columns=["scenario", "kind", *PAIR_KEY])
 
 
-def manifest_excluded(manifest: Mapping[str, Any]) -> pd.DataFrame:
+def manifest_excluded(manifest: SplitManifest | Mapping[str, Any]) -> pd.DataFrame:
     """Pairs the manifest leaves out (frame counts differ, a character and its own split
     variant), with scenario, kind and reason."""
-    rows = [{"scenario": e.get("scenario"), "kind": e.get("kind"), "source_character": e.get("source_character"),
-             "clip": e.get("source_clip"), "target_character": e.get("target_character"),
-             "reason": e.get("reason", "")} for e in manifest.get("excluded", [])]
+    rows = [e._asdict() for e in SplitManifest.of(manifest).excluded()]
     return pd.DataFrame(rows, columns=["scenario", "kind", *PAIR_KEY, "reason"])
 
 
@@ -124,18 +118,17 @@ def limit_pairs(pairs: pd.DataFrame, limit: int | None) -> pd.DataFrame:
     return pairs.loc[order[:limit]].sort_index().reset_index(drop=True)
 
 
-def resolve_dataset(manifest: Mapping[str, Any], dataset: str | os.PathLike | None,
+def resolve_dataset(manifest: SplitManifest | Mapping[str, Any], dataset: str | os.PathLike | None,
                     manifest_path: str | os.PathLike | None = None) -> Path:
     """The dataset to score against: ``dataset`` if given, else the path the manifest records."""
     if dataset is not None:
         return Path(dataset)
-    header = manifest.get("header", {}) or {}
-    for recorded in (header.get("dataset_path"), header.get("dataset"), manifest.get("dataset")):
-        if isinstance(recorded, str) and recorded:
-            path = Path(recorded)
-            if not path.is_absolute() and manifest_path is not None and not path.exists():
-                path = Path(manifest_path).parent / path
-            return path
+    recorded = SplitManifest.of(manifest).recorded_dataset
+    if recorded is not None:
+        path = Path(recorded)
+        if not path.is_absolute() and manifest_path is not None and not path.exists():
+            path = Path(manifest_path).parent / path
+        return path
     shown = os.fspath(manifest_path) if manifest_path is not None else "the split manifest"
     raise EvaluationError(f"{shown} does not record the dataset it was built from: pass --dataset DATASET")
 
@@ -163,7 +156,7 @@ def _frames_of(row: dict, arr: np.ndarray, width: int) -> int:
 
 
 def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.PathLike,
-                  manifest: Mapping[str, Any] | str | os.PathLike, *, pairs: pd.DataFrame | None = None,
+                  manifest: SplitManifest | Mapping[str, Any] | str | os.PathLike, *, pairs: pd.DataFrame | None = None,
                   method: str | None = None, checkpoint: str | None = None,
                   options: EvalOptions = EvalOptions()) -> pd.DataFrame:
     """Score a results directory against the dataset's ground truth on the manifest's pairs.
@@ -177,7 +170,9 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
     if not results_dir.is_dir():
         raise EvaluationError(f"{results_dir}: results directory not found")
     ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    if not isinstance(manifest, Mapping):
+    if isinstance(manifest, (SplitManifest, Mapping)):
+        manifest = SplitManifest.of(manifest)
+    else:
         manifest = read_manifest(manifest)
     if pairs is None:
         pairs = manifest_pairs(manifest)
@@ -444,7 +439,7 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
                               "pass --dataset DATASET (a `palum-batch ingest` output)")
     ds = open_dataset(dataset_path)
     notes: list[str] = []
-    recorded_id = manifest.get("header", {}).get("dataset_id", "")
+    recorded_id = manifest.dataset_id
     if recorded_id and ds.dataset_id and recorded_id != ds.dataset_id:
         notes.append(f"the split manifest was built from dataset id {recorded_id}, {dataset_path} has id "
                      f"{ds.dataset_id} (re-ingested?); pairs are scored by name")
@@ -478,7 +473,8 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
                         options=options, renders=renders, render_frames=render_frames, notes=notes)
 
 
-def write_report(out: str | os.PathLike, scores: pd.DataFrame, manifest: Mapping[str, Any] | None = None, *,
+def write_report(out: str | os.PathLike, scores: pd.DataFrame,
+                 manifest: SplitManifest | Mapping[str, Any] | None = None, *,
                  methods: Sequence[str] | None = None, excluded: pd.DataFrame | None = None,
                  dataset: Dataset | None = None, info: Mapping[str, Any] | None = None,
                  options: EvalOptions = EvalOptions(), renders: int = 0, render_frames: int | None = 120,

@@ -35,7 +35,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from pipeline.splits import read_manifest
+from pipeline.splits import SplitManifest, read_manifest
 
 from .checkpoint import (  # noqa: F401  (the checkpoint names stay importable from palum.train)
     CHECKPOINT_FORMAT,
@@ -149,8 +149,8 @@ def resolve_device(name: str, context: DistributedContext) -> torch.device:
     return device
 
 
-def training_characters(manifest: dict) -> tuple[list[tuple[str, str]], list[str]]:
-    clips = [(c["character"], c["clip"]) for c in manifest["training_clips"]]
+def training_characters(manifest: SplitManifest) -> tuple[list[tuple[str, str]], list[str]]:
+    clips = manifest.training_clips
     characters = sorted({c for c, _ in clips})
     if not clips:
         raise TrainingError("the split manifest lists no training clips")
@@ -292,7 +292,7 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     clips, characters = training_characters(manifest)
     dataset, encoder_id, name_dim = open_training_data(options.dataset, options.encoder, options.allow_download)
     config = dataclasses.replace(config, name_emb_dim=name_dim)
-    splits_dataset_id = str((manifest.get("header") or {}).get("dataset_id") or "")
+    splits_dataset_id = manifest.dataset_id
     if context.is_main and splits_dataset_id and dataset.dataset_id and splits_dataset_id != dataset.dataset_id:
         print(f"warning: {options.splits} was built from dataset id {splits_dataset_id}, {options.dataset} has id "
               f"{dataset.dataset_id} (re-ingested?); its training clips are taken by name", file=sys.stderr)
@@ -369,7 +369,7 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
     if options.validate_every and context.is_main:
         from .validation import Validator
 
-        if manifest.get("validation"):
+        if manifest.validation_pairs:
             validator = Validator(options.dataset, manifest, bank, max_pairs=options.validation_pairs)
         else:
             print(f"warning: {options.splits} has no validation pairs: training runs without the validation "

@@ -1,6 +1,6 @@
 """The metric while training: the evaluation's error on the manifest's validation pairs.
 
-Validation pairs (``manifest["validation"]``, pipeline/splits.py) retarget held-out
+Validation pairs (``SplitManifest.validation_pairs``, pipeline/splits.py) retarget held-out
 seen motions among training characters: no test character and no test motion is
 read, so choosing a checkpoint by them never looks at a test cell. Scoring runs the
 production inference path (palum/infer.py: sliding windows, fixed decoder noise) and
@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from pipeline.dataset import open_dataset
+from pipeline.splits import SplitManifest, SplitPair
 
 from .data import CharacterBank
 from .infer import RetargetJob, retarget_clips
@@ -39,15 +40,16 @@ class _ValidationPair:
     kind: str
 
 
-def select_pairs(pairs: Sequence[Mapping], limit: int | None) -> list[Mapping]:
+def select_pairs(pairs: Sequence[SplitPair | Mapping], limit: int | None) -> list[SplitPair | Mapping]:
     """At most ``limit`` pairs, spread evenly over the list (which the manifest sorts by
-    target, clip, source), alternating kinds so both intra and cross stay represented."""
+    target, clip, source), alternating kinds so both intra and cross stay represented.
+    A pair is a :class:`SplitPair` or a mapping with a ``"kind"``."""
     if limit is None or limit >= len(pairs):
         return list(pairs)
-    by_kind: dict[str, list[Mapping]] = {}
+    by_kind: dict[str, list[SplitPair | Mapping]] = {}
     for p in pairs:
-        by_kind.setdefault(p["kind"], []).append(p)
-    chosen: list[Mapping] = []
+        by_kind.setdefault(p["kind"] if isinstance(p, Mapping) else p.kind, []).append(p)
+    chosen: list[SplitPair | Mapping] = []
     share = max(1, limit // max(1, len(by_kind)))
     for kind in sorted(by_kind):
         group = by_kind[kind]
@@ -59,18 +61,15 @@ def select_pairs(pairs: Sequence[Mapping], limit: int | None) -> list[Mapping]:
 class Validator:
     """Scores a model on (a fixed subset of) the validation pairs; holds their data in memory."""
 
-    def __init__(self, dataset_dir: str | Path, manifest: Mapping, bank: CharacterBank,
+    def __init__(self, dataset_dir: str | Path, manifest: SplitManifest | Mapping, bank: CharacterBank,
                  max_pairs: int | None = 48, batch_size: int = 64):
-        raw = list(manifest.get("validation") or [])
-        if not raw:
+        manifest = SplitManifest.of(manifest)  # validated: its validation pairs use training characters only
+        candidates = manifest.validation_pairs
+        if not candidates:
             raise ValueError("the split manifest has no validation pairs (add [validation_motions] to the spec "
                              "and rebuild it with `palum-batch splits`)")
-        train = set(manifest["characters"]["train"])
-        for p in raw:
-            if p["source_character"] not in train or p["target_character"] not in train:
-                raise ValueError(f"validation pair {p}: validation uses training characters only")
-        self.pairs = [_ValidationPair(p["source_character"], p["target_character"], p["source_clip"], p["kind"])
-                      for p in select_pairs(raw, max_pairs)]
+        self.pairs = [_ValidationPair(p.source_character, p.target_character, p.clip, p.kind)
+                      for p in select_pairs(candidates, max_pairs)]
         self.bank = bank
         self.batch_size = batch_size
         dataset = open_dataset(dataset_dir)

@@ -25,6 +25,12 @@ Definitions (SPEC.md, Evaluation):
 - Training clips are training characters x seen motions, nothing else: unseen
   motions and test characters never appear there.
 
+Readers get a :class:`SplitManifest` (:func:`read_manifest`, or
+:meth:`SplitManifest.of` on a manifest dict): the validated JSON object (``raw``)
+with its parts by name: ``characters_train``, ``characters_test``,
+``training_clips``, ``validation_pairs``, :meth:`~SplitManifest.pairs` and
+:meth:`~SplitManifest.excluded`. The file format is that JSON object's.
+
 The core (:func:`parse_split_spec`, :func:`build_split_manifest`,
 :func:`validate_manifest`) does no I/O; :func:`load_split_spec`,
 :func:`write_manifest`, :func:`read_manifest`, :func:`read_split_inputs` and
@@ -42,7 +48,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 try:
     import tomllib
@@ -61,6 +67,9 @@ __all__ = [
     "SplitManifestError",
     "UnseenMotions",
     "SplitSpec",
+    "SplitPair",
+    "ExcludedPair",
+    "SplitManifest",
     "clip_hash_unit",
     "choose_unseen_motions",
     "parse_split_spec",
@@ -800,8 +809,10 @@ def manifest_to_json(manifest: Mapping[str, Any]) -> str:
     return json.dumps(manifest, indent=1, sort_keys=True, ensure_ascii=False) + "\n"
 
 
-def write_manifest(manifest: Mapping[str, Any], path: str | os.PathLike) -> None:
+def write_manifest(manifest: SplitManifest | Mapping[str, Any], path: str | os.PathLike) -> None:
     """Validate and write the manifest atomically (temporary file + ``os.replace``)."""
+    if isinstance(manifest, SplitManifest):
+        manifest = manifest.raw
     validate_manifest(manifest)
     text = manifest_to_json(manifest)
     target = Path(path)
@@ -822,8 +833,9 @@ def write_manifest(manifest: Mapping[str, Any], path: str | os.PathLike) -> None
         raise
 
 
-def read_manifest(path: str | os.PathLike, *, validate: bool = True) -> dict:
-    """Read a split manifest written by :func:`write_manifest` (validated by default)."""
+def read_manifest(path: str | os.PathLike, *, validate: bool = True) -> SplitManifest:
+    """Read a split manifest written by :func:`write_manifest`: a :class:`SplitManifest`, validated
+    by default (``validate=False`` wraps the JSON unchecked)."""
     shown = os.fspath(path)
     try:
         manifest = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -836,12 +848,135 @@ def read_manifest(path: str | os.PathLike, *, validate: bool = True) -> dict:
         raise SplitManifestError(f"{shown}: invalid JSON: {exc}") from None
     except OSError as exc:
         raise SplitManifestError(f"{shown}: cannot read the split manifest: {exc.strerror or exc}") from None
-    if validate:
-        try:
-            validate_manifest(manifest)
-        except SplitManifestError as exc:
-            raise SplitManifestError(f"{shown}: {exc}") from None
-    return manifest
+    try:
+        return SplitManifest(manifest, validate=validate)
+    except SplitManifestError as exc:
+        raise SplitManifestError(f"{shown}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------
+# The manifest as a type
+
+
+class SplitPair(NamedTuple):
+    """One pair of a manifest: ``source_character``'s ``clip`` retargeted to ``target_character``.
+    ``scenario`` is one of :data:`SCENARIOS`, or ``"validation"`` for a validation pair."""
+
+    scenario: str
+    kind: str
+    source_character: str
+    clip: str
+    target_character: str
+
+
+class ExcludedPair(NamedTuple):
+    """A pair the manifest leaves out, with the reason (frame counts differ, a character and its
+    own split variant). ``kind`` is None where the row does not give it."""
+
+    scenario: str
+    kind: str | None
+    source_character: str
+    clip: str
+    target_character: str
+    reason: str
+
+
+class SplitManifest:
+    """A split manifest that passed :func:`validate_manifest`: what readers need, by name.
+
+    ``raw`` is the JSON object itself (what :func:`write_manifest` writes); the JSON file format
+    is that object's, unchanged. Build one with :func:`read_manifest`, or with
+    :meth:`of` from a manifest dict (e.g. :func:`build_split_manifest`'s).
+    """
+
+    __slots__ = ("raw",)
+
+    def __init__(self, raw: Mapping[str, Any], *, validate: bool = True):
+        if validate:
+            validate_manifest(raw)
+        self.raw = raw
+
+    @classmethod
+    def of(cls, manifest: SplitManifest | Mapping[str, Any]) -> SplitManifest:
+        """``manifest`` itself if it is one, else the dict validated and wrapped."""
+        return manifest if isinstance(manifest, SplitManifest) else cls(manifest)
+
+    def __repr__(self) -> str:
+        return (f"SplitManifest({len(self.characters_train)} training and {len(self.characters_test)} "
+                f"test characters, {len(self.training_clips)} training clips)")
+
+    @property
+    def header(self) -> Mapping[str, Any]:
+        return self.raw.get("header") or {}
+
+    @property
+    def dataset_id(self) -> str:
+        """The id of the dataset the manifest was built from ("" when it records none)."""
+        return str(self.header.get("dataset_id") or "")
+
+    @property
+    def recorded_dataset(self) -> str | None:
+        """The dataset path the manifest records (``header.dataset_path``; older manifests:
+        ``header.dataset`` or a top-level ``dataset``), None when it records none."""
+        for recorded in (self.header.get("dataset_path"), self.header.get("dataset"), self.raw.get("dataset")):
+            if isinstance(recorded, str) and recorded:
+                return recorded
+        return None
+
+    @property
+    def characters_train(self) -> list[str]:
+        return list(self.raw["characters"]["train"])
+
+    @property
+    def characters_test(self) -> list[str]:
+        return list(self.raw["characters"]["test"])
+
+    @property
+    def characters_absent_optional(self) -> list[str]:
+        """Optional characters of the spec that the dataset lacks."""
+        return list(self.raw["characters"].get("absent_optional", []))
+
+    @property
+    def characters_ignored(self) -> list[str]:
+        """Characters of the dataset that the spec does not name."""
+        return list(self.raw["characters"].get("ignored", []))
+
+    @property
+    def counts(self) -> Mapping[str, Any]:
+        """``header.counts``: characters, motions, training clips, pairs and excluded pairs."""
+        return self.header.get("counts") or {}
+
+    @property
+    def missing_clips(self) -> dict[str, list[str]]:
+        """character -> the motions of the split it has no clip of."""
+        return {c: list(v) for c, v in self.raw["missing_clips"].items()}
+
+    @property
+    def training_clips(self) -> list[tuple[str, str]]:
+        """(character, clip) of every training clip, in manifest order."""
+        return [(row["character"], row["clip"]) for row in self.raw["training_clips"]]
+
+    @property
+    def validation_pairs(self) -> list[SplitPair]:
+        """The validation pairs (training characters, held-out seen motions), scenario
+        ``"validation"``; empty when the spec has no validation motions."""
+        return [SplitPair("validation", p["kind"], p["source_character"], p["source_clip"], p["target_character"])
+                for p in self.raw.get("validation") or []]
+
+    def pairs(self, scenarios: Sequence[str] = SCENARIOS) -> list[SplitPair]:
+        """The evaluation pairs of ``scenarios`` (default: all four), scenario by scenario in
+        manifest order."""
+        return [SplitPair(scenario, p["kind"], p["source_character"], p["source_clip"], p["target_character"])
+                for scenario in scenarios for p in self.raw["scenarios"].get(scenario, [])]
+
+    def excluded(self) -> list[ExcludedPair]:
+        """The pairs the manifest leaves out, in manifest order."""
+        return [ExcludedPair(e.get("scenario"), e.get("kind"), e.get("source_character"), e.get("source_clip"),
+                             e.get("target_character"), e.get("reason", "")) for e in self.raw.get("excluded", [])]
+
+    def to_json(self) -> str:
+        """The canonical text (:func:`manifest_to_json`)."""
+        return manifest_to_json(self.raw)
 
 
 # ----------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from cli.splits import splits_command
 from pipeline.splits import (
     SCENARIOS,
     SplitDatasetError,
+    SplitManifest,
     SplitManifestError,
     SplitSpecError,
     UnseenMotions,
@@ -205,8 +206,37 @@ def test_write_read_roundtrip(tmp_path, manifest):
     out = tmp_path / "sub" / "splits.json"
     write_manifest(manifest, out)
     assert out.read_text(encoding="utf-8") == manifest_to_json(manifest)
-    assert read_manifest(out) == manifest
+    back = read_manifest(out)
+    assert isinstance(back, SplitManifest) and back.raw == manifest
     assert [p.name for p in out.parent.iterdir()] == ["splits.json"]  # no temporary left behind
+    again = tmp_path / "again.json"
+    write_manifest(back, again)  # a SplitManifest writes its raw dict, byte for byte
+    assert again.read_bytes() == out.read_bytes() and back.to_json() == manifest_to_json(manifest)
+
+
+def test_typed_manifest_reads_what_the_dict_says(manifest):
+    typed = SplitManifest.of(manifest)
+    assert SplitManifest.of(typed) is typed
+    assert typed.characters_train == manifest["characters"]["train"] == sorted(TRAIN)
+    assert typed.characters_test == manifest["characters"]["test"] == sorted(TEST)
+    assert typed.training_clips == [(r["character"], r["clip"]) for r in manifest["training_clips"]]
+    assert typed.dataset_id == "ds-1" and typed.recorded_dataset is None
+    assert typed.counts == manifest["header"]["counts"] and typed.missing_clips == manifest["missing_clips"]
+    pairs = typed.pairs()
+    assert [(p.scenario, p.kind, p.source_character, p.clip, p.target_character) for p in pairs] == [
+        (s, q["kind"], q["source_character"], q["source_clip"], q["target_character"])
+        for s in SCENARIOS for q in manifest["scenarios"][s]]
+    assert [p.scenario for p in typed.pairs(["uc+um"])] == ["uc+um"] * len(manifest["scenarios"]["uc+um"])
+    assert [(e.source_character, e.clip, e.target_character, e.reason) for e in typed.excluded()] == [
+        (e["source_character"], e["source_clip"], e["target_character"], e["reason"]) for e in manifest["excluded"]]
+    assert typed.validation_pairs == []  # this spec holds no validation motions
+
+
+def test_typed_manifest_refuses_an_invalid_dict(manifest):
+    bad = copy.deepcopy(manifest)
+    bad["characters"]["train"] = "A"
+    with pytest.raises(SplitManifestError, match="'characters.train' must be a list of strings"):
+        SplitManifest.of(bad)
 
 
 # ---------------------------------------------------------------- hash rule
