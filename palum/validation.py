@@ -1,6 +1,6 @@
 """The metric while training: the evaluation's error on the manifest's validation pairs.
 
-Validation pairs (``SplitManifest.validation_pairs``, pipeline/splits.py) retarget held-out
+Validation pairs (``SplitManifest.validation_pairs``, pipeline/splits/) retarget held-out
 seen motions among training characters: no test character and no test motion is
 read, so choosing a checkpoint by them never looks at a test cell. Scoring runs the
 production inference path (palum/infer.py: sliding windows, fixed decoder noise) and

@@ -1,5 +1,6 @@
-"""Package structure (issue 10): the imports inside palum/ and pipeline/ run one way, and the
-modules that need no torch do not load it."""
+"""Package structure (issue 10): the imports inside palum/ and pipeline/ run one way, the
+modules that need no torch do not load it, and no module of pipeline/, palum/ or cli/ is
+longer than MAX_LINES."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("palum", "pipeline")
 TORCH_FREE = ("pipeline.results", "pipeline.export", "palum.metrics", "palum.report", "palum.render")
+MAX_LINES = 600
 
 
 def _modules() -> dict[str, Path]:
@@ -81,6 +83,8 @@ def test_import_graph_has_no_cycle():
     assert {"palum.metrics", "palum.report", "palum.render"} <= graph["palum.evaluate"]
     assert "pipeline.rotations" in graph["pipeline.skeleton"]  # `from . import rotations`
     assert {"pipeline.names.cache", "pipeline.names.normalise"} <= graph["pipeline.names"]
+    assert {"pipeline.splits.spec", "pipeline.splits.manifest"} <= graph["pipeline.splits"]
+    assert {"palum.retarget_plan", "palum.retarget_worker"} <= graph["palum.retarget"]  # `from . import x as y`
     assert "pipeline.skeleton" in graph["pipeline.names.normalise"]  # `from ..skeleton import ...`
     cycles = _cycles(graph)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
@@ -109,3 +113,11 @@ def test_old_bone_split_name_has_no_new_importers():
     importers = sorted(name for name, path in modules.items()
                        if "pipeline.split" in _imports(name, path, set(modules)))
     assert importers in ([], ["pipeline.ingest"]), importers
+
+
+def test_no_module_is_longer_than_max_lines():
+    lengths = {path.relative_to(REPO).as_posix(): len(path.read_text(encoding="utf-8").splitlines())
+               for package in (*PACKAGES, "cli") for path in sorted((REPO / package).rglob("*.py"))}
+    assert len(lengths) > 40 and "pipeline/splits/spec.py" in lengths  # it sees subpackages
+    long = {name: n for name, n in lengths.items() if n > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines (split them along their seams): {long}"

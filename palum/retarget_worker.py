@@ -1,0 +1,273 @@
+"""The worker side of a retargeting run: what one task computes, in whatever process runs it
+(this one, or a Dask worker). The model is loaded once per process (:func:`cached_model`,
+:data:`MODEL_LOADS` counts the loads), the dataset and its name cache once per process too;
+:func:`compute_rows` reads the task's clips (one read per shard), retargets them (the model
+through palum.infer, or the copy baseline) and returns one row per (clip, target), an error
+row with the reason where a clip cannot be retargeted."""
+
+from __future__ import annotations
+
+import collections
+import threading
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
+from pipeline.names import NameEmbeddingCache, NameEmbeddingError, cache_path
+from pipeline.rotations import rotation_6d_to_matrix
+from pipeline.skeleton import forward_kinematics
+
+from .checkpoint import load_checkpoint, model_from_checkpoint
+from .retarget_plan import ClipItem, RetargetTask, TargetInput
+
+_CLIP_COLUMNS = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path",
+                 "root_position", "rotation_6d"]
+
+
+# ---------------------------------------------------------------- the model, once per process
+
+MODEL_LOADS = 0  # how many times this process has loaded a checkpoint (tests assert on it)
+_MODELS: "collections.OrderedDict[tuple, tuple]" = collections.OrderedDict()
+_MODEL_LOCK = threading.Lock()
+_MAX_MODELS = 2
+
+
+def cached_model(path: str | Path, device: str = "cpu"):
+    """(model in eval mode, checkpoint meta), loaded once per process for a given file version."""
+    global MODEL_LOADS
+
+    resolved = Path(path).resolve()
+    stat = resolved.stat()
+    key = (str(resolved), stat.st_mtime_ns, stat.st_size, str(device))
+    with _MODEL_LOCK:
+        if key in _MODELS:
+            _MODELS.move_to_end(key)
+            return _MODELS[key]
+        payload = load_checkpoint(resolved, map_location=device)
+        model = model_from_checkpoint(payload).to(device).eval()
+        entry = (model, dict(payload.get("meta") or {}))
+        del payload
+        _MODELS[key] = entry
+        while len(_MODELS) > _MAX_MODELS:
+            _MODELS.popitem(last=False)
+        MODEL_LOADS += 1
+        return entry
+
+
+def clear_model_cache() -> None:
+    """Forget this process's loaded models and reset :data:`MODEL_LOADS`."""
+    global MODEL_LOADS
+    with _MODEL_LOCK:
+        _MODELS.clear()
+        MODEL_LOADS = 0
+
+
+# ---------------------------------------------------------------- one task (runs on a worker)
+
+_DATASETS: dict[tuple, Dataset] = {}
+_NAME_CACHES: dict[str, NameEmbeddingCache] = {}
+
+
+def _dataset(root: str) -> Dataset:
+    manifest = Path(root) / "manifest.json"
+    key = (str(Path(root).resolve()), manifest.stat().st_mtime_ns if manifest.exists() else None)
+    if key not in _DATASETS:
+        _DATASETS.clear()
+        _DATASETS[key] = open_dataset(root)
+    return _DATASETS[key]
+
+
+def _name_cache(root: str) -> NameEmbeddingCache:
+    key = str(Path(root).resolve())
+    if key not in _NAME_CACHES:
+        _NAME_CACHES[key] = NameEmbeddingCache(cache_path(root))
+    return _NAME_CACHES[key]
+
+
+def _reason(error: BaseException) -> str:
+    message = str(error) or type(error).__name__
+    return message if isinstance(error, (DatasetError, NameEmbeddingError, ValueError)) \
+        else f"{type(error).__name__}: {message}"
+
+
+def _load_clips(dataset: Dataset, items: list[ClipItem]) -> tuple[dict, dict]:
+    """(clips by key, error reason by key) for the task's clips, one read per shard."""
+    clips, errors = {}, {}
+    by_shard: dict[str, list[ClipItem]] = collections.defaultdict(list)
+    for item in items:
+        by_shard[item.shard].append(item)
+    for shard, members in by_shard.items():
+        path = dataset.root / "clips" / shard
+        wanted = {(m.character, m.clip) for m in members}
+        try:
+            table = pq.read_table(path, columns=_CLIP_COLUMNS, filters=[
+                ("character", "in", sorted({m.character for m in members})),
+                ("clip", "in", sorted({m.clip for m in members}))])
+            rows = table.to_pylist()
+        except Exception as error:  # an unreadable shard fails its clips, not the run
+            for key in wanted:
+                errors[key] = f"{path}: cannot read the clip's shard: {_reason(error)}"
+            continue
+        for row in rows:
+            key = (row["character"], row["clip"])
+            if key not in wanted:
+                continue
+            try:
+                clips[key] = clip_from_row(row)
+            except Exception as error:
+                errors[key] = f"clip arrays do not match frames x joints: {_reason(error)}"
+        for key in wanted - clips.keys() - errors.keys():
+            errors[key] = f"{path}: clip {key[1]!r} of {key[0]!r} is not in its shard"
+    return clips, errors
+
+
+def _clip_problem(clip) -> str | None:
+    if clip.frames == 0:
+        return "the clip has no frames"
+    for name in ("root_position", "rotation_6d"):
+        values = getattr(clip, name)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            frame = int(np.argwhere(bad.reshape(clip.frames, -1).any(axis=1))[0, 0])
+            return f"the clip's {name} contains NaN or infinite values (first at frame {frame})"
+    return None
+
+
+class _Source:
+    """A source character as a task needs it."""
+
+    def __init__(self, dataset: Dataset, name: str, encoder_id: str | None):
+        from .skeleton_batch import SkeletonInput
+
+        info = dataset.character(name)
+        self.names = list(info.skeleton.names)
+        self.root_height = float(info.root_height)
+        self.input = None
+        if encoder_id is not None:
+            embeddings = _name_cache(str(dataset.root)).get(encoder_id, self.names)
+            self.input = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
+                                       name_emb=embeddings, groups=info.groups, root_height=info.root_height,
+                                       height=info.height)
+
+
+def _target_input(target: TargetInput):
+    from .skeleton_batch import SkeletonInput
+
+    return SkeletonInput(parents=target.parents, offsets=target.offsets, name_emb=target.name_emb,
+                         groups=target.groups, root_height=target.root_height, height=target.height)
+
+
+def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
+    """(key -> (root, rot6d) or a reason). All jobs in one call; one by one if that fails."""
+    from .infer import retarget_clips
+
+    try:
+        results = retarget_clips(model, jobs, batch_size=task.infer_batch, device=task.device)
+        return {key: (r.root_position, r.rotation_6d) for key, r in zip(keys, results)}
+    except Exception:
+        out = {}
+        for key, job in zip(keys, jobs):
+            try:
+                r = retarget_clips(model, [job], batch_size=task.infer_batch, device=task.device)[0]
+                out[key] = (r.root_position, r.rotation_6d)
+            except Exception as error:
+                out[key] = f"inference failed: {_reason(error)}"
+        return out
+
+
+def target_positions(target: TargetInput, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
+    """(F, J, 3) global FK positions on the target's kept skeleton (non-root joints at their rest offsets)."""
+    frames = root_position.shape[0]
+    rotations = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
+    translations = np.broadcast_to(target.offsets, (frames, len(target.parents), 3)).copy()
+    translations[:, 0] = root_position
+    return forward_kinematics(target.parents, rotations, translations)[0]
+
+
+def compute_rows(task: RetargetTask) -> list[dict]:
+    """The task's result rows, in plan order (clip by clip, targets in order)."""
+    from .baselines import copy_rotation_retarget
+    from .infer import RetargetJob
+
+    dataset = _dataset(task.dataset)
+    clips, problems = _load_clips(dataset, task.clips)
+    sources: dict[str, _Source | str] = {}
+    outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
+    jobs, job_keys = [], []
+    for item in task.clips:
+        key = (item.character, item.clip)
+        reason = problems.get(key)
+        if reason is None:
+            reason = _clip_problem(clips[key])
+        if reason is None:
+            if item.character not in sources:
+                try:
+                    sources[item.character] = _Source(dataset, item.character,
+                                                      task.encoder_id if task.method == "palum" else None)
+                except Exception as error:
+                    sources[item.character] = f"source character {item.character!r}: {_reason(error)}"
+            source = sources[item.character]
+            reason = source if isinstance(source, str) else None
+        if reason is not None:
+            for target in item.targets:
+                outputs[(*key, target)] = reason
+            continue
+        clip = clips[key]
+        for target_name in item.targets:
+            target = task.targets[target_name]
+            row_key = (*key, target_name)
+            try:
+                if task.method == "copy":
+                    outputs[row_key] = copy_rotation_retarget(
+                        source.names, target.joint_names, clip.root_position, clip.rotation_6d,
+                        source.root_height, target.root_height)
+                else:
+                    jobs.append(RetargetJob(source.input, _target_input(target), clip.root_position, clip.rotation_6d))
+                    job_keys.append(row_key)
+            except Exception as error:
+                outputs[row_key] = _reason(error)
+    if jobs:
+        model, _ = cached_model(task.checkpoint, task.device)
+        outputs.update(_infer(model, jobs, job_keys, task))
+
+    rows = []
+    for item in task.clips:
+        clip = clips.get((item.character, item.clip))
+        for target_name in item.targets:
+            target = task.targets[target_name]
+            out = outputs[(item.character, item.clip, target_name)]
+            if not isinstance(out, str):
+                try:
+                    root = np.ascontiguousarray(out[0], dtype=np.float32).reshape(-1, 3)
+                    rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
+                    if rot.shape[1] != len(target.parents):
+                        raise ValueError(f"output has {rot.shape[1]} joints, target has {len(target.parents)}")
+                    # FK from the stored (float32) values, so the row agrees with itself exactly.
+                    positions = target_positions(target, root.astype(np.float64), rot).astype(np.float32)
+                    if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
+                        raise ValueError("the retargeted motion contains NaN or infinite values")
+                    out = (root, rot, positions)
+                except Exception as error:
+                    out = _reason(error)
+            rows.append(_row(task, item, target, clip, out))
+    return rows
+
+
+_EMPTY = np.zeros(0, dtype=np.float32)
+
+
+def _row(task: RetargetTask, item: ClipItem, target: TargetInput, clip, out) -> dict:
+    ok = not isinstance(out, str)
+    return {
+        "source_character": item.character, "clip": item.clip, "target": target.name,
+        "method": task.method, "checkpoint_id": task.checkpoint_id,
+        "status": "ok" if ok else "error", "error": "" if ok else out,
+        "frames": int(out[0].shape[0]) if ok else 0, "joints": len(target.parents),
+        "fps": float(clip.fps) if clip is not None else 0.0,
+        "frame_time": float(clip.frame_time) if clip is not None else 0.0,
+        "root_position": out[0].reshape(-1) if ok else _EMPTY,
+        "rotation_6d": out[1].reshape(-1) if ok else _EMPTY,
+        "positions": out[2].reshape(-1) if ok else _EMPTY,
+    }
