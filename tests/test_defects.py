@@ -364,6 +364,12 @@ def _broken_manifests(manifest: dict) -> dict[str, tuple[bytes, str]]:
            "manifest key 'frames' must be an object, got a string ('many')")
     mutate("null-row", lambda m: m["training_clips"].__setitem__(0, None),
            "manifest key 'training_clips[0]' must be an object, got null")
+    mutate("string-validation", lambda m: m.__setitem__("validation", "abc"),
+           "manifest key 'validation' must be a list, got a string ('abc')")
+    mutate("null-validation-pair", lambda m: m.__setitem__("validation", [None]),
+           "manifest key 'validation[0]' must be an object, got null")
+    mutate("number-validation-motions", lambda m: m["motions"].__setitem__("validation", [1]),
+           "manifest key 'motions.validation[0]' must be a string, got a number (1)")
     cases["null"] = (b"null", "manifest must be a JSON object, got null")
     cases["binary"] = (bytes(range(256)) * 4, "not a split manifest (not UTF-8 JSON text")
     return cases

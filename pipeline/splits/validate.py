@@ -114,6 +114,13 @@ def _check_manifest_types(manifest: Mapping[str, Any]) -> None:
         fields(f"excluded[{i}]", row, (*_PAIR_KEYS, "scenario", "reason"), required=False)
     for character, clips in obj("missing_clips", manifest["missing_clips"]).items():
         strings(f"missing_clips.{character}", clips)
+    if "validation" in motions:
+        strings("motions.validation", motions["validation"])
+    if "validation" in manifest:
+        if not isinstance(manifest["validation"], list):
+            raise wrong("validation", "a list", manifest["validation"])
+        for i, pair in enumerate(manifest["validation"]):
+            fields(f"validation[{i}]", pair, _PAIR_KEYS)
 
 
 def validate_manifest(manifest: Mapping[str, Any]) -> None:
