@@ -59,20 +59,23 @@ def main() -> None:
         manifest = read_manifest(args.splits)
         dataset = open_dataset(args.dataset)
         scores, validator = {}, None
-        print("| checkpoint | step | val intra | val cross | val mean |\n|---|---:|---:|---:|---:|")
+        print("| checkpoint | step | val intra | val cross | val mean | foot sliding (heights/s) |\n"
+              "|---|---:|---:|---:|---:|---:|")
         for path in args.checkpoint:
             payload = load_checkpoint(path)
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
                                               manifest.characters_train)
             validator = Validator(args.dataset, manifest, bank, max_pairs=None)
-            scores[path] = {"step": payload["step"], **validator.score(model_from_checkpoint(payload))}
+            model = model_from_checkpoint(payload)
+            scores[path] = {"step": payload["step"], **validator.score(model), **validator.foot_sliding(model)}
             s = scores[path]
-            print(f"| {path} | {s['step']} | {s['val_intra']:.5f} | {s['val_cross']:.5f} | {s['val_mean']:.5f} |",
-                  flush=True)
-        copy = validator.score(None)
+            print(f"| {path} | {s['step']} | {s['val_intra']:.5f} | {s['val_cross']:.5f} | {s['val_mean']:.5f} | "
+                  f"{s['val_sliding']:.4f} |", flush=True)
+        copy = {**validator.score(None), **validator.foot_sliding(None)}
         scores["copy"] = copy
         print(f"| copy-rotation baseline | – | {copy['val_intra']:.5f} | {copy['val_cross']:.5f} | "
-              f"{copy['val_mean']:.5f} |")
+              f"{copy['val_mean']:.5f} | {copy['val_sliding']:.4f} |")
+        print(f"| ground truth | – | 0 | 0 | 0 | {copy['val_gt_sliding']:.4f} |")
         if args.json:
             Path(args.json).write_text(json.dumps(scores, indent=1) + "\n")
     for path in args.curve:

@@ -28,7 +28,7 @@ from pipeline.splits import SplitManifest, SplitPair
 from .data import CharacterBank
 from .infer import RetargetJob, retarget_clips
 from .kinematics import motion_features
-from .metrics import clip_error, fk_positions
+from .metrics import clip_error, fk_positions, foot_joints, foot_sliding
 from .model import PalumModel
 
 
@@ -84,43 +84,61 @@ class Validator:
         if missing:
             raise ValueError(f"{dataset_dir}: validation clips missing from the dataset: {missing[:5]}")
 
-    def clip_errors(self, model: PalumModel, device: torch.device | str = "cpu") -> list[float]:
-        """One evaluation error per pair, in ``self.pairs`` order."""
-        jobs = []
-        for p in self.pairs:
-            clip = self.clips[(p.source, p.clip)]
-            jobs.append(RetargetJob(self.bank.inputs[p.source], self.bank.inputs[p.target],
-                                    clip.root_position, clip.rotation_6d))
-        was_training = model.training
-        try:
-            results = retarget_clips(model, jobs, batch_size=self.batch_size, device=device)
-        finally:
-            model.train(was_training)
-        errors = []
-        for p, result in zip(self.pairs, results):
-            info = self.info[p.target]
-            predicted = fk_positions(info.skeleton, result.root_position, result.rotation_6d)
-            errors.append(clip_error(predicted, self.clips[(p.target, p.clip)].positions, info.height))
-        return errors
+    def predicted_positions(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[np.ndarray]:
+        """(F, J_B, 3) FK positions of each pair's retargeted clip, in ``self.pairs`` order; ``model``
+        None is the copy-rotation baseline (palum/baselines.py)."""
+        if model is None:
+            from .baselines import copy_rotation_retarget
+
+            outputs = []
+            for p in self.pairs:
+                source, target, clip = self.info[p.source], self.info[p.target], self.clips[(p.source, p.clip)]
+                outputs.append(copy_rotation_retarget(source.skeleton.names, target.skeleton.names,
+                                                      clip.root_position, clip.rotation_6d, source.root_height,
+                                                      target.root_height))
+        else:
+            jobs = []
+            for p in self.pairs:
+                clip = self.clips[(p.source, p.clip)]
+                jobs.append(RetargetJob(self.bank.inputs[p.source], self.bank.inputs[p.target],
+                                        clip.root_position, clip.rotation_6d))
+            was_training = model.training
+            try:
+                results = retarget_clips(model, jobs, batch_size=self.batch_size, device=device)
+            finally:
+                model.train(was_training)
+            outputs = [(r.root_position, r.rotation_6d) for r in results]
+        return [fk_positions(self.info[p.target].skeleton, root, rot) for p, (root, rot) in zip(self.pairs, outputs)]
+
+    def clip_errors(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[float]:
+        """One evaluation error per pair, in ``self.pairs`` order (``model`` None: copy)."""
+        return [clip_error(predicted, self.clips[(p.target, p.clip)].positions, self.info[p.target].height)
+                for p, predicted in zip(self.pairs, self.predicted_positions(model, device))]
 
     def copy_clip_errors(self) -> list[float]:
-        """The copy-rotation baseline's error per pair (palum/baselines.py), in ``self.pairs`` order."""
-        from .baselines import copy_rotation_retarget
+        """The copy-rotation baseline's error per pair, in ``self.pairs`` order."""
+        return self.clip_errors(None)
 
-        errors = []
-        for p in self.pairs:
-            source, target, clip = self.info[p.source], self.info[p.target], self.clips[(p.source, p.clip)]
-            root, rot = copy_rotation_retarget(source.skeleton.names, target.skeleton.names, clip.root_position,
-                                               clip.rotation_6d, source.root_height, target.root_height)
-            predicted = fk_positions(target.skeleton, root, rot)
-            errors.append(clip_error(predicted, self.clips[(p.target, p.clip)].positions, target.height))
-        return errors
+    def foot_sliding(self, model: PalumModel | None, device: torch.device | str = "cpu") -> dict[str, float]:
+        """``{"val_sliding", "val_gt_sliding"}``: the evaluation's foot sliding (palum/metrics.py, target
+        heights per second) of the prediction and of the ground truth itself, mean over the pairs whose
+        ground truth has a foot contact (``model`` None: copy)."""
+        predicted_sliding, truth_sliding = [], []
+        for p, predicted in zip(self.pairs, self.predicted_positions(model, device)):
+            info, truth = self.info[p.target], self.clips[(p.target, p.clip)]
+            feet = foot_joints(info.skeleton.names, info.skeleton.parents, info.groups)
+            slide, gt_slide, contacts = foot_sliding(predicted, truth.positions, feet, truth.fps, info.height)
+            if contacts:
+                predicted_sliding.append(slide)
+                truth_sliding.append(gt_slide)
+        mean = (lambda v: float(np.mean(v)) if v else math.nan)  # noqa: E731
+        return {"val_sliding": mean(predicted_sliding), "val_gt_sliding": mean(truth_sliding)}
 
     def score(self, model: PalumModel | None, device: torch.device | str = "cpu") -> dict[str, float]:
         """``{"val_intra", "val_cross", "val_mean"}``: the report's averaging order (clip -> character
         pair -> kind); NaN for a kind without pairs; ``val_mean`` is the mean of the non-empty kinds.
         ``model`` None scores the copy-rotation baseline on the same pairs."""
-        errors = self.copy_clip_errors() if model is None else self.clip_errors(model, device)
+        errors = self.clip_errors(model, device)
         per_pair: dict[tuple[str, str, str], list[float]] = {}
         for p, e in zip(self.pairs, errors):
             per_pair.setdefault((p.kind, p.source, p.target), []).append(e)

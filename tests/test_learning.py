@@ -183,6 +183,20 @@ def test_validator_scores_a_perfect_copy_model_near_zero_and_a_bad_one_high(data
     assert first == second and first["val_mean"] > 1e-3
 
 
+def test_validator_foot_sliding_of_the_truth_is_the_truths_own(data):
+    """Validator.foot_sliding: the copy baseline gives finite numbers, and the ground truth row is
+    the evaluation metric's ground-truth sliding (the same number whatever is predicted)."""
+    dataset, encoder_id, _ = open_training_data(data["dataset"])
+    bank = CharacterBank.from_dataset(dataset, encoder_id, data["manifest"]["characters"]["train"])
+    validator = Validator(data["dataset"], data["manifest"], bank, max_pairs=None)
+    copy = validator.foot_sliding(None)
+    model = PalumModel(PalumConfig.preset("tiny", window=16, name_emb_dim=bank.name_dim))
+    untrained = validator.foot_sliding(model)
+    assert math.isfinite(copy["val_sliding"]) and math.isfinite(untrained["val_sliding"])
+    assert copy["val_gt_sliding"] == untrained["val_gt_sliding"]
+    assert validator.copy_clip_errors() == validator.clip_errors(None)
+
+
 def test_select_pairs_keeps_both_kinds():
     pairs = [{"kind": "intra", "i": i} for i in range(40)] + [{"kind": "cross", "i": i} for i in range(10)]
     chosen = select_pairs(pairs, 8)
