@@ -394,6 +394,15 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
 
     def lr_of(step: int) -> float:
         return lr_at(step, config.lr, config.warmup_steps, config.lr_schedule, options.steps, config.min_lr_ratio)
+    if validator is not None and initial_weights is not None and start_step == 0:
+        # A fine-tuning run scores its starting weights first: best.pt is never worse than them.
+        scores = validator.score(model, device)
+        best_val = scores["val_mean"]
+        save_checkpoint(best_path, model, None, 0, {**meta, "selected_by": "val_mean", **scores}, None)
+        with open(csv_path, "a") as handle:
+            handle.write("0," + "," * len(LOSS_TERMS) + f"{lr_of(0):.3g},,"
+                         + ",".join(f"{scores[k]:.6g}" for k in VALIDATION_COLUMNS) + "\n")
+
     bar = None
     if context.is_main and options.progress:
         from tqdm import tqdm

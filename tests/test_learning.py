@@ -172,6 +172,26 @@ def test_paired_training_reads_only_training_and_validation_clips_and_logs_the_m
     assert load_checkpoint(out / "best.pt")["meta"]["val_mean"] == pytest.approx(best, rel=1e-5)
 
 
+def test_a_fine_tuning_run_scores_its_starting_weights_first(data):
+    """--init-from with validation: step 0 is scored and kept in best.pt, so a fine-tune whose
+    steps only get worse still leaves the starting weights as the best."""
+    config = PalumConfig.preset("tiny", batch_size=4, window=16, **PAIRED)
+    start = data["root"] / "fine-tune-start"
+    train(TrainOptions(dataset=data["dataset"], splits=data["splits"], out=str(start), steps=2,
+                       checkpoint_every=2, validate_every=0, progress=False), config)
+    out = data["root"] / "fine-tune"
+    summary = train(TrainOptions(dataset=data["dataset"], splits=data["splits"], out=str(out), steps=2,
+                                 checkpoint_every=2, log_every=1, validate_every=2, progress=False,
+                                 init_from=str(start / "checkpoint.pt")),
+                    PalumConfig.from_dict({**config.to_dict(), "lr": 1.0}))  # lr 1: the steps ruin it
+    rows = list(csv.DictReader(open(out / "losses.csv")))
+    assert rows[0]["step"] == "0" and rows[0]["val_mean"] and not rows[0]["total"]
+    from palum.checkpoint import load_checkpoint
+    best = load_checkpoint(out / "best.pt")
+    assert summary["best_val_mean"] == pytest.approx(float(rows[0]["val_mean"]), rel=1e-5)
+    assert best["step"] == 0
+
+
 def test_validator_scores_a_perfect_copy_model_near_zero_and_a_bad_one_high(data):
     """The validation error is the evaluation's: a model that outputs the rest pose scores far worse
     than the copy baseline would, and the score is deterministic."""
