@@ -1,0 +1,535 @@
+"""Rest poses and joint names as data: rewrite a rig onto another rest pose, exactly, or
+into another naming convention (issue 9, item 3).
+
+Used to build evaluation variants with exact ground truth (the same motion on an A-pose
+or UE5-named copy of a character) and for training augmentation.
+
+Re-posing: the math
+-------------------
+Conventions as everywhere (docs/CONVENTIONS.md): column vectors, ``G[j] = G[p] @ L[j]``,
+``P[j] = P[p] + G[p] @ t[j]`` with ``p = parent[j]``, ``t[j]`` the joint's local
+translation (its OFFSET, or its position channels), the root's ``L[0]`` its global
+rotation and ``P[0]`` its global position. In a BVH rest pose every ``L`` is the identity,
+so every joint frame is aligned with the world axes there.
+
+A new rest pose is given by per-joint **rest rotations** ``R[j]``: local rotations of the
+*old* skeleton (in the axes of the parent's frame, which in the old rest pose are the world
+axes as long as no ancestor is rotated too), e.g. "LeftArm: 45 degrees about -Z". The new
+rest pose is the old skeleton posed with them; its global rest rotations are
+
+    A[j] = A[p] @ R[j]            (A[0] = R[0]; R[j] = I for joints not listed)
+
+In the new rest pose every joint frame is again world-aligned, i.e. joint j's new frame is
+its old frame rotated by ``Q[j] = A[j]^-1``. A bone vector from joint p to its child c,
+``t[c]`` in p's old frame, is ``A[p] @ t[c]`` in world axes of the new rest pose, so
+
+    t'[c] = A[p] @ t[c] = Q[p]^-1 @ t[c]     (child offsets, per-frame position channels too)
+    e'[j] = A[j] @ e[j]                       (End Site offsets)
+
+Every frame, the new global rotations must satisfy ``G'[p] @ t'[c] = G[p] @ t[c]`` for all
+bones, hence ``G'[j] = G[j] @ A[j]^-1`` and the local rotations are conjugated:
+
+    L'[j] = G'[p]^-1 @ G'[j] = A[p] @ L[j] @ A[j]^-1 = A[p] @ L[j] @ R[j]^-1 @ A[p]^-1
+    L'[0] = L[0] @ A[0]^-1
+
+and then ``P'[j] = P[j]`` for every joint and every End Site in every frame (the root's
+position channels are unchanged; a root without them keeps its OFFSET, which is its global
+position). In particular the old rest pose, written on the new skeleton, has
+``L'[j] = A[p] @ R[j]^-1 @ A[p]^-1``: :func:`inverse_rest_rotations` gives exactly those,
+so re-posing the result with them restores the original offsets.
+
+Euler angles: the output keeps every joint's channel layout and order; the new local
+matrices are turned back into Euler angles (degrees) in the joint's own order only when
+the BVH is written (:func:`pipeline.bvh.format_bvh`), 6 decimals, so a written and re-read
+re-posed clip keeps global positions to about 1e-6 degrees times the limb length.
+
+Renaming
+--------
+:func:`rename_joints` changes names only (the motion is indexed by joint, so it is
+untouched). Built-in tables map Mixamo names to the UE4/UE5 Mannequin (``ue5``) and to
+Blender Rigify deform bones (``rigify``); a JSON file can give any other mapping.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import rotations
+from .groups import GroupingError, body_part_groups, name_tokens
+from .skeleton import Motion, Skeleton, forward_kinematics, strip_namespace
+
+
+class ReposeError(ValueError):
+    """Rest rotations or a name mapping that cannot be applied to a skeleton."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Rest rotations
+
+
+def axis_angle_matrix(axis, degrees: float) -> np.ndarray:
+    """Rotation of ``degrees`` (right-handed, degrees) about ``axis`` (3,), as a (3, 3) matrix."""
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    norm = np.linalg.norm(axis)
+    if not np.isfinite(norm) or norm < 1e-12:
+        raise ReposeError(f"rotation axis {axis.tolist()} has no direction")
+    x, y, z = axis / norm
+    angle = np.deg2rad(float(degrees))
+    c, s = np.cos(angle), np.sin(angle)
+    cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return c * np.eye(3) + s * cross + (1 - c) * np.outer([x, y, z], [x, y, z])
+
+
+def _joint_index(skeleton: Skeleton, key) -> int | None:
+    """Index of the joint ``key`` names (raw name, namespace-stripped name or index), else None."""
+    if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+        return int(key) if 0 <= key < skeleton.num_joints else None
+    if not isinstance(key, str):
+        return None
+    if key in skeleton.names:
+        return skeleton.names.index(key)
+    stripped = skeleton.stripped_names
+    key = strip_namespace(key)
+    return stripped.index(key) if key in stripped else None
+
+
+def _resolve_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.ndarray:
+    """(J, 3, 3) local rest rotations R, identity where not given; checks every entry."""
+    local = rotations.identity((skeleton.num_joints,))
+    seen: dict[int, object] = {}
+    for key, matrix in rest_rotations.items():
+        j = _joint_index(skeleton, key)
+        if j is None:
+            raise ReposeError(f"rest rotation for unknown joint {key!r} (the skeleton has "
+                              f"{skeleton.num_joints} joints: {', '.join(skeleton.stripped_names[:6])}, ...)")
+        if j in seen:
+            raise ReposeError(f"two rest rotations for joint {skeleton.names[j]!r} ({seen[j]!r} and {key!r})")
+        seen[j] = key
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+            raise ReposeError(f"rest rotation of {skeleton.names[j]!r} must be a finite 3x3 matrix, "
+                              f"got shape {m.shape}")
+        if np.abs(m.T @ m - np.eye(3)).max() > 1e-6 or np.linalg.det(m) < 0:
+            raise ReposeError(f"rest rotation of {skeleton.names[j]!r} is not a rotation matrix "
+                              "(orthonormal, determinant +1)")
+        local[j] = m
+    return local
+
+
+def global_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.ndarray:
+    """(J, 3, 3) ``A[j] = A[parent] @ R[j]``: each joint's global rotation in the new rest
+    pose, measured on the old skeleton (see the module docstring)."""
+    local = _resolve_rest_rotations(skeleton, rest_rotations)
+    accumulated = np.empty_like(local)
+    accumulated[0] = local[0]
+    for j in range(1, skeleton.num_joints):
+        accumulated[j] = accumulated[skeleton.parents[j]] @ local[j]
+    return accumulated
+
+
+def repose(skeleton: Skeleton, motion: Motion | None, rest_rotations: Mapping) -> tuple[Skeleton, Motion | None]:
+    """``skeleton`` and ``motion`` rewritten onto the rest pose that ``rest_rotations`` gives.
+
+    ``rest_rotations``: joint (raw name, namespace-stripped name or index) -> (3, 3) local
+    rotation of the old skeleton that takes its rest pose to the new one (module docstring);
+    joints not listed get the identity (they follow their parents). Returns a new Skeleton
+    (offsets and End Sites rotated; names, parents and channel layouts unchanged) and a new
+    Motion (local rotations conjugated, non-root translations rotated) with the same global
+    joint and End Site positions in every frame. ``motion`` may be None (skeleton only).
+    Raises :class:`ReposeError` for an unknown joint or a matrix that is no rotation.
+    """
+    accumulated = global_rest_rotations(skeleton, rest_rotations)
+    parents = skeleton.parents
+    parent_rest = np.concatenate([np.eye(3)[None], accumulated[parents[1:]]])  # A[p] (root: I)
+    new = skeleton.copy()
+    new.offsets = skeleton.offsets.copy()
+    new.offsets[1:] = np.einsum("jab,jb->ja", parent_rest[1:], skeleton.offsets[1:])
+    new.end_sites = {j: accumulated[j] @ off for j, off in skeleton.end_sites.items()}
+    if motion is None:
+        return new, None
+    if motion.rotations.shape[1] != skeleton.num_joints:
+        raise ReposeError(f"motion has {motion.rotations.shape[1]} joints, skeleton has {skeleton.num_joints}")
+    inverse = np.swapaxes(accumulated, -1, -2)  # A[j]^-1
+    # L'[j] = A[p] @ L[j] @ A[j]^-1  (the root's A[p] is the identity)
+    new_rotations = parent_rest[None] @ motion.rotations @ inverse[None]
+    new_translations = motion.translations.copy()
+    new_translations[:, 1:] = np.einsum("jab,fjb->fja", parent_rest[1:], motion.translations[:, 1:])
+    return new, Motion(new_rotations, new_translations, motion.frame_time)
+
+
+def inverse_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> dict[str, np.ndarray]:
+    """The rest rotations that take ``repose(skeleton, ..., rest_rotations)``'s skeleton back to
+    ``skeleton``: ``R'[j] = A[p] @ R[j]^-1 @ A[p]^-1``, keyed by raw joint name (joints whose
+    ``R[j]`` is the identity need none)."""
+    local = _resolve_rest_rotations(skeleton, rest_rotations)
+    accumulated = global_rest_rotations(skeleton, rest_rotations)
+    out = {}
+    for j in range(skeleton.num_joints):
+        if np.array_equal(local[j], np.eye(3)):
+            continue
+        parent = accumulated[skeleton.parents[j]] if j > 0 else np.eye(3)
+        out[skeleton.names[j]] = parent @ local[j].T @ parent.T
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Limbs and the A-pose
+
+_TWIST = re.compile(r"[._]\d+$")  # Rigify's DEF-forearm.L.001: a segment of the bone above
+
+
+def _is_segment_helper(name: str) -> bool:
+    """A twist / roll / numbered sub-segment bone, which is no joint of the limb on its own."""
+    stripped = strip_namespace(name)
+    tokens = set(name_tokens(stripped))
+    return bool(tokens & {"twist", "roll"}) or bool(_TWIST.search(stripped))
+
+
+def _limb_root(skeleton: Skeleton, group: list[int], end_words: set[str], what: str) -> tuple[int, int]:
+    """(upper arm, hand) or (thigh, foot) of a limb group: the shallowest joint named like a hand
+    (foot) and the real joint two above it."""
+    members = set(group)
+    depth = np.zeros(skeleton.num_joints, dtype=np.int64)
+    for j in range(1, skeleton.num_joints):
+        depth[j] = depth[skeleton.parents[j]] + 1
+    ends = [j for j in group if set(name_tokens(skeleton.names[j])) & end_words]
+    if not ends:
+        raise ReposeError(f"cannot find the {what.split()[0]} {what.split()[-1]}'s "
+                          f"{'/'.join(sorted(end_words))} joint (joints of that group: "
+                          f"{', '.join(skeleton.names[j] for j in sorted(group)[:8])})")
+    j = end = min(ends, key=lambda k: (depth[k], k))  # LeftHand, not LeftHandIndex1
+    found = []
+    while len(found) < 2:
+        j = int(skeleton.parents[j])
+        if j <= 0 or j not in members:
+            raise ReposeError(f"cannot find the {what}: fewer than two joints between "
+                              f"{skeleton.names[min(ends, key=lambda k: (depth[k], k))]!r} and the trunk")
+        if not _is_segment_helper(skeleton.names[j]):
+            found.append(j)
+    return found[1], end
+
+
+def limb_roots(skeleton: Skeleton) -> dict[str, int]:
+    """Joint indices of the upper arms and thighs, keys ``left_arm``, ``right_arm``,
+    ``left_leg``, ``right_leg``: from :func:`pipeline.groups.body_part_groups`, the joint two
+    limb joints above the hand / wrist (foot / ankle), twist, roll and numbered segment bones
+    (``DEF-forearm.L.001``) skipped. Mixamo ``LeftArm`` / ``LeftUpLeg``, UE5 ``upperarm_l`` /
+    ``thigh_l``, CMU ``LeftShoulder`` / ``LeftHip``, SMPL ``left_shoulder`` / ``left_hip``.
+    Raises :class:`ReposeError` naming the limb that has none."""
+    return {limb: root for limb, (root, _) in limb_chains(skeleton).items()}
+
+
+def limb_chains(skeleton: Skeleton) -> dict[str, tuple[int, int]]:
+    """:func:`limb_roots` with each limb's end: limb -> (upper arm, hand) or (thigh, foot)."""
+    try:
+        groups = dict(zip(("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head"),
+                          body_part_groups(skeleton)))
+    except GroupingError as error:
+        raise ReposeError(str(error)) from None
+    hand, foot = {"hand", "wrist"}, {"foot", "ankle"}
+    return {"left_arm": _limb_root(skeleton, groups["left_arm"], hand, "left upper arm"),
+            "right_arm": _limb_root(skeleton, groups["right_arm"], hand, "right upper arm"),
+            "left_leg": _limb_root(skeleton, groups["left_leg"], foot, "left thigh"),
+            "right_leg": _limb_root(skeleton, groups["right_leg"], foot, "right thigh")}
+
+
+def body_axes(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit (up, left, forward) of the rest pose: up from the root to the spine top (the
+    joint the arms branch from), left from the right to the left upper arm made perpendicular
+    to up, each snapped to the nearest coordinate axis when within 25 degrees of it (a spine
+    leaning forward still has up +Y); forward = left x up (Mixamo's Y-up rigs face +Z: up
+    +Y, left +X, forward +Z)."""
+    roots = limb_roots(skeleton)
+    rest = skeleton.rest_positions()
+    left_arm, right_arm = roots["left_arm"], roots["right_arm"]
+    # The arms branch from the lowest common ancestor of the two upper arms.
+    ancestors = set()
+    j = left_arm
+    while j >= 0:
+        ancestors.add(j)
+        j = int(skeleton.parents[j])
+    top = right_arm
+    while top not in ancestors:
+        top = int(skeleton.parents[top])
+    up = rest[top] - rest[0]
+    left = rest[left_arm] - rest[right_arm]
+    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(left) < 1e-9:
+        raise ReposeError(f"cannot tell up and left in the rest pose of skeleton with root "
+                          f"{skeleton.names[0]!r}: the spine or the shoulders have no length")
+    up = _snap(up / np.linalg.norm(up))
+    left = left - (left @ up) * up
+    if np.linalg.norm(left) < 1e-9:
+        raise ReposeError("the shoulders are above each other in the rest pose; cannot tell left")
+    left = _snap(left / np.linalg.norm(left))
+    left = left - (left @ up) * up  # a snapped left stays perpendicular to a snapped up; else re-orthogonalise
+    left = left / np.linalg.norm(left)
+    return up, left, np.cross(left, up)
+
+
+_SNAP_COS = np.cos(np.deg2rad(25.0))
+
+
+def _snap(direction: np.ndarray) -> np.ndarray:
+    """The nearest signed coordinate axis when ``direction`` (unit) is within 25 degrees of it
+    (a leaning spine still means +Y), else ``direction`` itself."""
+    k = int(np.argmax(np.abs(direction)))
+    if abs(direction[k]) < _SNAP_COS:
+        return direction
+    axis = np.zeros(3)
+    axis[k] = np.sign(direction[k])
+    return axis
+
+
+def a_pose_rotations(skeleton: Skeleton, degrees: float = 45.0) -> dict[str, np.ndarray]:
+    """Rest rotations (for :func:`repose`) that lower both upper arms by ``degrees`` about the
+    forward axis of :func:`body_axes`: the left upper arm turns by ``-degrees`` about forward,
+    the right one by ``+degrees`` (forward = left x up, so from a T-pose both go down towards
+    an A-pose; negative degrees raise them). Meant for rigs whose arms rest sideways; an arm
+    that already hangs down (the CMU rest pose) swings towards the body.
+
+    Keys are the upper arms' raw names (:func:`limb_roots`). Nothing above the upper arms is
+    rotated, so the world forward axis is also the axis in the joint's local frame."""
+    _, _, forward = body_axes(skeleton)
+    roots = limb_roots(skeleton)
+    return {skeleton.names[roots["left_arm"]]: axis_angle_matrix(forward, -degrees),
+            skeleton.names[roots["right_arm"]]: axis_angle_matrix(forward, degrees)}
+
+
+def limb_elevation(skeleton: Skeleton, limb: str = "left_arm") -> float:
+    """Degrees above the horizontal of a limb's rest direction, from its root to its hand or
+    foot (:func:`limb_chains`): about 0 for a T-pose arm, -45 for an A-pose one."""
+    up, _, _ = body_axes(skeleton)
+    root, end = limb_chains(skeleton)[limb]
+    rest = skeleton.rest_positions()
+    direction = rest[end] - rest[root]
+    if np.linalg.norm(direction) < 1e-12:
+        return 0.0
+    return float(np.rad2deg(np.arcsin(np.clip(direction @ up / np.linalg.norm(direction), -1, 1))))
+
+
+def random_rest_rotations(skeleton: Skeleton, rng: np.random.Generator, max_degrees: float = 30.0,
+                          limbs=("left_arm", "right_arm", "left_leg", "right_leg")) -> dict[str, np.ndarray]:
+    """Random rest rotations for augmentation: each of ``limbs`` (keys of :func:`limb_roots`)
+    gets a rotation about a uniformly random axis by an angle uniform in
+    [-max_degrees, max_degrees]. Feed them to :func:`repose`."""
+    roots = limb_roots(skeleton)
+    out = {}
+    for limb in limbs:
+        if limb not in roots:
+            raise ReposeError(f"unknown limb {limb!r} (expected one of {', '.join(roots)})")
+        axis = rng.normal(size=3)
+        while np.linalg.norm(axis) < 1e-6:
+            axis = rng.normal(size=3)
+        out[skeleton.names[roots[limb]]] = axis_angle_matrix(axis, rng.uniform(-max_degrees, max_degrees))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Renaming
+
+def _sides(left: dict[str, str]) -> dict[str, str]:
+    """A left-side table plus its right side (Left -> Right, _l -> _r, .L -> .R)."""
+    out = dict(left)
+    for key, value in left.items():
+        if key.startswith("Left"):
+            out["Right" + key[4:]] = re.sub(r"_l(?=$|_)", "_r", value).replace(".L", ".R")
+    return out
+
+
+_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Pinky")
+
+#: Mixamo -> UE4/UE5 Mannequin names (the UE4 spine of three joints).
+UE5_NAMES: dict[str, str] = _sides({
+    "Hips": "pelvis", "Spine": "spine_01", "Spine1": "spine_02", "Spine2": "spine_03", "Neck": "neck_01",
+    "Head": "head",
+    "LeftShoulder": "clavicle_l", "LeftArm": "upperarm_l", "LeftForeArm": "lowerarm_l", "LeftHand": "hand_l",
+    "LeftUpLeg": "thigh_l", "LeftLeg": "calf_l", "LeftFoot": "foot_l", "LeftToeBase": "ball_l",
+    **{f"LeftHand{f}{k}": f"{f.lower()}_0{k}_l" for f in _FINGERS for k in (1, 2, 3)},
+})
+
+#: Mixamo -> Blender Rigify deform bones (DEF-spine .. DEF-spine.006 from the pelvis to the head).
+RIGIFY_NAMES: dict[str, str] = _sides({
+    "Hips": "DEF-spine", "Spine": "DEF-spine.001", "Spine1": "DEF-spine.002", "Spine2": "DEF-spine.003",
+    "Neck": "DEF-spine.004", "Head": "DEF-spine.006",
+    "LeftShoulder": "DEF-shoulder.L", "LeftArm": "DEF-upper_arm.L", "LeftForeArm": "DEF-forearm.L",
+    "LeftHand": "DEF-hand.L", "LeftUpLeg": "DEF-thigh.L", "LeftLeg": "DEF-shin.L", "LeftFoot": "DEF-foot.L",
+    "LeftToeBase": "DEF-toe.L",
+    **{f"LeftHand{f}{k}": f"DEF-{'thumb' if f == 'Thumb' else 'f_' + f.lower()}.0{k}.L"
+       for f in _FINGERS for k in (1, 2, 3)},
+})
+
+RENAME_TABLES: dict[str, dict[str, str]] = {"ue5": UE5_NAMES, "rigify": RIGIFY_NAMES}
+
+
+def _check_new_name(name, key) -> str:
+    if not isinstance(name, str):
+        raise ReposeError(f"new name for {key!r} must be a string, got {name!r}")
+    if not name.strip() or name != name.strip() or any(c in name for c in "{}\r\n\t\v\f") \
+            or not strip_namespace(name):
+        raise ReposeError(f"new name {name!r} for {key!r} cannot be a BVH joint name "
+                          "(empty, surrounding spaces, a tab or line break, a brace, or only a namespace)")
+    return name
+
+
+def rename_joints(skeleton: Skeleton, mapping: Mapping[str, str], strict: bool = True) -> Skeleton:
+    """A copy of ``skeleton`` with joints renamed by ``mapping`` (old -> new name).
+
+    Keys are raw or namespace-stripped names (``mixamorig:LeftArm`` or ``LeftArm``); the new
+    name replaces the whole raw name (namespace included). Unmapped joints keep their names;
+    offsets, parents, channels and End Sites are unchanged, so a motion fits both. With
+    ``strict`` a key that names no joint is an error; otherwise such keys are ignored (the
+    built-in tables list joints not every rig has), but a mapping that matches no joint at all
+    is still one. Raises :class:`ReposeError` when two joints would end up with the same
+    namespace-stripped name (what :func:`pipeline.bvh.read_bvh` calls duplicates)."""
+    names = list(skeleton.names)
+    renamed: dict[int, str] = {}
+    unknown = []
+    for key, new_name in mapping.items():
+        j = _joint_index(skeleton, key) if isinstance(key, str) else None
+        if j is None:
+            unknown.append(key)
+            continue
+        if j in renamed:
+            raise ReposeError(f"joint {skeleton.names[j]!r} is renamed twice by the mapping")
+        renamed[j] = _check_new_name(new_name, key)
+    if strict and unknown:
+        raise ReposeError(f"mapping names {len(unknown)} unknown joint(s): {', '.join(map(repr, unknown[:5]))}"
+                          + (" ..." if len(unknown) > 5 else "")
+                          + f" (the skeleton's joints: {', '.join(skeleton.stripped_names[:8])}, ...)")
+    if mapping and not renamed:
+        raise ReposeError(f"the mapping renames no joint of skeleton with root {skeleton.names[0]!r} "
+                          f"(it knows {', '.join(list(map(str, mapping))[:4])}, ...)")
+    for j, new_name in renamed.items():
+        names[j] = new_name
+    first: dict[str, int] = {}
+    for j, name in enumerate(names):
+        key = strip_namespace(name)
+        if key in first:
+            k = first[key]
+            raise ReposeError(f"renaming gives two joints the name {key!r}: {skeleton.names[k]!r} "
+                              f"{'-> ' + repr(names[k]) if k in renamed else '(unmapped)'} and "
+                              f"{skeleton.names[j]!r} {'-> ' + repr(names[j]) if j in renamed else '(unmapped)'}")
+        first[key] = j
+    out = skeleton.copy()
+    out.names = names
+    return out
+
+
+#: The Mixamo joints a rig must have for a built-in table to apply (a CMU rig's LeftShoulder is
+#: an upper arm, not the clavicle the tables take it for).
+MIXAMO_BODY = ("Hips", "Spine", "Neck", "Head") + tuple(
+    f"{side}{part}" for side in ("Left", "Right") for part in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot"))
+
+
+@dataclass(frozen=True)
+class RenameSpec:
+    """A name mapping and how to apply it: ``strict`` (every key must name a joint) or, for the
+    built-in tables, ``required`` joints that must exist (the rest of the table is optional)."""
+
+    mapping: dict[str, str]
+    strict: bool
+    required: tuple[str, ...] = ()
+    label: str = ""
+
+    def apply(self, skeleton: Skeleton) -> Skeleton:
+        """:func:`rename_joints` with this spec; raises :class:`ReposeError`."""
+        missing = [name for name in self.required if _joint_index(skeleton, name) is None]
+        if missing:
+            raise ReposeError(f"the {self.label} table renames Mixamo rigs, and this skeleton has no "
+                              f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''} (for a rig in "
+                              "another convention give a JSON file of old -> new names)")
+        return rename_joints(skeleton, self.mapping, strict=self.strict)
+
+
+def load_rename_mapping(spec: str | os.PathLike) -> RenameSpec:
+    """The :class:`RenameSpec` for ``spec``: ``ue5`` or ``rigify`` (a built-in Mixamo table: the
+    rig must have the :data:`MIXAMO_BODY` joints, other entries are optional) or a JSON file
+    holding one object of old -> new names (strict: every old name must be a joint). Raises
+    :class:`ReposeError` naming the file."""
+    if isinstance(spec, str) and spec in RENAME_TABLES:
+        return RenameSpec(dict(RENAME_TABLES[spec]), strict=False, required=MIXAMO_BODY, label=spec)
+    path = Path(spec)
+    if not path.is_file():
+        raise ReposeError(f"{path}: no such rename mapping (expected {' or '.join(RENAME_TABLES)}, or a JSON "
+                          "file of {\"OldName\": \"new_name\", ...})")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ReposeError(f"{path}: cannot read the rename mapping: {error}") from None
+    if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+        raise ReposeError(f"{path}: a rename mapping must be one JSON object of joint name -> new name (strings)")
+    if not data:
+        raise ReposeError(f"{path}: the rename mapping is empty")
+    return RenameSpec(data, strict=True, label=str(path))
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+
+
+def global_positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+    """(F, J + E, 3) global positions of every joint, then every End Site (joint order)."""
+    positions, global_rot = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)
+    ends = [positions[:, j] + global_rot[:, j] @ skeleton.end_sites[j] for j in sorted(skeleton.end_sites)]
+    return np.concatenate([positions] + [e[:, None] for e in ends], axis=1)
+
+
+def rest_extent(skeleton: Skeleton) -> float:
+    """Largest extent along one axis of the rest pose, End Sites included (BVH units; a
+    T-posed Mixamo character's arm span)."""
+    rest = skeleton.rest_positions()
+    ends = [rest[j] + off for j, off in skeleton.end_sites.items()]
+    points = np.concatenate([rest, np.reshape(ends, (-1, 3))])
+    return float((points.max(0) - points.min(0)).max())
+
+
+def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: float | None = None,
+                    rename: str | os.PathLike | None = None, decimals: int = 6) -> dict:
+    """Read the BVH ``source``, lower its arms by ``a_pose`` degrees (:func:`a_pose_rotations`),
+    rename its joints by ``rename`` (``ue5``, ``rigify`` or a JSON file, :func:`load_rename_mapping`),
+    write ``out`` and read it back to measure how far any joint or End Site moved.
+
+    Returns a summary: joints, frames, ``rest_rotations`` (joint -> degrees), arm elevations
+    before and after, ``renamed`` (old -> new), ``max_position_change`` (BVH units, over all
+    frames, joints and End Sites, after the write / read round trip) and ``extent`` (BVH units,
+    :func:`rest_extent`). Raises :class:`pipeline.bvh.BvhError` or :class:`ReposeError` whose
+    message starts with the file it is about."""
+    from .bvh import parse_bvh_text, read_bvh, write_bvh
+
+    source = str(source)
+    folder = Path(out).resolve().parent
+    if not folder.is_dir():
+        raise ReposeError(f"{out}: cannot write there, the folder {folder} does not exist")
+    renaming = load_rename_mapping(rename) if rename is not None else None
+    skeleton, motion = read_bvh(source)
+    new_skeleton, new_motion = skeleton, motion
+    summary: dict = {"source": source, "out": str(out), "joints": skeleton.num_joints, "frames": motion.num_frames,
+                     "rest_rotations": {}, "renamed": {}}
+    try:
+        if a_pose is not None:
+            rest_rotations = a_pose_rotations(skeleton, a_pose)
+            summary["arm_elevation_before"] = [limb_elevation(skeleton, s) for s in ("left_arm", "right_arm")]
+            new_skeleton, new_motion = repose(skeleton, motion, rest_rotations)
+            summary["arm_elevation_after"] = [limb_elevation(new_skeleton, s) for s in ("left_arm", "right_arm")]
+            summary["rest_rotations"] = {name: float(np.rad2deg(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
+                                         for name, m in rest_rotations.items()}
+        if renaming is not None:
+            renamed = renaming.apply(new_skeleton)
+            summary["renamed"] = {old: new for old, new in zip(new_skeleton.names, renamed.names) if old != new}
+            new_skeleton = renamed
+    except ReposeError as error:
+        where = f"{source} (mapping {rename})" if renaming is not None and renaming.strict else source
+        raise ReposeError(f"{where}: {error}") from None
+    write_bvh(out, new_skeleton, new_motion, decimals)
+    check_skeleton, check_motion = parse_bvh_text(Path(out).read_text(encoding="utf-8"), str(out))
+    summary["max_position_change"] = float(np.abs(global_positions(check_skeleton, check_motion)
+                                                  - global_positions(skeleton, motion)).max())
+    summary["extent"] = rest_extent(skeleton)
+    return summary
