@@ -41,6 +41,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                  "Retarget the split manifest's evaluation pairs and score them against the ground truth."),
     "render": ("cli.render:render_command",
                "Render CLIP_OR_RESULT (and each --vs) as stick figures side by side."),
+    "repose": ("cli.repose:repose_command",
+               "Rewrite IN.bvh onto another rest pose and/or into another joint-naming convention, keeping "
+               "every global position."),
     "demo": ("cli.demo:demo_command", "Run the whole main job on a built-in procedural example."),
     "diagnose": ("cli.diagnose:diagnose_command",
                  "The collapse check of CHECKPOINT on DATASET: encode the first window of COUNT different "

@@ -512,21 +512,24 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
     new_skeleton, new_motion = skeleton, motion
     summary: dict = {"source": source, "out": str(out), "joints": skeleton.num_joints, "frames": motion.num_frames,
                      "rest_rotations": {}, "renamed": {}}
-    try:
-        if a_pose is not None:
+    if a_pose is not None:
+        try:
             rest_rotations = a_pose_rotations(skeleton, a_pose)
-            summary["arm_elevation_before"] = [limb_elevation(skeleton, s) for s in ("left_arm", "right_arm")]
-            new_skeleton, new_motion = repose(skeleton, motion, rest_rotations)
-            summary["arm_elevation_after"] = [limb_elevation(new_skeleton, s) for s in ("left_arm", "right_arm")]
-            summary["rest_rotations"] = {name: float(np.rad2deg(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
-                                         for name, m in rest_rotations.items()}
-        if renaming is not None:
+        except ReposeError as error:
+            raise ReposeError(f"{source}: cannot lower the arms: {error}") from None
+        summary["arm_elevation_before"] = [limb_elevation(skeleton, s) for s in ("left_arm", "right_arm")]
+        new_skeleton, new_motion = repose(skeleton, motion, rest_rotations)
+        summary["arm_elevation_after"] = [limb_elevation(new_skeleton, s) for s in ("left_arm", "right_arm")]
+        summary["rest_rotations"] = {name: float(np.rad2deg(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
+                                     for name, m in rest_rotations.items()}
+    if renaming is not None:
+        try:
             renamed = renaming.apply(new_skeleton)
-            summary["renamed"] = {old: new for old, new in zip(new_skeleton.names, renamed.names) if old != new}
-            new_skeleton = renamed
-    except ReposeError as error:
-        where = f"{source} (mapping {rename})" if renaming is not None and renaming.strict else source
-        raise ReposeError(f"{where}: {error}") from None
+        except ReposeError as error:
+            where = f"{source} (mapping {rename})" if renaming.strict else source
+            raise ReposeError(f"{where}: {error}") from None
+        summary["renamed"] = {old: new for old, new in zip(new_skeleton.names, renamed.names) if old != new}
+        new_skeleton = renamed
     write_bvh(out, new_skeleton, new_motion, decimals)
     check_skeleton, check_motion = parse_bvh_text(Path(out).read_text(encoding="utf-8"), str(out))
     summary["max_position_change"] = float(np.abs(global_positions(check_skeleton, check_motion)

@@ -14,8 +14,10 @@ import re
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
-from pipeline.bvh import BvhError, format_bvh, parse_bvh_text, read_bvh
+from cli.main import cli
+from pipeline.bvh import BvhError, format_bvh, parse_bvh_text, read_bvh, write_bvh
 from pipeline.repose import (
     MIXAMO_BODY,
     RIGIFY_NAMES,
@@ -327,6 +329,81 @@ def test_load_rename_mapping_errors_name_the_file(tmp_path):
         load_rename_mapping(tmp_path / "missing.json")
 
 
+# ---------------------------------------------------------------- the command
+
+def _write_clip(path, namespace=""):
+    skeleton, motion = mixed_rig(namespace=namespace)
+    write_bvh(path, skeleton, motion)
+    return skeleton, motion
+
+
+def test_command_reposes_and_renames_a_file(tmp_path):
+    skeleton, motion = _write_clip(tmp_path / "in.bvh", namespace="mixamorig:")
+    result = CliRunner().invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "out.bvh"),
+                                      "--a-pose", "45", "--rename", "ue5"])
+    assert result.exit_code == 0, result.output
+    assert "arm elevation 0.0 / 0.0 -> -45.0 / -45.0 deg" in result.output
+    assert "largest change of a global position" in result.output
+    out_skeleton, out_motion = read_bvh(tmp_path / "out.bvh")
+    assert out_skeleton.names[skeleton.index("LeftArm")] == "upperarm_l"
+    assert out_skeleton.channels == skeleton.channels
+    assert np.abs(global_positions(out_skeleton, out_motion) - global_positions(skeleton, motion)).max() \
+        < 1e-5 * rest_extent(skeleton)
+    assert limb_elevation(out_skeleton) == pytest.approx(-45.0, abs=1e-4)
+
+
+def test_command_errors_name_the_file(tmp_path):
+    runner = CliRunner()
+    _write_clip(tmp_path / "in.bvh")
+    not_bvh = tmp_path / "notes.txt"
+    not_bvh.write_text("these are no motions\n")
+    result = runner.invoke(cli, ["repose", str(not_bvh), str(tmp_path / "out.bvh"), "--a-pose", "45"])
+    assert result.exit_code == 1 and f"{not_bvh}:1: expected HIERARCHY" in result.output
+    result = runner.invoke(cli, ["repose", str(tmp_path / "none.bvh"), str(tmp_path / "out.bvh"), "--a-pose", "45"])
+    assert result.exit_code == 1 and f"{tmp_path / 'none.bvh'}: No such file" in result.output
+    mapping = tmp_path / "map.json"
+    mapping.write_text(json.dumps({"LeftArm": "upperarm_l", "LeftElbow": "lowerarm_l"}))
+    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "out.bvh"), "--rename",
+                                 str(mapping)])
+    assert result.exit_code == 1
+    assert f"{tmp_path / 'in.bvh'} (mapping {mapping}): mapping names 1 unknown joint(s): 'LeftElbow'" \
+        in result.output
+    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "no" / "out.bvh"), "--a-pose",
+                                 "45"])
+    assert result.exit_code == 1 and "the folder" in result.output and "does not exist" in result.output
+    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "out.bvh")])
+    assert result.exit_code == 2 and "nothing to do" in result.output
+    assert not (tmp_path / "out.bvh").exists()
+
+
+def test_command_on_a_rig_without_arms_names_the_file(tmp_path):
+    rig = Skeleton(["Hips", "Spine", "Head"], [-1, 0, 1], [[0, 1, 0], [0, 1, 0], [0, 1, 0]],
+                   [_POSITION + ("Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation"), ()],
+                   {2: np.array([0.0, 1.0, 0.0])})
+    motion = Motion(np.broadcast_to(np.eye(3), (2, 3, 3, 3)).copy(), np.broadcast_to(rig.offsets, (2, 3, 3)).copy(),
+                    1 / 30)
+    write_bvh(tmp_path / "stick.bvh", rig, motion)
+    result = CliRunner().invoke(cli, ["repose", str(tmp_path / "stick.bvh"), str(tmp_path / "out.bvh"),
+                                      "--a-pose", "45"])
+    assert result.exit_code == 1
+    assert f"{tmp_path / 'stick.bvh'}: cannot lower the arms: cannot find the left leg" in result.output
+    result = CliRunner().invoke(cli, ["repose", str(tmp_path / "stick.bvh"), str(tmp_path / "out.bvh"),
+                                      "--rename", "rigify"])
+    assert result.exit_code == 1
+    assert f"{tmp_path / 'stick.bvh'}: the rigify table renames Mixamo rigs, and this skeleton has no Neck" \
+        in result.output
+
+
+def test_bvh_error_is_a_bvh_error(tmp_path):
+    """The library raises BvhError (a ValueError naming the file) for a non-BVH input file."""
+    from pipeline.repose import repose_bvh_file
+
+    bad = tmp_path / "x.bvh"
+    bad.write_bytes(b"\x00\x01binary")
+    with pytest.raises(BvhError, match=f"^{re.escape(str(bad))}:1: binary data"):
+        repose_bvh_file(bad, tmp_path / "out.bvh", a_pose=45)
+
+
 # ---------------------------------------------------------------- real data
 
 @pytest.mark.realdata
@@ -350,12 +427,3 @@ def test_real_mixamo_file(shared_data):
     assert renamed.names[skeleton.index("Hips")] == "pelvis"
     assert renamed.names[skeleton.index("Pelvis")] == "Pelvis"  # Aj's own Pelvis joint is unmapped and kept
 
-
-def test_bvh_error_is_a_bvh_error(tmp_path):
-    """The library raises BvhError (a ValueError naming the file) for a non-BVH input file."""
-    from pipeline.repose import repose_bvh_file
-
-    bad = tmp_path / "x.bvh"
-    bad.write_bytes(b"\x00\x01binary")
-    with pytest.raises(BvhError, match=f"^{re.escape(str(bad))}:1: binary data"):
-        repose_bvh_file(bad, tmp_path / "out.bvh", a_pose=45)

@@ -1,0 +1,53 @@
+"""`palum-batch repose`: a BVH file rewritten onto another rest pose and/or naming convention."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("repose")
+@click.argument("source", metavar="IN.bvh", type=click.Path(dir_okay=False))
+@click.argument("out", metavar="OUT.bvh", type=click.Path(dir_okay=False))
+@click.option("--a-pose", "a_pose", type=click.FloatRange(-180, 180), default=None, metavar="DEGREES",
+              help="Lower both upper arms by DEGREES about the body's forward axis (45: T-pose -> A-pose; "
+                   "negative raises them).")
+@click.option("--rename", default=None, metavar="ue5|rigify|FILE.json",
+              help="Rename the joints: Mixamo -> UE4/UE5 Mannequin (ue5), Mixamo -> Blender Rigify DEF- bones "
+                   "(rigify), or a JSON object of old -> new names (every old name must exist).")
+def repose_command(source, out, a_pose, rename):
+    """Rewrite IN.bvh onto another rest pose and/or into another joint-naming convention, keeping every global position.
+
+    The rest offsets are rotated and the local rotations conjugated, so every joint and
+    End Site is where it was in every frame (to the 6 written decimals); each joint keeps
+    its channel layout and Euler order (degrees). Renaming changes names only; joints a
+    table does not list keep theirs. The re-pose runs before the renaming, and the file
+    written is read back to report the largest change of any global position.
+    The math: pipeline/repose.py.
+
+    \b
+    Examples:
+      palum-batch repose Aj/Walk.bvh Aj_A/Walk.bvh --a-pose 45
+      palum-batch repose Aj/Walk.bvh Aj_ue5/Walk.bvh --rename ue5 --a-pose 30
+    """
+    from pipeline.bvh import BvhError
+    from pipeline.repose import ReposeError, repose_bvh_file
+
+    if a_pose is None and rename is None:
+        raise click.UsageError("nothing to do: give --a-pose DEGREES and/or --rename ue5|rigify|FILE.json")
+    try:
+        summary = repose_bvh_file(source, out, a_pose=a_pose, rename=rename)
+    except (BvhError, ReposeError) as error:
+        raise click.ClickException(str(error)) from None
+    except OSError as error:
+        raise click.ClickException(f"{error.filename or source}: {error.strerror or error}") from None
+    lines = [f"{out}: {summary['joints']} joints, {summary['frames']} frames from {source}"]
+    if summary["rest_rotations"]:
+        before, after = summary["arm_elevation_before"], summary["arm_elevation_after"]
+        lines.append(f"  rest pose: {', '.join(summary['rest_rotations'])} turned {a_pose:g} deg; arm elevation "
+                     f"{before[0]:.1f} / {before[1]:.1f} -> {after[0]:.1f} / {after[1]:.1f} deg (left / right)")
+    if rename is not None:
+        lines.append(f"  renamed {len(summary['renamed'])} of {summary['joints']} joints ({rename})")
+    change, extent = summary["max_position_change"], summary["extent"]
+    lines.append(f"  largest change of a global position after reading {out} back: {change:.2g} "
+                 f"({change / extent if extent else 0:.1e} of the rest extent {extent:.4g})")
+    click.echo("\n".join(lines))
