@@ -19,6 +19,13 @@ Malformed input raises :class:`BvhError` whose message starts with
 iterative (no recursion, so deep hierarchies are fine) and never allocates for
 the declared ``Frames:`` count, only for the frame lines actually present.
 
+Reading runs in phases (:func:`parse_bvh_text`): the HIERARCHY block line by
+line, the MOTION header, then the frame lines, which pyarrow's C++ kernels
+split and convert when they are plain ASCII numbers (the common case), with a
+numpy.loadtxt / Python reference reader for everything else; both give the
+same float64 values, and every malformed block goes to the reference reader,
+which names the bad line.
+
 The writer lists joints depth first (and each frame's values in that order,
 whatever the skeleton's joint order), writes the frame time exactly
 (``repr``) and angles with 6 decimals, so a read-write-read round trip keeps
@@ -110,150 +117,235 @@ def _channel_layout(channels: tuple[str, ...]) -> tuple[str, tuple[int, ...], tu
 
 
 def parse_bvh_text(text: str, path: str = "<string>", rotations_for=None) -> tuple[Skeleton, Motion]:
-    """Parse BVH text. ``path`` is only used in error messages."""
+    """Parse BVH text. ``path`` is only used in error messages.
+
+    Two phases: the HIERARCHY block, line by line (:class:`_HierarchyReader`), then the
+    MOTION block: its ``Frames:`` / ``Frame Time:`` header (:func:`_read_motion_header`) and
+    the frame lines. Frame lines of plain ASCII numbers are read by pyarrow's C++ string
+    kernels (:func:`_frame_values_fast`), which check the frame count and every line's value
+    count; anything else, and every malformed block, goes to :func:`_frame_values_reference`
+    (``numpy.loadtxt``, then Python line by line), which names the bad line. Both give the same
+    float64 values (each decimal string correctly rounded)."""
     text = text.lstrip("\ufeff")
-    if not text.strip():
+    if not text or text.isspace():
         _fail(path, 0, "empty file (expected HIERARCHY)")
-    lines = _split_lines(text)
-
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[np.ndarray | None] = []
-    channels: list[tuple[str, ...] | None] = []
-    starts: list[int] = []  # line of each joint's ROOT / JOINT keyword
-    end_sites: dict[int, np.ndarray | None] = {}
-    end_site_start = 0
-    seen_names: dict[str, int] = {}  # namespace-stripped name -> joint
-
-    # Each stack entry is the joint index a "{" opened (_END_SITE for an End Site).
-    stack: list[int] = []
-    pending: int | None = None  # joint (or _END_SITE) waiting for its "{"
-    pending_line = 0
-    motion_line = None
-    i = 0
-    first = None
-    while i < len(lines):
-        line_no = i + 1
-        stripped = lines[i].strip()
-        i += 1
-        if not stripped:
-            continue
-        if first is None:
-            first = stripped
-            if stripped.split()[0].upper() != "HIERARCHY":
-                _fail(path, line_no, f"expected HIERARCHY, got {stripped[:40]!r}")
-            continue
-        if pending is not None and stripped != "{":
-            what = "End Site" if pending == _END_SITE else repr(names[pending])
-            _fail(path, line_no, f"expected '{{' after {what} (line {pending_line}), got {stripped[:40]!r}")
-        parts = stripped.split(None, 1)
-        keyword = parts[0]
-        rest = parts[1].strip() if len(parts) > 1 else ""
-        upper = keyword.upper()
-        if upper in ("ROOT", "JOINT"):
-            if upper == "ROOT" and (names or stack):
-                _fail(path, line_no, "a second ROOT (only one skeleton per file is supported)")
-            if upper == "JOINT" and not stack:
-                _fail(path, line_no, "JOINT outside of any ROOT block")
-            if stack and stack[-1] == _END_SITE:
-                _fail(path, line_no, "JOINT inside an End Site block")
-            opens = rest.endswith("{")
-            name = rest[:-1].strip() if opens else rest
-            if not name:
-                _fail(path, line_no, f"{keyword} without a name (expected {keyword} <name>)")
-            key = strip_namespace(name)
-            if key in seen_names:
-                first_j = seen_names[key]
-                _fail(path, line_no, f"duplicate joint name {name!r} (first at line {starts[first_j]}"
-                      + ("" if names[first_j] == name else f" as {names[first_j]!r}") + ")")
-            seen_names[key] = len(names)
-            names.append(name)
-            parents.append(stack[-1] if stack else -1)
-            offsets.append(None)
-            channels.append(None)
-            starts.append(line_no)
-            pending, pending_line = len(names) - 1, line_no
-            if opens:
-                stack.append(pending)
-                pending = None
-        elif upper == "END":
-            if not stack or stack[-1] == _END_SITE:
-                _fail(path, line_no, "End Site outside of a joint")
-            if stack[-1] in end_sites:
-                _fail(path, line_no, f"second End Site under joint {names[stack[-1]]!r}")
-            end_sites[stack[-1]] = None
-            end_site_start = line_no
-            pending, pending_line = _END_SITE, line_no
-            if rest.endswith("{"):
-                stack.append(_END_SITE)
-                pending = None
-        elif stripped == "{":
-            if pending is None:
-                _fail(path, line_no, "'{' without a ROOT, JOINT or End Site before it")
-            stack.append(pending)
-            pending = None
-        elif stripped == "}":
-            if not stack:
-                _fail(path, line_no, "unmatched '}'")
-            closed = stack.pop()
-            if closed >= 0:
-                if offsets[closed] is None:
-                    _fail(path, line_no, f"joint {names[closed]!r} (line {starts[closed]}) has no OFFSET "
-                          "(expected 'OFFSET x y z' before its '}')")
-                if channels[closed] is None:
-                    _fail(path, line_no, f"joint {names[closed]!r} (line {starts[closed]}) has no CHANNELS "
-                          "(expected 'CHANNELS <count> <names...>' before its '}')")
-            elif end_sites[stack[-1]] is None:
-                _fail(path, line_no, f"End Site (line {end_site_start}) has no OFFSET "
-                      "(expected 'OFFSET x y z' before its '}')")
-        elif upper == "OFFSET":
-            if not stack:
-                _fail(path, line_no, "OFFSET outside of a joint")
-            values = _parse_floats(rest.split(), path, line_no, 3, "OFFSET")
-            if stack[-1] == _END_SITE:
-                if end_sites[stack[-2]] is not None:
-                    _fail(path, line_no, "second OFFSET in an End Site")
-                end_sites[stack[-2]] = values
-            else:
-                if offsets[stack[-1]] is not None:
-                    _fail(path, line_no, f"second OFFSET in joint {names[stack[-1]]!r}")
-                offsets[stack[-1]] = values
-        elif upper == "CHANNELS":
-            if not stack or stack[-1] == _END_SITE:
-                _fail(path, line_no, "CHANNELS outside of a joint")
-            if channels[stack[-1]] is not None:
-                _fail(path, line_no, f"second CHANNELS in joint {names[stack[-1]]!r}")
-            tokens = rest.split()
-            if not tokens or not _WHOLE_NUMBER.fullmatch(tokens[0]):
-                _fail(path, line_no, "expected CHANNELS <count> <names...>")
-            count = int(tokens[0])
-            if count != len(tokens) - 1:
-                _fail(path, line_no, f"CHANNELS says {count} but lists {len(tokens) - 1} names "
-                      f"(expected {count} channel names)")
-            _validate_channels(tokens[1:], path, line_no)
-            channels[stack[-1]] = tuple(tokens[1:])
-        elif upper == "MOTION":
-            if stack:
-                _fail(path, line_no, f"MOTION before the hierarchy closed ({len(stack)} '{{' still open; "
-                      "expected '}')")
-            motion_line = line_no
-            break
-        else:
-            _fail(path, line_no, f"unexpected {stripped[:40]!r} in HIERARCHY")
-    if pending is not None:
-        _fail(path, len(lines), f"file ends after line {pending_line} (expected '{{')")
-    if stack:
-        _fail(path, len(lines), f"file ends inside the hierarchy ({len(stack)} '{{' still open; expected '}}')")
-    if not names:
-        _fail(path, len(lines), "no ROOT joint (expected ROOT <name> after HIERARCHY)")
-    if motion_line is None:
-        _fail(path, len(lines), "no MOTION section (expected MOTION after the hierarchy)")
-
-    skeleton = Skeleton(names, np.array(parents), np.array(offsets, dtype=np.float64).reshape(-1, 3), channels,
-                        {j: np.array(v, dtype=np.float64) for j, v in end_sites.items()})
+    head = _read_head(text, path)
+    if head is None:  # split the whole file into lines; the frames are lines[i:]
+        lines, body = _split_lines(text), None
+        skeleton, declared, frames_line, frame_time, i = _read_header(lines, path)
+    else:
+        lines, (skeleton, declared, frames_line, frame_time, i), body = head
     joints = rotations_for(skeleton) if rotations_for is not None else None
-    motion = _parse_motion(lines, i, skeleton, path, joints)
-    return skeleton, motion
+    num_values = sum(len(c) for c in skeleton.channels)
+    values = _frame_values_fast(body, declared, num_values) if body is not None else None
+    if values is None:
+        if body is not None:  # only the head was split: split the whole file for the line numbers
+            lines = _split_lines(text)
+        values = _frame_values_reference(lines, i, declared, frames_line, num_values, path)
+    return skeleton, motion_from_channels(skeleton, values, frame_time, joints)
+
+
+def _read_header(lines: list[str], path: str):
+    """Phases 1 and 2a: the skeleton, then (declared frames, the Frames: line number, frame
+    time, index of the first frame line)."""
+    skeleton, i = _HierarchyReader(path).read(lines)
+    return (skeleton, *_read_motion_header(lines, i, path))
+
+
+def _read_head(text: str, path: str):
+    """The file's head read alone: everything up to and including the first ``Frame Time:``
+    line after the first ``MOTION``. Returns (its lines, what :func:`_read_header` gives, the
+    frame text after it), or None when that cut does not give a well-formed head ending exactly
+    at its ``Frame Time:`` line: the caller then splits and reads the whole file, which also
+    gives a malformed file its error message."""
+    start = text.find("MOTION")
+    at = text.find("Frame Time:", start) if start >= 0 else -1
+    if at < 0:
+        return None
+    newline = text.find("\n", at)
+    cr = text.find("\r", at, newline if newline >= 0 else len(text))
+    if cr >= 0:
+        cut = cr + 2 if text.startswith("\n", cr + 1) else cr + 1
+    elif newline >= 0:
+        cut = newline + 1
+    else:
+        return None
+    lines = _split_lines(text[:cut])
+    try:
+        header = _read_header(lines, path)
+    except BvhError:
+        return None
+    if header[-1] != len(lines):
+        return None
+    return lines, header, text[cut:]
+
+
+class _HierarchyReader:
+    """Phase 1: the HIERARCHY block, read line by line up to ``MOTION``, with one method per
+    keyword. Each stack entry is the joint index a ``{`` opened (``_END_SITE`` for an End Site)."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.names: list[str] = []
+        self.parents: list[int] = []
+        self.offsets: list[list[float] | None] = []
+        self.channels: list[tuple[str, ...] | None] = []
+        self.starts: list[int] = []  # line of each joint's ROOT / JOINT keyword
+        self.end_sites: dict[int, list[float] | None] = {}
+        self.end_site_start = 0
+        self.seen_names: dict[str, int] = {}  # namespace-stripped name -> joint
+        self.stack: list[int] = []
+        self.pending: int | None = None  # joint (or _END_SITE) waiting for its "{"
+        self.pending_line = 0
+
+    def fail(self, line_no, message):
+        _fail(self.path, line_no, message)
+
+    def read(self, lines: list[str]) -> tuple[Skeleton, int]:
+        """The skeleton, and the index of the line after ``MOTION``."""
+        keywords = {"ROOT": self.joint, "JOINT": self.joint, "END": self.end_site, "OFFSET": self.offset,
+                    "CHANNELS": self.channel_list}
+        motion_line = None
+        first = True
+        for i, line in enumerate(lines):
+            stripped = line.strip()
+            if not stripped:
+                continue
+            line_no = i + 1
+            if first:
+                if stripped.split()[0].upper() != "HIERARCHY":
+                    self.fail(line_no, f"expected HIERARCHY, got {stripped[:40]!r}")
+                first = False
+                continue
+            if self.pending is not None and stripped != "{":
+                what = "End Site" if self.pending == _END_SITE else repr(self.names[self.pending])
+                self.fail(line_no, f"expected '{{' after {what} (line {self.pending_line}), got {stripped[:40]!r}")
+            if stripped == "{":
+                self.open_brace(line_no)
+                continue
+            if stripped == "}":
+                self.close_brace(line_no)
+                continue
+            parts = stripped.split(None, 1)
+            keyword = parts[0]
+            upper = keyword.upper()
+            if upper == "MOTION":
+                if self.stack:
+                    self.fail(line_no, f"MOTION before the hierarchy closed ({len(self.stack)} '{{' still open; "
+                              "expected '}')")
+                motion_line = line_no
+                break
+            handler = keywords.get(upper)
+            if handler is None:
+                self.fail(line_no, f"unexpected {stripped[:40]!r} in HIERARCHY")
+            handler(line_no, keyword, upper, parts[1].strip() if len(parts) > 1 else "")
+        return self.finish(len(lines), motion_line), motion_line
+
+    def joint(self, line_no, keyword, upper, rest):
+        names, stack = self.names, self.stack
+        if upper == "ROOT" and (names or stack):
+            self.fail(line_no, "a second ROOT (only one skeleton per file is supported)")
+        if upper == "JOINT" and not stack:
+            self.fail(line_no, "JOINT outside of any ROOT block")
+        if stack and stack[-1] == _END_SITE:
+            self.fail(line_no, "JOINT inside an End Site block")
+        opens = rest.endswith("{")
+        name = rest[:-1].strip() if opens else rest
+        if not name:
+            self.fail(line_no, f"{keyword} without a name (expected {keyword} <name>)")
+        key = strip_namespace(name)
+        if key in self.seen_names:
+            first_j = self.seen_names[key]
+            self.fail(line_no, f"duplicate joint name {name!r} (first at line {self.starts[first_j]}"
+                      + ("" if names[first_j] == name else f" as {names[first_j]!r}") + ")")
+        self.seen_names[key] = len(names)
+        names.append(name)
+        self.parents.append(stack[-1] if stack else -1)
+        self.offsets.append(None)
+        self.channels.append(None)
+        self.starts.append(line_no)
+        self.pending, self.pending_line = len(names) - 1, line_no
+        if opens:
+            stack.append(self.pending)
+            self.pending = None
+
+    def end_site(self, line_no, keyword, upper, rest):
+        stack = self.stack
+        if not stack or stack[-1] == _END_SITE:
+            self.fail(line_no, "End Site outside of a joint")
+        if stack[-1] in self.end_sites:
+            self.fail(line_no, f"second End Site under joint {self.names[stack[-1]]!r}")
+        self.end_sites[stack[-1]] = None
+        self.end_site_start = line_no
+        self.pending, self.pending_line = _END_SITE, line_no
+        if rest.endswith("{"):
+            stack.append(_END_SITE)
+            self.pending = None
+
+    def open_brace(self, line_no):
+        if self.pending is None:
+            self.fail(line_no, "'{' without a ROOT, JOINT or End Site before it")
+        self.stack.append(self.pending)
+        self.pending = None
+
+    def close_brace(self, line_no):
+        stack = self.stack
+        if not stack:
+            self.fail(line_no, "unmatched '}'")
+        closed = stack.pop()
+        if closed >= 0:
+            if self.offsets[closed] is None:
+                self.fail(line_no, f"joint {self.names[closed]!r} (line {self.starts[closed]}) has no OFFSET "
+                          "(expected 'OFFSET x y z' before its '}')")
+            if self.channels[closed] is None:
+                self.fail(line_no, f"joint {self.names[closed]!r} (line {self.starts[closed]}) has no CHANNELS "
+                          "(expected 'CHANNELS <count> <names...>' before its '}')")
+        elif self.end_sites[stack[-1]] is None:
+            self.fail(line_no, f"End Site (line {self.end_site_start}) has no OFFSET "
+                      "(expected 'OFFSET x y z' before its '}')")
+
+    def offset(self, line_no, keyword, upper, rest):
+        stack = self.stack
+        if not stack:
+            self.fail(line_no, "OFFSET outside of a joint")
+        values = _parse_floats(rest.split(), self.path, line_no, 3, "OFFSET")
+        if stack[-1] == _END_SITE:
+            if self.end_sites[stack[-2]] is not None:
+                self.fail(line_no, "second OFFSET in an End Site")
+            self.end_sites[stack[-2]] = values
+        else:
+            if self.offsets[stack[-1]] is not None:
+                self.fail(line_no, f"second OFFSET in joint {self.names[stack[-1]]!r}")
+            self.offsets[stack[-1]] = values
+
+    def channel_list(self, line_no, keyword, upper, rest):
+        stack = self.stack
+        if not stack or stack[-1] == _END_SITE:
+            self.fail(line_no, "CHANNELS outside of a joint")
+        if self.channels[stack[-1]] is not None:
+            self.fail(line_no, f"second CHANNELS in joint {self.names[stack[-1]]!r}")
+        tokens = rest.split()
+        if not tokens or not _WHOLE_NUMBER.fullmatch(tokens[0]):
+            self.fail(line_no, "expected CHANNELS <count> <names...>")
+        count = int(tokens[0])
+        if count != len(tokens) - 1:
+            self.fail(line_no, f"CHANNELS says {count} but lists {len(tokens) - 1} names "
+                      f"(expected {count} channel names)")
+        _validate_channels(tokens[1:], self.path, line_no)
+        self.channels[stack[-1]] = tuple(tokens[1:])
+
+    def finish(self, num_lines, motion_line) -> Skeleton:
+        if self.pending is not None:
+            self.fail(num_lines, f"file ends after line {self.pending_line} (expected '{{')")
+        if self.stack:
+            self.fail(num_lines, f"file ends inside the hierarchy ({len(self.stack)} '{{' still open; "
+                      "expected '}')")
+        if not self.names:
+            self.fail(num_lines, "no ROOT joint (expected ROOT <name> after HIERARCHY)")
+        if motion_line is None:
+            self.fail(num_lines, "no MOTION section (expected MOTION after the hierarchy)")
+        return Skeleton(self.names, np.array(self.parents), np.array(self.offsets, dtype=np.float64).reshape(-1, 3),
+                        self.channels, {j: np.array(v, dtype=np.float64) for j, v in self.end_sites.items()})
 
 
 def _header_value(lines, i, key, path):
@@ -268,7 +360,9 @@ def _header_value(lines, i, key, path):
     return stripped[len(key):].strip(), i + 1, i + 1
 
 
-def _parse_motion(lines, i, skeleton, path, joints=None) -> Motion:
+def _read_motion_header(lines, i, path) -> tuple[int, int, float, int]:
+    """Phase 2a: ``Frames:`` and ``Frame Time:`` from line index ``i`` (after ``MOTION``).
+    Returns (declared frames, the Frames: line number, frame time in seconds, index of the next line)."""
     frames_text, frames_line, i = _header_value(lines, i, "Frames:", path)
     if not _WHOLE_NUMBER.fullmatch(frames_text):
         _fail(path, frames_line, f"expected a whole number of frames, got {frames_text!r}")
@@ -280,7 +374,47 @@ def _parse_motion(lines, i, skeleton, path, joints=None) -> Motion:
         _fail(path, time_line, f"expected a number for Frame Time, got {time_text!r}")
     if not np.isfinite(frame_time) or frame_time <= 0:
         _fail(path, time_line, f"Frame Time must be a positive number, got {time_text!r}")
+    return declared, frames_line, frame_time, i
 
+
+_OTHER_BLANKS = "\v\f\x1c\x1d\x1e\x1f"  # ASCII characters str.split/strip treat as blanks, pyarrow's ascii kernels not all
+
+
+def _frame_values_fast(body: str, declared: int, num_values: int) -> np.ndarray | None:
+    """Phase 2b, fast path: the frame lines ``body`` as a (declared, num_values) float64 array,
+    parsed in C++ (pyarrow: split at line breaks, trim, split at blanks, cast to float64), or
+    None whenever it cannot vouch for the result (non-ASCII text, unusual blanks, a wrong frame
+    or value count, a token that is not a number, NaN or infinity): the reference path then
+    reads the block and names the bad line. Never allocates for the declared count."""
+    if declared == 0 or num_values == 0 or not body.isascii() or any(c in body for c in _OTHER_BLANKS):
+        return None
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if "\r" in body:  # CRLF and lone CR are line breaks too
+        body = body.replace("\r\n", "\n").replace("\r", "\n")
+    lines = pc.ascii_trim_whitespace(pc.split_pattern(pa.array([body], pa.large_string()), "\n").flatten())
+    blank = pc.equal(pc.binary_length(lines), 0)
+    if pc.any(blank).as_py():
+        lines = lines.filter(pc.invert(blank))
+    if len(lines) != declared:
+        return None
+    tokens = pc.ascii_split_whitespace(lines)
+    counts = pc.min_max(pc.list_value_length(tokens)).as_py()
+    if counts["min"] != num_values or counts["max"] != num_values:
+        return None
+    try:
+        values = pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
+    except pa.ArrowInvalid:
+        return None
+    values = values.reshape(declared, num_values)
+    return values if np.isfinite(values).all() else None
+
+
+def _frame_values_reference(lines, i, declared, frames_line, num_values, path) -> np.ndarray:
+    """Phase 2b, reference path: the frame lines ``lines[i:]`` as a (declared, num_values) float64
+    array, by ``numpy.loadtxt`` and, where that fails, Python line by line; raises
+    :class:`BvhError` naming the first bad line."""
     # Only the lines present are ever looked at: a huge declared count costs nothing.
     data = [(k + 1, ln) for k, ln in enumerate(lines[i:], start=i) if ln.strip()]
     if len(data) != declared:
@@ -290,7 +424,6 @@ def _parse_motion(lines, i, skeleton, path, joints=None) -> Motion:
         _fail(path, frames_line, f"Frames: says {declared} but the file has {len(data)} frame lines")
     if declared == 0:
         _fail(path, frames_line, "the motion has no frames (expected Frames: 1 or more)")
-    num_values = sum(len(c) for c in skeleton.channels)
 
     values = None
     if num_values:
@@ -321,13 +454,15 @@ def _parse_motion(lines, i, skeleton, path, joints=None) -> Motion:
     if bad.any():
         frame, column = (int(v) for v in np.argwhere(bad)[0])
         _fail(path, data[frame][0], f"frame {frame}: NaN or infinite value (value {column + 1})")
-    return motion_from_channels(skeleton, values, frame_time, joints)
+    return values
 
 
 def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: float, joints=None) -> Motion:
     """Channel values (F, C) in file order -> Motion (rotation matrices, translations).
 
-    ``joints`` (optional): convert Euler angles only for these joint indices; the
+    Euler angles are degrees, applied in channel order (``Zrotation Xrotation Yrotation``
+    gives ``Rz @ Rx @ Ry``); all joints of one Euler order are converted in one closed-form
+    call. ``joints`` (optional): convert Euler angles only for these joint indices; the
     others keep identity rotations (ingest passes the joints a policy keeps and
     their ancestors, and never looks at the rest)."""
     wanted = None if joints is None else set(int(j) for j in joints)

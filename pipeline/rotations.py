@@ -36,15 +36,35 @@ def euler_to_matrix(angles_deg: np.ndarray, order: str) -> np.ndarray:
     """Euler angles in degrees, in channel order, to matrices.
 
     angles_deg: (..., 3), ``angles_deg[..., i]`` is the angle about ``order[i]``.
-    Returns (..., 3, 3) = R_order[0] @ R_order[1] @ R_order[2].
+    Returns (..., 3, 3) = R_order[0] @ R_order[1] @ R_order[2], in closed form: the
+    product for order XYZ, with its axes relabelled (``R[o[p], o[q]] = M[p, q]`` for
+    ``o`` the axis indices of ``order``) and, for an odd permutation such as ZYX, the
+    angles negated (relabelling the axes by a reflection reverses the sense of rotation).
     """
     order = order.upper()
     if sorted(order) != ["X", "Y", "Z"]:
         raise ValueError(f"Euler order must be a permutation of XYZ, got {order!r}")
     rad = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
-    result = _axis_matrices(order[0], rad[..., 0])
-    result = result @ _axis_matrices(order[1], rad[..., 1])
-    return result @ _axis_matrices(order[2], rad[..., 2])
+    o = [_AXIS_INDEX[a] for a in order]
+    sign = 1.0 if (o[1] - o[0]) % 3 == 1 else -1.0  # +1 for XYZ, YZX, ZXY
+    c = np.cos(rad)
+    s = np.sin(rad) if sign > 0 else -np.sin(rad)
+    c1, c2, c3 = c[..., 0], c[..., 1], c[..., 2]
+    s1, s2, s3 = s[..., 0], s[..., 1], s[..., 2]
+    out = np.empty(rad.shape[:-1] + (3, 3), dtype=np.float64)
+    # M = Rx(a1) @ Ry(a2) @ Rz(a3), written out.
+    out[..., o[0], o[0]] = c2 * c3
+    out[..., o[0], o[1]] = -c2 * s3
+    out[..., o[0], o[2]] = s2
+    s1s2 = s1 * s2
+    c1s2 = c1 * s2
+    out[..., o[1], o[0]] = s1s2 * c3 + c1 * s3
+    out[..., o[1], o[1]] = c1 * c3 - s1s2 * s3
+    out[..., o[1], o[2]] = -s1 * c2
+    out[..., o[2], o[0]] = s1 * s3 - c1s2 * c3
+    out[..., o[2], o[1]] = c1s2 * s3 + s1 * c3
+    out[..., o[2], o[2]] = c1 * c2
+    return out
 
 
 def matrix_to_euler(matrix: np.ndarray, order: str) -> np.ndarray:

@@ -599,3 +599,135 @@ def test_mutated_files_raise_only_bvh_error():
             assert re.match(r"^m\.bvh(:\d+)?: \S", str(error)), str(error)
             outcomes["error"] += 1
     assert outcomes["error"] > 100 and outcomes["ok"] > 10
+
+
+# ---------------------------------------------------------------- the fast frame reader against the reference
+
+from pipeline import bvh as bvh_module  # noqa: E402
+
+ROOT_LAYOUTS = {
+    "pos-rot": ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+    "rot-pos": ("Yrotation", "Xrotation", "Zrotation", "Zposition", "Yposition", "Xposition"),
+    "interleaved": ("Xrotation", "Zposition", "Zrotation", "Xposition", "Yrotation", "Yposition"),
+    "rot-only": ("Xrotation", "Zrotation", "Yrotation"),
+    "pos-only": ("Yposition", "Xposition", "Zposition"),
+}
+
+
+def reference_parse(text: str, path: str = "ref.bvh"):
+    """The straightforward reader: the whole file split into lines, the hierarchy and header,
+    then the frame lines by numpy.loadtxt / Python (never the pyarrow fast path)."""
+    lines = bvh_module._split_lines(text.lstrip("\ufeff"))
+    skeleton, declared, frames_line, frame_time, i = bvh_module._read_header(lines, path)
+    num_values = sum(len(c) for c in skeleton.channels)
+    values = bvh_module._frame_values_reference(lines, i, declared, frames_line, num_values, path)
+    return skeleton, values, frame_time
+
+
+def _spy_fast(monkeypatch):
+    """Record what the fast frame reader returned (None: it handed over to the reference)."""
+    calls = []
+    real = bvh_module._frame_values_fast
+
+    def spy(*args):
+        out = real(*args)
+        calls.append(out)
+        return out
+    monkeypatch.setattr(bvh_module, "_frame_values_fast", spy)
+    return calls
+
+
+def _quirky_text(spec, newline, sep, number, trailing):
+    text = spec_text(spec, newline=newline, indent="\t" if sep == " " else " \t", number=number, sep=sep)
+    lines = text.split(newline)
+    start = next(k for k, ln in enumerate(lines) if ln.startswith("Frame Time:")) + 1
+    lines[start:-1] = [ln + trailing for ln in lines[start:-1]]
+    return newline.join(lines)
+
+
+@pytest.mark.parametrize("layout", list(ROOT_LAYOUTS))
+@pytest.mark.parametrize("newline,sep,trailing", [("\n", " ", ""), ("\n", " ", " "), ("\r\n", "\t", "\t "),
+                                                  ("\r", "  ", " \t"), ("\r\n", " \t ", "")],
+                         ids=["lf", "lf-trailing-space", "crlf-tabs", "cr-double-space", "crlf-mixed-blanks"])
+def test_fast_frame_reader_equals_the_reference(monkeypatch, layout, newline, sep, trailing):
+    calls = _spy_fast(monkeypatch)
+    for seed, number in ((21, repr), (22, lambda v: f"{v:.6f}"), (23, lambda v: f"{v:.17e}"), (24, lambda v: f"{v:g}")):
+        spec = random_spec(seed=seed, joints=11, frames=7, position_joints=0.3, shuffle_channels=True,
+                           end_site_fraction=1.0)
+        spec.channels[0] = ROOT_LAYOUTS[layout]
+        rng = np.random.default_rng(seed)
+        spec.values = rng.uniform(-179, 179, (7, sum(len(c) for c in spec.channels)))
+        text = _quirky_text(spec, newline, sep, number, trailing)
+        skeleton, motion = parse_bvh_text(text, "fast.bvh")
+        assert calls[-1] is not None, "the fast path must take this text"
+        ref_skeleton, ref_values, ref_time = reference_parse(text)
+        assert np.array_equal(calls[-1], ref_values)  # bit for bit
+        assert np.array_equal(ref_values, channel_table(ref_skeleton, text))  # Python's float() of every token
+        assert skeleton.names == ref_skeleton.names and skeleton.channels == ref_skeleton.channels
+        assert skeleton.parents.tolist() == ref_skeleton.parents.tolist()
+        assert np.array_equal(skeleton.offsets, ref_skeleton.offsets)
+        assert sorted(skeleton.end_sites) == sorted(ref_skeleton.end_sites)
+        assert motion.frame_time == ref_time
+        ref_motion = bvh_module.motion_from_channels(ref_skeleton, ref_values, ref_time)
+        assert np.array_equal(motion.rotations, ref_motion.rotations)
+        assert np.array_equal(motion.translations, ref_motion.translations)
+        if number is repr:  # the other formats round the values and the frame time
+            check_read(spec, skeleton, motion)
+
+
+@pytest.mark.parametrize("token,fast", [("1_0", False), ("\u0663", False), ("nan(1)", False), ("1e400", False),
+                                        ("+.5", True), ("-0", True), ("5.", True), ("1E-3", True)])
+def test_tokens_the_fast_reader_leaves_to_the_reference(monkeypatch, token, fast):
+    """Whatever the fast reader refuses, the reference decides, so the outcome (values or the
+    error message) is the reference's."""
+    calls = _spy_fast(monkeypatch)
+    lines = humanoid_bvh_text(frames=3, seed=4).splitlines()
+    k = len(lines) - 2
+    parts = lines[k].split()
+    parts[5] = token
+    lines[k] = " ".join(parts)
+    text = "\n".join(lines) + "\n"
+    try:
+        expected = reference_parse(text, "t.bvh")
+    except BvhError as error:
+        with pytest.raises(BvhError) as got:
+            parse_bvh_text(text, "t.bvh")
+        assert str(got.value) == str(error)
+    else:
+        skeleton, motion = parse_bvh_text(text, "t.bvh")
+        ref_motion = bvh_module.motion_from_channels(expected[0], expected[1], expected[2])
+        assert np.array_equal(motion.rotations, ref_motion.rotations)
+        assert np.array_equal(motion.translations, ref_motion.translations)
+    assert (calls[-1] is not None) == fast
+
+
+def test_frame_lines_with_blank_lines_and_odd_blanks(monkeypatch):
+    calls = _spy_fast(monkeypatch)
+    lines = humanoid_bvh_text(frames=4, seed=5).splitlines()
+    start = next(k for k, ln in enumerate(lines) if ln.startswith("Frame Time:")) + 1
+    blank = lines[:start + 1] + ["", "   \t"] + lines[start + 1:] + ["", ""]
+    text = "\n".join(blank) + "\n"
+    skeleton, motion = parse_bvh_text(text)
+    assert calls[-1] is not None
+    assert np.array_equal(calls[-1], reference_parse(text)[1])
+    # a form feed or vertical tab between values: the reference reads those (as str.split does)
+    odd = "\n".join(lines[:start] + [lines[start].replace(" ", "\f", 1)] + lines[start + 1:]) + "\n"
+    _, motion2 = parse_bvh_text(odd)
+    assert calls[-1] is None
+    np.testing.assert_array_equal(motion2.rotations, motion.rotations)
+
+
+def test_head_cut_never_changes_the_outcome():
+    """A joint named like the MOTION keyword, 'Frame Time:' in a name, a lower-case header:
+    the head read alone is refused, and the whole file is read the reference way."""
+    text = humanoid_bvh_text(frames=3, seed=6)
+    tricky = [text.replace("JOINT Spine\n", "JOINT MOTIONSpine\n", 1),
+              text.replace("JOINT Cape\n", "JOINT Frame Time: Cape\n", 1),
+              text.replace("Frame Time:", "frame time:", 1),
+              text.replace("MOTION", "motion", 1)]
+    for t in tricky:
+        skeleton, motion = parse_bvh_text(t)
+        ref_skeleton, ref_values, ref_time = reference_parse(t)
+        assert skeleton.names == ref_skeleton.names
+        ref_motion = bvh_module.motion_from_channels(ref_skeleton, ref_values, ref_time)
+        assert np.array_equal(motion.rotations, ref_motion.rotations)
