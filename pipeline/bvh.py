@@ -134,12 +134,12 @@ def parse_bvh_text(text: str, path: str = "<string>", rotations_for=None) -> tup
         lines, body = _split_lines(text), None
         skeleton, declared, frames_line, frame_time, i = _read_header(lines, path)
     else:
-        lines, (skeleton, declared, frames_line, frame_time, i), body = head
+        (skeleton, declared, frames_line, frame_time, i), body = head
     joints = rotations_for(skeleton) if rotations_for is not None else None
     num_values = sum(len(c) for c in skeleton.channels)
     values = _frame_values_fast(body, declared, num_values) if body is not None else None
     if values is None:
-        if body is not None:  # only the head was split: split the whole file for the line numbers
+        if body is not None:  # only the head was read: split the whole file for the line numbers
             lines = _split_lines(text)
         values = _frame_values_reference(lines, i, declared, frames_line, num_values, path)
     return skeleton, motion_from_channels(skeleton, values, frame_time, joints)
@@ -152,12 +152,19 @@ def _read_header(lines: list[str], path: str):
     return (skeleton, *_read_motion_header(lines, i, path))
 
 
+_HIERARCHIES: dict[str, tuple[Skeleton, int]] = {}  # hierarchy text -> (skeleton, lines up to MOTION)
+_HIERARCHIES_KEPT = 32
+
+
 def _read_head(text: str, path: str):
     """The file's head read alone: everything up to and including the first ``Frame Time:``
-    line after the first ``MOTION``. Returns (its lines, what :func:`_read_header` gives, the
-    frame text after it), or None when that cut does not give a well-formed head ending exactly
-    at its ``Frame Time:`` line: the caller then splits and reads the whole file, which also
-    gives a malformed file its error message."""
+    line after the first ``MOTION``. Returns (what :func:`_read_header` gives, numbered as in
+    the whole file; the frame text after the head), or None when that cut does not give a
+    well-formed head ending exactly at its ``Frame Time:`` line: the caller then splits and
+    reads the whole file, which also gives a malformed file its error message.
+
+    The skeleton of a hierarchy text read before (a library's clips share their rig) comes
+    from a small cache, as a copy: the same text always gives the same skeleton."""
     start = text.find("MOTION")
     at = text.find("Frame Time:", start) if start >= 0 else -1
     if at < 0:
@@ -170,14 +177,32 @@ def _read_head(text: str, path: str):
         cut = newline + 1
     else:
         return None
-    lines = _split_lines(text[:cut])
+    # The hierarchy is text[:start] when "MOTION" there is a whole keyword at the start of a line.
+    after = text[start + 6:start + 7]
+    line_start = max(text.rfind("\n", 0, start), text.rfind("\r", 0, start)) + 1
+    keyword_line = (after == "" or after.isspace()) and (start == line_start or text[line_start:start].isspace())
+    key = text[:start] if keyword_line else None
     try:
-        header = _read_header(lines, path)
+        cached = _HIERARCHIES.get(key) if key is not None else None
+        if cached is not None:
+            skeleton, i = cached[0].copy(), cached[1]
+            tail = _split_lines(text[line_start:cut])  # the MOTION line to the Frame Time line
+            declared, frames_line, frame_time, k = _read_motion_header(tail, 1, path)
+            if k != len(tail):
+                return None
+            return (skeleton, declared, frames_line + i - 1, frame_time, k + i - 1), text[cut:]
+        lines = _split_lines(text[:cut])
+        skeleton, i = _HierarchyReader(path).read(lines)
+        header = _read_motion_header(lines, i, path)
     except BvhError:
         return None
     if header[-1] != len(lines):
         return None
-    return lines, header, text[cut:]
+    if key is not None and len(_split_lines(text[:line_start] + "MOTION")) == i:  # it stopped at that line
+        if len(_HIERARCHIES) >= _HIERARCHIES_KEPT:
+            _HIERARCHIES.pop(next(iter(_HIERARCHIES)))
+        _HIERARCHIES[key] = (skeleton.copy(), i)
+    return (skeleton, *header), text[cut:]
 
 
 class _HierarchyReader:
@@ -393,7 +418,8 @@ def _frame_values_fast(body: str, declared: int, num_values: int) -> np.ndarray 
 
     if "\r" in body:  # CRLF and lone CR are line breaks too
         body = body.replace("\r\n", "\n").replace("\r", "\n")
-    lines = pc.ascii_trim_whitespace(pc.split_pattern(pa.array([body], pa.large_string()), "\n").flatten())
+    kind = pa.string() if len(body) < 2**31 - 1 else pa.large_string()  # ASCII: characters are bytes
+    lines = pc.ascii_trim_whitespace(pc.split_pattern(pa.array([body], kind), "\n").flatten())
     blank = pc.equal(pc.binary_length(lines), 0)
     if pc.any(blank).as_py():
         lines = lines.filter(pc.invert(blank))

@@ -19,16 +19,19 @@ ROOT_FEATURES = 12
 JOINT_FEATURES = 9
 
 
-def motion_features(skeleton: Skeleton, motion: Motion, positions: np.ndarray | None = None) -> np.ndarray:
+def motion_features(skeleton: Skeleton, motion: Motion, positions: np.ndarray | None = None,
+                    rot6d: np.ndarray | None = None) -> np.ndarray:
     """(F, 12 + 9 (J - 1)) float32: the root's 12-D features then every other joint's 9-D.
-    ``positions`` (F, J, 3): the motion's FK positions, when the caller has them."""
+    ``positions`` (F, J, 3): the motion's FK positions, and ``rot6d`` (F, J, 6): its local
+    rotations in 6D, when the caller has them."""
     if positions is None:
         positions, _ = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)
     root = positions[:, 0]
     velocity = np.diff(root, axis=0, prepend=root[:1])
     if len(root) > 1:
         velocity[0] = velocity[1]
-    rot6d = matrix_to_rotation_6d(motion.rotations)  # (F, J, 6); the root's local = global
+    if rot6d is None:
+        rot6d = matrix_to_rotation_6d(motion.rotations)  # (F, J, 6); the root's local = global
     root_features = np.concatenate([root, rot6d[:, 0], velocity], axis=1)  # (F, 12)
     relative = positions[:, 1:] - root[:, None]  # (F, J-1, 3)
     joint_features = np.concatenate([relative, rot6d[:, 1:]], axis=2).reshape(len(root), -1)
@@ -88,21 +91,29 @@ def _depths(skeleton: Skeleton) -> list[int]:
     return depth
 
 
+def resample_index(motion: Motion, target_fps: float | None) -> tuple[np.ndarray | None, float]:
+    """(source frame of each output frame, output frame time) of :func:`resample`; the index is
+    None when the native rate is kept."""
+    if not target_fps or target_fps >= motion.fps * 0.999:
+        return None, motion.frame_time
+    ratio = motion.fps / target_fps
+    if abs(ratio - round(ratio)) < 1e-3:
+        step = int(round(ratio))
+        return np.arange(0, motion.num_frames, step), motion.frame_time * step
+    count = max(1, int(np.floor((motion.num_frames - 1) / ratio)) + 1)
+    index = np.minimum(np.round(np.arange(count) * ratio).astype(np.int64), motion.num_frames - 1)
+    return index, 1.0 / target_fps
+
+
 def resample(motion: Motion, target_fps: float | None) -> Motion:
     """Resample to ``target_fps`` (None or 0 keeps the native rate).
 
     An integer ratio keeps every k-th frame (60 -> 30 fps keeps every second,
     as SAN and the paper do); any other ratio takes the nearest source frame.
     Never upsamples: a target above the native rate keeps the native rate.
+    Per-frame quantities (FK positions) resample with :func:`resample_index`'s index.
     """
-    if not target_fps or target_fps >= motion.fps * 0.999:
+    index, frame_time = resample_index(motion, target_fps)
+    if index is None:
         return motion
-    ratio = motion.fps / target_fps
-    if abs(ratio - round(ratio)) < 1e-3:
-        step = int(round(ratio))
-        index = np.arange(0, motion.num_frames, step)
-        return Motion(motion.rotations[index], motion.translations[index], motion.frame_time * step)
-    else:
-        count = max(1, int(np.floor((motion.num_frames - 1) / ratio)) + 1)
-        index = np.minimum(np.round(np.arange(count) * ratio).astype(np.int64), motion.num_frames - 1)
-    return Motion(motion.rotations[index], motion.translations[index], 1.0 / target_fps)
+    return Motion(motion.rotations[index], motion.translations[index], frame_time)

@@ -18,6 +18,7 @@ conventions (CMU ``LeftHip``/``LeftCollar``, SMPL ``left_shoulder``,
 
 from __future__ import annotations
 
+import functools
 import re
 
 import numpy as np
@@ -104,7 +105,34 @@ def body_part_groups(skeleton: Skeleton, shared_joints: bool = True) -> list[lis
     With ``shared_joints=False`` (the paper's "w/o share" ablation) the root and
     the spine top belong to the torso only.
     Raises GroupingError naming what is missing.
+    (Groups depend on the names and parents only; they are cached on those, as a
+    library's clips share rigs, and each call gets its own lists.)
     """
+    groups = _groups(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents), shared_joints)
+    return [list(g) for g in groups]
+
+
+class _Rig:
+    """What grouping looks at: names and parents (a stand-in for a Skeleton, for the cache)."""
+
+    def __init__(self, names: tuple[str, ...], parents: tuple[int, ...]):
+        self.names = list(names)
+        self.parents = np.array(parents, dtype=np.int64)
+        self.num_joints = len(names)
+
+    def children(self) -> list[list[int]]:
+        kids: list[list[int]] = [[] for _ in range(self.num_joints)]
+        for j in range(1, self.num_joints):
+            kids[self.parents[j]].append(j)
+        return kids
+
+
+@functools.lru_cache(maxsize=256)
+def _groups(names: tuple[str, ...], parents: tuple[int, ...], shared_joints: bool) -> tuple[tuple[int, ...], ...]:
+    return tuple(tuple(g) for g in _compute_groups(_Rig(names, parents), shared_joints))
+
+
+def _compute_groups(skeleton, shared_joints: bool) -> list[list[int]]:
     children = skeleton.children()
     leaves = [j for j in range(1, skeleton.num_joints) if not children[j]]
     chains: dict[str, list[list[int]]] = {g: [] for g in GROUP_NAMES[1:]}

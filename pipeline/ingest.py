@@ -33,7 +33,7 @@ import pyarrow.parquet as pq
 from . import __version__
 from .bvh import BvhError, parse_bvh_bytes
 from .distributed import map_in_order
-from .features import motion_features, resample, root_rest_height, skeleton_height
+from .features import motion_features, resample, resample_index, root_rest_height, skeleton_height
 from .groups import GroupingError, body_part_groups
 from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, select_joints, with_ancestors
 from .rotations import matrix_to_rotation_6d
@@ -128,8 +128,12 @@ def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton
 _skeleton_row = skeleton_row  # the former private name
 
 
-def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error) -> dict:
-    positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
+              positions=None) -> dict:
+    """One clips.parquet row; ``positions``: the motion's FK positions, when the caller has them."""
+    if positions is None:
+        positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+    rot6d = matrix_to_rotation_6d(motion.rotations)
     return {
         "character": character, "clip": clip, "variant": variant,
         "source_path": task_path, "source_sha256": sha,
@@ -137,9 +141,9 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
         "fps": motion.fps, "frame_time": motion.frame_time,
         "frames": motion.num_frames, "joints": skel.num_joints,
         "root_position": as_float32_list(motion.root_position),
-        "rotation_6d": as_float32_list(matrix_to_rotation_6d(motion.rotations)),
+        "rotation_6d": as_float32_list(rot6d),
         "positions": as_float32_list(positions),
-        "features": as_float32_list(motion_features(skel, motion, positions)),
+        "features": as_float32_list(motion_features(skel, motion, positions, rot6d)),
         "policy_fk_error": fk_error,
     }
 
@@ -165,12 +169,17 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
             data, task.path, rotations_for=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
         kept_skel, kept_motion, kept_index = apply_policy(skeleton, motion, policy)
         groups = body_part_groups(kept_skel)
-        fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion)
+        # One FK pass of the kept joints at the source rate: the policy's error check and the
+        # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
+        positions = forward_kinematics(kept_skel.parents, kept_motion.rotations, kept_motion.translations)[0]
+        fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion, after=positions)
         out_motion = resample(kept_motion, options.fps)
+        index, _ = resample_index(kept_motion, options.fps)
+        out_positions = positions if index is None else positions[index]
         result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
                                               skeleton, groups))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, motion.fps,
-                                      motion.num_frames, kept_skel, out_motion, fk_error))
+                                      motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
         if options.split == "san" and can_san_split(kept_skel):
             split_skel, split_motion = san_split(kept_skel, out_motion)
             split_groups = body_part_groups(split_skel)

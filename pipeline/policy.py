@@ -19,6 +19,7 @@ That is exact when the removed joint does not rotate; otherwise
 
 from __future__ import annotations
 
+import functools
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,18 +87,29 @@ def load_policy(name_or_path: str | Path) -> JointPolicy:
 
 
 def select_joints(skeleton: Skeleton, policy: JointPolicy) -> np.ndarray:
-    """Indices (sorted) of the joints the policy keeps. The root must be kept."""
-    dropped = np.zeros(skeleton.num_joints, dtype=bool)
-    for j, name in enumerate(skeleton.names):
-        parent = skeleton.parents[j]
+    """Indices (sorted) of the joints the policy keeps. The root must be kept.
+    (Cached on the policy and the skeleton's names and parents: a library's clips share rigs.)"""
+    key = (tuple(skeleton.names), tuple(int(p) for p in skeleton.parents))
+    try:
+        hash(policy)
+    except TypeError:  # a policy built with lists: not cacheable
+        return np.array(_kept_joints.__wrapped__(policy, *key), dtype=np.int64)
+    return np.array(_kept_joints(policy, *key), dtype=np.int64)
+
+
+@functools.lru_cache(maxsize=256)
+def _kept_joints(policy: JointPolicy, names: tuple[str, ...], parents: tuple[int, ...]) -> tuple[int, ...]:
+    dropped = [False] * len(names)
+    for j, name in enumerate(names):
+        parent = parents[j]
         dropped[j] = policy.is_dropped(name) or (parent >= 0 and dropped[parent])
-    kept = [j for j, name in enumerate(skeleton.names) if not dropped[j] and policy.is_kept(name)]
+    kept = [j for j, name in enumerate(names) if not dropped[j] and policy.is_kept(name)]
     if not kept or kept[0] != 0:
         raise PolicyError(
-            f"policy {policy.name!r} removes the root joint {skeleton.names[0]!r}; "
+            f"policy {policy.name!r} removes the root joint {names[0]!r}; "
             "the root must match one of keep_substrings"
         )
-    return np.array(kept, dtype=np.int64)
+    return tuple(kept)
 
 
 def reduce_skeleton(skeleton: Skeleton, kept: np.ndarray) -> Skeleton:
@@ -154,16 +166,21 @@ def with_ancestors(skeleton: Skeleton, joints: np.ndarray) -> np.ndarray:
 
 
 def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton,
-                     reduced_motion: Motion) -> float:
+                     reduced_motion: Motion, after: np.ndarray | None = None) -> float:
     """Largest distance (BVH units) between a kept joint's FK position before and
     after the removal, over all frames (FK runs over the kept joints and their
-    ancestors only)."""
+    ancestors only). ``after``: the FK positions of ``reduced_motion``, when the caller
+    has them. When no ancestor of a kept joint was removed, the kept joints' rotations and
+    translations are the original ones, so the error is exactly 0 (no FK of the original)."""
     needed = with_ancestors(skeleton, kept)
+    if after is None:
+        after = forward_kinematics(reduced.parents, reduced_motion.rotations, reduced_motion.translations)[0]
+    if len(needed) == len(kept) and np.isfinite(after).all():
+        return 0.0
     position = {int(j): k for k, j in enumerate(needed)}
     sub_parents = np.array([position[int(skeleton.parents[j])] if skeleton.parents[j] >= 0 else -1 for j in needed])
     before = forward_kinematics(sub_parents, motion.rotations[:, needed], motion.translations[:, needed])[0]
     before = before[:, [position[int(j)] for j in kept]]
-    after = forward_kinematics(reduced.parents, reduced_motion.rotations, reduced_motion.translations)[0]
     return float(np.abs(before - after).max()) if before.size else 0.0
 
 

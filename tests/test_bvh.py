@@ -731,3 +731,26 @@ def test_head_cut_never_changes_the_outcome():
         assert skeleton.names == ref_skeleton.names
         ref_motion = bvh_module.motion_from_channels(ref_skeleton, ref_values, ref_time)
         assert np.array_equal(motion.rotations, ref_motion.rotations)
+
+
+def test_hierarchy_cache_gives_copies_and_the_same_outcome():
+    """Clips sharing a rig reuse its parsed hierarchy: each gets its own copy, its own header
+    and frames, and a file whose MOTION line differs still gets the reference's outcome."""
+    first = humanoid_bvh_text(frames=3, seed=7)
+    second = humanoid_bvh_text(frames=5, seed=8)
+    skeleton, _ = parse_bvh_text(first)
+    skeleton.offsets[:] = 0.0  # a caller's change must not reach the next parse
+    skeleton.names[0] = "Changed"
+    for text in (second, second.replace("\n", "\r\n")):
+        again, motion = parse_bvh_text(text)
+        ref_skeleton, ref_values, ref_time = reference_parse(text)
+        assert again.names == ref_skeleton.names and np.array_equal(again.offsets, ref_skeleton.offsets)
+        ref_motion = bvh_module.motion_from_channels(ref_skeleton, ref_values, ref_time)
+        assert np.array_equal(motion.rotations, ref_motion.rotations) and motion.num_frames == 5
+    for broken in (second.replace("MOTION\n", "MOTIONS\n"), second.replace("MOTION\n", "MOTION\n\n\nFrames: 2\n"),
+                   second.replace("Frames: 5", "Frames: 4")):
+        with pytest.raises(BvhError) as got:
+            parse_bvh_text(broken, "b.bvh")
+        with pytest.raises(BvhError) as want:
+            reference_parse(broken, "b.bvh")
+        assert str(got.value) == str(want.value)
