@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Ingest throughput benchmark: palum-batch vs. bvhio vs. a numpy.loadtxt floor.
 
-All measures run in one process, on the same files (every ``*.bvh`` of one
-character folder, found the way ``ingest`` finds them), in ``--repeats``
+All measures run in one process, on the same files (every ``*.bvh`` of the
+character folders given, found the way ``ingest`` finds them), in ``--repeats``
 rounds; each round runs every measure once, so a burst of load on a shared
 machine hits all rows alike. The table reports the best and the median time
 and MB/s (MB = 10^6 bytes of BVH file, the whole file for every row, so rows
@@ -28,8 +28,11 @@ compare directly).
 
 Usage (bvhio is a benchmark-only dependency: ``pip install bvhio``)::
 
-    python benchmarks/ingest.py --library /path/to/mixamo-unpacked [--character Aj]
+    python benchmarks/ingest.py --library /path/to/mixamo-unpacked [--character Aj [--character BigVegas ...]]
         [--repeats 3] [--json-out results.json] [--profile 5]
+
+``--character`` may be repeated (a library of several characters, so per-run
+start-up does not dominate); ``--character all`` takes every character folder.
 
 ``--library`` (or the environment variable PALUM_MIXAMO_UNPACKED) is a
 folder of ``<Character>/<Clip>.bvh``, i.e. the unpacked archives of
@@ -90,8 +93,7 @@ class BenchError(SystemExit):
 
 # ---------------------------------------------------------------- inputs
 
-def resolve_files(library_arg: str | None, character: str) -> tuple[Path, list[FileTask]]:
-    """The character folder and its files (as ``ingest`` discovers them)."""
+def resolve_library(library_arg: str | None) -> Path:
     if library_arg:
         library, source = Path(library_arg), "--library"
     elif os.environ.get(ENV_LIBRARY):
@@ -102,6 +104,23 @@ def resolve_files(library_arg: str | None, character: str) -> tuple[Path, list[F
            f"shared/data/mixamo) or set {ENV_LIBRARY}")
     if not library.is_dir():
         raise BenchError(f"no BVH library at {library} ({source}); {how}")
+    return library
+
+
+def resolve_characters(library: Path, characters: list[str]) -> list[str]:
+    """The character names, with ``all`` expanded to every character folder of ``library``."""
+    if "all" not in characters:
+        return list(dict.fromkeys(characters))
+    present = sorted(p.name for p in library.iterdir() if p.is_dir() and any(p.glob("*.bvh")))
+    if not present:
+        resolve_files(library, "all")  # raises with the advice for an unpacked library
+    return present
+
+
+def resolve_files(library: Path, character: str) -> tuple[Path, list[FileTask]]:
+    """The character folder and its files (as ``ingest`` discovers them)."""
+    how = (f"pass --library DIR (a folder of <Character>/<Clip>.bvh, the unpacked archives of "
+           f"shared/data/mixamo) or set {ENV_LIBRARY}")
     folder = library / character
     if not folder.is_dir() and library.name == character:
         folder = library  # the character folder itself was given
@@ -247,14 +266,14 @@ def our_measures(paths, datas, tasks, options) -> list[Measure]:
 
 
 
-def ingest_measures(folder, policy, nbytes, nfiles, stack: contextlib.ExitStack) -> list[Measure]:
+def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack) -> list[Measure]:
     from dask.distributed import Client
 
     def one(workers, scheduler=None):
         out = Path(tempfile.mkdtemp(prefix="palum-bench-ingest-"))
         try:
             t0 = time.perf_counter()
-            summary = ingest([folder], out / "ds", policy, fps=30.0, split="none", workers=workers,
+            summary = ingest(list(folders), out / "ds", policy, fps=30.0, split="none", workers=workers,
                              scheduler=scheduler)
             dt = time.perf_counter() - t0
         finally:
@@ -354,7 +373,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--library", help=f"folder of <Character>/*.bvh (default: ${ENV_LIBRARY}, else {DEFAULT_LIBRARY})")
-    parser.add_argument("--character", default="Aj", help="character folder to use (default: %(default)s)")
+    parser.add_argument("--character", action="append", default=None,
+                        help="character folder to use; repeat it for several, 'all' for every one (default: Aj)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds; each runs every measure once (default: %(default)s)")
     parser.add_argument("--fk-mb", type=float, default=3.0,
                         help="MB of files for the slow bvhio FK measure, spread over the set; 0 skips it "
@@ -378,7 +398,13 @@ def main(argv=None):
                              "`pip install bvhio`, or run with --no-bvhio to skip its rows.") from None
 
     started = time.perf_counter()
-    folder, tasks = resolve_files(args.library, args.character)
+    library = resolve_library(args.library)
+    characters = resolve_characters(library, args.character or ["Aj"])
+    folders, tasks = [], []
+    for character in characters:
+        folder, found = resolve_files(library, character)
+        folders.append(folder)
+        tasks += found
     if args.max_files:
         tasks = tasks[:args.max_files]
     paths = [t.path for t in tasks]
@@ -396,7 +422,7 @@ def main(argv=None):
     meta = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
-        "library": str(folder.parent), "character": args.character, "files": len(paths), "mb": nbytes / 1e6,
+        "library": str(library), "characters": characters, "files": len(paths), "mb": nbytes / 1e6,
         "repeats": args.repeats, "python": platform.python_version(), "numpy": np.__version__,
         "bvhio": metadata.version("bvhio") if bvhio is not None else None,
         "processor": platform.processor(), "machine": platform.machine(), "cpu_model": cpu_model(),
@@ -404,7 +430,7 @@ def main(argv=None):
         "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "pipeline_sha256": code_fingerprint("pipeline"), "git": git_state(), "load_before": machine_load(),
     }
-    print(f"{len(paths)} files of {args.character} ({nbytes / 1e6:.2f} MB) from {folder}; "
+    print(f"{len(paths)} files of {', '.join(characters)} ({nbytes / 1e6:.2f} MB) from {library}; "
           f"{args.repeats} rounds; {meta['cpu_model']}, {meta['cpu_count']} CPUs", file=sys.stderr)
 
     # Warm-up outside the timings: imports and first-call costs.
@@ -420,10 +446,10 @@ def main(argv=None):
         measures.append(loadtxt_measure(texts, sizes))
         measures += our_measures(paths, datas, tasks, options)
         if not args.no_dask:
-            full = discover([folder], "folder")
+            full = discover(folders, "folder")
             full_bytes = sum(Path(t.path).stat().st_size for t in full)
             pool = processes_measure(tasks, options, nbytes, stack)  # fork before any Dask threads exist
-            measures += ingest_measures(folder, policy, full_bytes, len(full), stack)
+            measures += ingest_measures(folders, policy, full_bytes, len(full), stack)
             measures.append(pool)
         run_rounds(measures, args.repeats)
     results = [as_row(m) for m in measures]
@@ -434,6 +460,7 @@ def main(argv=None):
     for stat in ("best_mb_s", "median_mb_s"):
         kind = stat.split("_")[0]
         ratios[f"ours_process_over_bvhio_parse_{kind}"] = ratio(results, "ours_process", "bvhio_parse", stat)
+        ratios[f"ingest_w1_over_bvhio_parse_{kind}"] = ratio(results, "ingest_w1", "bvhio_parse", stat)
         ratios[f"ours_parse_over_bvhio_parse_{kind}"] = ratio(results, "ours_parse", "bvhio_parse", stat)
         ratios[f"ours_process_over_bvhio_fk_{kind}"] = ratio(results, "ours_process", "bvhio_fk", stat)
         ratios[f"loadtxt_over_ours_parse_{kind}"] = ratio(results, "loadtxt", "ours_parse", stat)
@@ -445,7 +472,7 @@ def main(argv=None):
 
     out = sys.stdout
     print(f"\npalum-batch ingest benchmark, {meta['date']}", file=out)
-    print(f"{meta['files']} files of {meta['character']}, {meta['mb']:.2f} MB; repeats {meta['repeats']}; "
+    print(f"{meta['files']} files of {', '.join(meta['characters'])}, {meta['mb']:.2f} MB; repeats {meta['repeats']}; "
           f"python {meta['python']}, numpy {meta['numpy']}, bvhio {meta['bvhio']}; "
           f"{meta['cpu_model']} ({meta['machine']}), {meta['cpu_count']} CPUs; "
           f"pipeline code {meta['pipeline_sha256']}\n", file=out)
@@ -465,6 +492,7 @@ def main(argv=None):
         print(f"  {name:<66} {b:6.2f}x best, {m:6.2f}x median{verdict}", file=out)
     print("\nratios (of MB/s):", file=out)
     show("ours parse+policy+FK+features / bvhio parse", "ours_process_over_bvhio_parse", TARGET_RATIO)
+    show("ours ingest workers=1 (the above + Parquet shards) / bvhio parse", "ingest_w1_over_bvhio_parse", TARGET_RATIO)
     show("ours parse / bvhio parse", "ours_parse_over_bvhio_parse")
     fk_row = next((r for r in results if r["key"] == "bvhio_fk"), None)
     sub = "" if fk_row is None or fk_row["files"] == len(paths) else " (bvhio on its subset)"
