@@ -491,30 +491,40 @@ def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: flo
     call. ``joints`` (optional): convert Euler angles only for these joint indices; the
     others keep identity rotations (ingest passes the joints a policy keeps and
     their ancestors, and never looks at the rest)."""
-    wanted = None if joints is None else set(int(j) for j in joints)
+    wanted = None if joints is None else tuple(sorted(set(int(j) for j in joints)))
     num_frames = values.shape[0]
     num_joints = skeleton.num_joints
     rot = rotations.identity((num_frames, num_joints))
     trans = np.broadcast_to(skeleton.offsets, (num_frames, num_joints, 3)).copy()
-    by_order: dict[str, tuple[list[int], list[tuple[int, ...]]]] = {}
+    pos_joints, pos_cols, by_order = _value_columns(tuple(skeleton.channels), wanted)
+    if len(pos_joints):
+        trans[:, pos_joints] = values[:, pos_cols]
+    for order, (members, cols) in by_order:
+        rot[:, members] = rotations.euler_to_matrix(values[:, cols], order)  # angles (F, Jo, 3) in channel order
+    return Motion(rot, trans, float(frame_time))
+
+
+@functools.lru_cache(maxsize=256)
+def _value_columns(channels: tuple[tuple[str, ...], ...], wanted: tuple[int, ...] | None):
+    """Where each joint's values are: (joints with position channels, their X/Y/Z columns,
+    ((Euler order, (joints, their rotation columns in channel order)), ...)); cached per rig."""
+    wanted_set = None if wanted is None else set(wanted)
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     pos_joints, pos_cols = [], []
     column = 0
-    for j, chans in enumerate(skeleton.channels):
+    for j, chans in enumerate(channels):
         order, rot_k, pos_k = _channel_layout(chans)
         if pos_k:
             pos_joints.append(j)
             pos_cols.append([column + k for k in pos_k])
-        if rot_k and (wanted is None or j in wanted):
+        if rot_k and (wanted_set is None or j in wanted_set):
             members, cols = by_order.setdefault(order, ([], []))
             members.append(j)
             cols.append([column + k for k in rot_k])
         column += len(chans)
-    if pos_joints:
-        trans[:, pos_joints] = values[:, np.array(pos_cols)]
-    for order, (members, cols) in by_order.items():
-        angles = values[:, np.array(cols)]  # (F, Jo, 3) in channel order
-        rot[:, members] = rotations.euler_to_matrix(angles, order)
-    return Motion(rot, trans, float(frame_time))
+    as_index = lambda v, shape: np.array(v, dtype=np.int64).reshape(shape)  # noqa: E731
+    return (as_index(pos_joints, (-1,)), as_index(pos_cols, (-1, 3)),
+            tuple((order, (as_index(m, (-1,)), as_index(c, (-1, 3)))) for order, (m, c) in by_order.items()))
 
 
 def motion_to_channels(skeleton: Skeleton, motion: Motion) -> np.ndarray:

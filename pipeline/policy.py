@@ -138,7 +138,7 @@ def reduce_skeleton(skeleton: Skeleton, kept: np.ndarray) -> Skeleton:
 def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton) -> Motion:
     """The motion on ``reduced``: removed ancestors' rotations composed into each kept joint."""
     kept_set = set(int(j) for j in kept)
-    rot = motion.rotations[:, kept].copy()
+    rot = motion.rotations[:, np.asarray(kept, dtype=np.int64)]  # an index array: a copy
     trans = np.broadcast_to(reduced.offsets, (motion.num_frames, len(kept), 3)).copy()
     for k, j in enumerate(kept):
         if skeleton.has_position_channels(int(j)):
