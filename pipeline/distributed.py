@@ -6,7 +6,9 @@ does not depend on which worker finished first. With ``workers <= 1`` and no
 scheduler it runs in this process (no Dask at all); with ``workers >= 2`` it
 starts a local cluster of that many single-threaded processes; with
 ``scheduler`` it connects to an existing cluster. At most ``window`` items are
-in flight, so results never pile up in worker memory.
+in flight, so results never pile up in worker memory. ``stop()``, when given, is asked
+before each new item is handed out: once it is true no more are, and the items already
+handed out are still yielded (so a consumer can clean up after each of them).
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ from typing import Callable, Iterable, Iterator
 
 
 def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, scheduler: str | None = None,
-                 window: int | None = None) -> Iterator:
+                 window: int | None = None, stop: Callable[[], bool] | None = None) -> Iterator:
     if scheduler is None and workers <= 1:
         for item in items:
+            if stop is not None and stop():
+                return
             yield fn(item, *args)
         return
     from dask.distributed import Client, LocalCluster
@@ -42,7 +46,7 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
             future = pending.popleft()
             result = future.result()
             future.release()
-            nxt = next(iterator, None)
+            nxt = None if stop is not None and stop() else next(iterator, None)
             if nxt is not None:
                 pending.append(client.submit(fn, nxt, *args, pure=False))
             yield result

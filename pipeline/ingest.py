@@ -7,8 +7,14 @@ returns a reject with a reason a person can act on.
 
 ``ingest`` drives it over a library (serially, on a local Dask cluster, or on
 an existing scheduler), consumes the results in input order (so the outcome
-does not depend on which worker finished first), and writes shards
-atomically. Bad-input policy: every input file ends up as exactly one clip
+does not depend on which worker finished first), and lands shards
+atomically. On Dask, each worker task (:func:`process_chunk`) converts a chunk
+of files and writes its clip rows to a staged shard, a hidden temporary in the
+dataset's ``clips/``; only the rows' keys travel back. The driver records each
+file as the serial run would and lands the staged shard by a rename (or a
+rewrite without the rows it rejected, e.g. a copy of a file already ingested);
+staged shards that never land are removed (by this run, or by the next one
+after a kill), so a reader only ever sees landed shards. Bad-input policy: every input file ends up as exactly one clip
 row (plus its ``_m`` variant row with ``split="san"``) or one reject row.
 Re-running skips files already recorded (same path and content hash), so an
 interrupted run is completed by the next one, and nothing is duplicated.
@@ -22,6 +28,7 @@ import json
 import os
 import platform
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -39,8 +46,8 @@ from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, se
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
-    FolderBusy, FolderLock, read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard,
-    write_reject_shard,
+    FolderBusy, FolderLock, land_staged_clip_shard, read_columns, remove_stale_temporaries, sha256_bytes,
+    stage_clip_shard, staged_clip_path, write_clip_shard, write_reject_shard,
 )
 from .skeleton import Skeleton, forward_kinematics
 from .split import can_san_split, san_split
@@ -218,6 +225,166 @@ def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
                 f"{offsets[j]:.3g} at joint {skeleton.names[j]!r}, largest |position channel| {largest:.3g}); "
                 "expected BVH units such as centimetres")
 
+
+# ---------------------------------------------------------------- recording results
+
+_ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions", "features")
+
+
+class _Recorder:
+    """The driver's bookkeeping: every result, in input order, becomes clip rows or one reject row,
+    checked against what the dataset (and this run so far) holds; shards land atomically."""
+
+    def __init__(self, dataset: Path, summary: IngestSummary, clip_keys, contents, skeletons, shard_size: int):
+        self.dataset, self.summary, self.shard_size = dataset, summary, shard_size
+        self.clip_keys, self.contents, self.skeletons = clip_keys, contents, skeletons
+        self.clip_buffer: list[dict] = []
+        self.reject_buffer: list[dict] = []
+        self.skeletons_dirty = False
+
+    def reason(self, result: FileResult) -> str | None:
+        """Why ``result`` cannot go in (its own reject, or a clash with what is recorded), or None."""
+        reason = result.reject
+        contents, skeletons, clip_keys = self.contents, self.skeletons, self.clip_keys
+        if reason is None and contents.get(result.sha256, result.path) != result.path:
+            reason = (f"{result.path}: same file contents as {contents[result.sha256]}, which is already in the "
+                      "dataset; a copy would duplicate its clips")
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                known = skeletons.get(clip_row["character"])
+                if known is not None:
+                    mismatch = _skeletons_match(known, skel_row)
+                    if mismatch:
+                        reason = (f"{result.path}: skeleton differs from the one character "
+                                  f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
+                        break
+                previous = clip_keys.get((clip_row["character"], clip_row["clip"]))
+                if previous is not None:
+                    what = "the same file contents" if previous[0] == result.sha256 else "other file contents"
+                    reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
+                              f"the dataset from {what} ({previous[1]}); rename the clip, or ingest changed files "
+                              "into a new --out")
+                    break
+        return reason
+
+    def record(self, result: FileResult, progress, strict: bool, buffer_clips: bool = True) -> bool:
+        """Admit or reject one result; True when the run stops here (``strict`` and a reject).
+        ``buffer_clips=False``: the accepted clip rows are landed by the caller (a staged shard)."""
+        reason = self.reason(result)
+        summary = self.summary
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                if clip_row["character"] not in self.skeletons:
+                    self.skeletons[clip_row["character"]] = skel_row
+                    self.skeletons_dirty = True
+                self.clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
+                self.contents.setdefault(result.sha256, result.path)
+                if buffer_clips:
+                    self.clip_buffer.append(clip_row)
+            summary.clips_written += len(result.clips)
+        else:
+            self.reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
+            summary.rejects_written += 1
+        result.reject = reason
+        if progress is not None:
+            progress(result, summary)
+        if reason is not None and strict:
+            summary.stopped_early = True
+            return True
+        return False
+
+    def write_skeletons(self) -> None:
+        if self.skeletons_dirty:  # before any clip shard of a new character lands
+            rows = [self.skeletons[c] for c in sorted(self.skeletons)]
+            atomic_write_table(self.dataset / "skeletons.parquet", pa.Table.from_pylist(rows, schema=SKELETON_SCHEMA))
+            self.skeletons_dirty = False
+
+    def flush(self) -> None:
+        self.write_skeletons()
+        if self.clip_buffer:
+            write_clip_shard(self.dataset, self.clip_buffer)
+            self.clip_buffer.clear()
+        if self.reject_buffer:
+            write_reject_shard(self.dataset, self.reject_buffer)
+            self.reject_buffer.clear()
+
+
+# ---------------------------------------------------------------- workers that write their own shards
+
+@dataclass
+class ChunkResult:
+    """What a worker sends back for a chunk of files: the results without their arrays, and the
+    staged shard holding every clip row of the chunk, in order (None: the rows travel here instead,
+    arrays included, when the worker could not write into the dataset folder)."""
+    results: list[FileResult]
+    staged: str | None = None
+
+
+def process_chunk(item: tuple[str | None, list[FileTask]], options: IngestOptions) -> ChunkResult:
+    """A worker's task: ``process_file`` on each file of a chunk, then its clip rows written to the
+    staged shard ``item[0]`` (a hidden temporary in the dataset's ``clips/``): only the rows' keys
+    travel back to the driver, which checks them and lands or drops the shard."""
+    stage, tasks = item
+    results = [process_file(task, options) for task in tasks]
+    rows = [row for result in results for row in result.clips]
+    if stage is None or not rows:
+        return ChunkResult(results)
+    try:
+        stage_clip_shard(Path(stage), rows)
+    except OSError:
+        return ChunkResult(results)  # e.g. no shared file system, a full disk: the driver writes them
+    for result in results:
+        result.clips = [{k: v for k, v in row.items() if k not in _ARRAY_COLUMNS} for row in result.clips]
+    return ChunkResult(results, stage)
+
+
+def chunk_size(files: int, workers: int, shard_size: int) -> int:
+    """Files per worker task: about four tasks per worker (so the load evens out), at most a shard."""
+    return max(1, min(shard_size, -(-files // (4 * max(workers, 1)))))
+
+
+def _ingest_on_workers(recorder: _Recorder, todo: list[FileTask], options: IngestOptions, *, workers: int,
+                       scheduler: str | None, progress, strict: bool) -> None:
+    """Workers read, convert and stage the clip shards of chunks of files; the driver consumes the
+    chunks in input order, records each file as it would serially, and lands a chunk's staged shard
+    (a rename, or a rewrite without the rows it rejected) after the skeletons it needs."""
+    dataset = recorder.dataset
+    run = uuid.uuid4().hex[:12]
+    size = chunk_size(len(todo), workers if scheduler is None else 2, recorder.shard_size)
+    chunks = [(str(staged_clip_path(dataset, run, k)), todo[i:i + size])
+              for k, i in enumerate(range(0, len(todo), size))]
+    stopped = False
+    results = map_in_order(process_chunk, chunks, options, workers=workers, scheduler=scheduler,
+                           window=2 * max(workers, 2), stop=lambda: stopped)
+    try:
+        for (_, tasks), chunk in zip(chunks, results):
+            if stopped:  # a strict stop: the chunks already handed out are dropped as they come
+                if chunk.staged is not None:
+                    Path(chunk.staged).unlink(missing_ok=True)
+                continue
+            if chunk.staged is not None and not os.path.exists(chunk.staged):
+                # A worker on another machine staged it where this process cannot see: redo it here.
+                chunk = process_chunk((None, tasks), options)
+            keep, keys, row = [], [], 0
+            for result in chunk.results:
+                first_row = row
+                row += len(result.clips)
+                stopped = recorder.record(result, progress, strict, buffer_clips=chunk.staged is None)
+                if result.reject is None:
+                    keep.extend(range(first_row, row))
+                    keys.extend((c["character"], c["clip"], c["source_sha256"]) for c in result.clips)
+                if stopped:
+                    break
+            recorder.write_skeletons()
+            if chunk.staged is not None:
+                land_staged_clip_shard(dataset, Path(chunk.staged), keep, keys)
+            if stopped or len(recorder.clip_buffer) >= recorder.shard_size \
+                    or len(recorder.reject_buffer) >= recorder.shard_size:
+                recorder.flush()
+    finally:
+        results.close()  # stops a local cluster's workers before the leftovers are removed
+        for path in (dataset / "clips").glob(f".stage-{run}-*"):  # after an error: chunks not landed
+            path.unlink(missing_ok=True)
 
 # ---------------------------------------------------------------- the run
 
@@ -405,66 +572,17 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
         else:
             todo.append(task)
 
-    clip_buffer: list[dict] = []
-    reject_buffer: list[dict] = []
-    skeletons_dirty = False
-
-    def flush():
-        nonlocal skeletons_dirty
-        if skeletons_dirty:
-            rows = [skeletons[c] for c in sorted(skeletons)]
-            atomic_write_table(dataset / "skeletons.parquet", pa.Table.from_pylist(rows, schema=SKELETON_SCHEMA))
-            skeletons_dirty = False
-        if clip_buffer:
-            write_clip_shard(dataset, clip_buffer)
-            clip_buffer.clear()
-        if reject_buffer:
-            write_reject_shard(dataset, reject_buffer)
-            reject_buffer.clear()
-
-    window = max(4, 4 * max(workers, 1))
-    for result in map_in_order(process_file, todo, options, workers=workers, scheduler=scheduler, window=window):
-        reason = result.reject
-        if reason is None and contents.get(result.sha256, result.path) != result.path:
-            reason = (f"{result.path}: same file contents as {contents[result.sha256]}, which is already in the "
-                      "dataset; a copy would duplicate its clips")
-        if reason is None:
-            for clip_row, skel_row in zip(result.clips, result.skeletons):
-                known = skeletons.get(clip_row["character"])
-                if known is not None:
-                    mismatch = _skeletons_match(known, skel_row)
-                    if mismatch:
-                        reason = (f"{result.path}: skeleton differs from the one character "
-                                  f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
-                        break
-                previous = clip_keys.get((clip_row["character"], clip_row["clip"]))
-                if previous is not None:
-                    what = "the same file contents" if previous[0] == result.sha256 else "other file contents"
-                    reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
-                              f"the dataset from {what} ({previous[1]}); rename the clip, or ingest changed files "
-                              "into a new --out")
-                    break
-        if reason is None:
-            for clip_row, skel_row in zip(result.clips, result.skeletons):
-                if clip_row["character"] not in skeletons:
-                    skeletons[clip_row["character"]] = skel_row
-                    skeletons_dirty = True
-                clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
-                contents.setdefault(result.sha256, result.path)
-                clip_buffer.append(clip_row)
-            summary.clips_written += len(result.clips)
-        else:
-            reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
-            summary.rejects_written += 1
-        result.reject = reason
-        if progress is not None:
-            progress(result, summary)
-        if reason is not None and strict:
-            summary.stopped_early = True
-            break
-        if len(clip_buffer) >= shard_size or len(reject_buffer) >= shard_size:
-            flush()
-    flush()
+    recorder = _Recorder(dataset, summary, clip_keys, contents, skeletons, shard_size)
+    if scheduler is None and workers <= 1:
+        for result in map_in_order(process_file, todo, options):
+            if recorder.record(result, progress, strict):
+                break
+            if len(recorder.clip_buffer) >= shard_size or len(recorder.reject_buffer) >= shard_size:
+                recorder.flush()
+    else:
+        _ingest_on_workers(recorder, todo, options, workers=workers, scheduler=scheduler, progress=progress,
+                           strict=strict)
+    recorder.flush()
 
     summary.characters = sorted(skeletons)
     summary.seconds = time.perf_counter() - started

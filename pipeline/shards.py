@@ -142,29 +142,75 @@ def atomic_write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode("utf-8"))
 
 
+def _write_parquet(table: pa.Table, path: Path, float_columns: list[str] | None = None) -> None:
+    """zstd Parquet at ``path`` (not atomic by itself), flushed to disk."""
+    float_columns = [c for c in (float_columns or []) if c.split(".")[0] in table.column_names]
+    string_like = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    pq.write_table(
+        table, path, compression="zstd",
+        use_dictionary=string_like or False,
+        use_byte_stream_split=float_columns or False,
+    )
+    with open(path, "rb+") as handle:
+        os.fsync(handle.fileno())
+
+
 def atomic_write_table(path: Path, table: pa.Table, float_columns: list[str] | None = None) -> None:
     """Write ``table`` as zstd Parquet at ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    float_columns = [c for c in (float_columns or []) if c.split(".")[0] in table.column_names]
-    string_like = [f.name for f in table.schema if pa.types.is_string(f.type)]
     with _Temporary(path) as tmp:
-        pq.write_table(
-            table, tmp, compression="zstd",
-            use_dictionary=string_like or False,
-            use_byte_stream_split=float_columns or False,
-        )
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
+        _write_parquet(table, tmp, float_columns)
         os.replace(tmp, path)
+
+
+def clip_shard_path(dataset: Path, keys: list[tuple[str, str, str]]) -> Path:
+    """``clips/part-<hash>.parquet`` for the rows with these (character, clip, source_sha256) keys:
+    the name depends on the rows only, not on who wrote them or in which order."""
+    key = sha256_bytes("\n".join(sorted(f"{c}/{k}/{s}" for c, k, s in keys)).encode())
+    return Path(dataset) / "clips" / f"part-{key[:16]}.parquet"
 
 
 def write_clip_shard(dataset: Path, rows: list[dict]) -> Path:
     """Write clip rows as a new shard ``clips/part-<content hash>.parquet``."""
     table = pa.Table.from_pylist(rows, schema=CLIP_SCHEMA)
-    key = sha256_bytes("\n".join(sorted(f"{r['character']}/{r['clip']}/{r['source_sha256']}" for r in rows)).encode())
-    path = Path(dataset) / "clips" / f"part-{key[:16]}.parquet"
+    path = clip_shard_path(dataset, [(r["character"], r["clip"], r["source_sha256"]) for r in rows])
     atomic_write_table(path, table, _FLOAT_COLUMNS)
+    return path
+
+
+def staged_clip_path(dataset: Path, run: str, index: int) -> Path:
+    """Where an ingest worker stages the clip rows of its ``index``-th chunk of run ``run``: a hidden
+    temporary in ``clips/`` (no reader sees it; the next run removes what a killed run left)."""
+    return Path(dataset) / "clips" / f".stage-{run}-{index:06d}.parquet.tmp"
+
+
+def stage_clip_shard(path: Path, rows: list[dict]) -> None:
+    """Write clip rows to a staged (hidden, not yet landed) shard; removed again if the write fails."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        _write_parquet(pa.Table.from_pylist(rows, schema=CLIP_SCHEMA), path, _FLOAT_COLUMNS)
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+
+
+def land_staged_clip_shard(dataset: Path, staged: Path, keep: list[int], keys: list[tuple[str, str, str]]) -> Path | None:
+    """Land the rows ``keep`` (indices, in order) of a staged shard as ``clips/part-<hash>.parquet``:
+    a rename when every row is kept (atomic), else an atomic write of those rows; the staged file is
+    gone afterwards. ``keys``: the kept rows' (character, clip, source_sha256). None when none is kept."""
+    staged = Path(staged)
+    if not keep:
+        staged.unlink(missing_ok=True)
+        return None
+    path = clip_shard_path(dataset, keys)
+    table = pq.read_table(staged)
+    if len(keep) == table.num_rows:
+        os.replace(staged, path)
+    else:
+        atomic_write_table(path, table.take(pa.array(keep, pa.int64())), _FLOAT_COLUMNS)
+        staged.unlink(missing_ok=True)
     return path
 
 
