@@ -21,8 +21,10 @@ compare directly).
                         split none; serial, one core
   6. ingest             ``pipeline.ingest.ingest`` into a fresh temp dir with
                         workers=1 and workers=2 (local Dask cluster; start-up
-                        included), the cluster start-up alone, and workers=2
-                        on an already started cluster (start-up excluded);
+                        included; the workers write their own staged shards),
+                        the cluster start-up alone, and workers=2 on an
+                        already started cluster (start-up excluded; the peak
+                        RSS of its workers is reported after the rounds);
                         and, as this machine's parallel ceiling, process_file
                         split over 2 plain processes (no Dask, 6e)
 
@@ -300,7 +302,7 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
                 return ""
             return f"close takes best {min(closes):.2f}s / median {statistics.median(closes):.2f}s more"
 
-    return [
+    measures = [
         Measure("ingest_w1", "6a. ingest workers=1", nfiles, nbytes, lambda: one(1),
                 "fresh temp dir each time; serial in this process"),
         Measure("ingest_w2", "6b. ingest workers=2 (incl. cluster start)", nfiles, nbytes, lambda: one(2),
@@ -310,6 +312,19 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
                 lambda: one(2, scheduler=warm.scheduler_address),
                 "ingest(scheduler=address) of a started, warmed-up LocalCluster(2): start-up excluded"),
     ]
+    return measures, warm
+
+
+def _peak_rss_mb() -> float:
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def worker_memory(cluster) -> list[float]:
+    """Peak RSS (MB) of each worker process of ``cluster``, after the rounds."""
+    from dask.distributed import Client
+    with Client(cluster) as client:
+        return sorted(client.run(_peak_rss_mb).values())
 
 
 def _process_chunk(tasks, options) -> int:
@@ -449,9 +464,12 @@ def main(argv=None):
             full = discover(folders, "folder")
             full_bytes = sum(Path(t.path).stat().st_size for t in full)
             pool = processes_measure(tasks, options, nbytes, stack)  # fork before any Dask threads exist
-            measures += ingest_measures(folders, policy, full_bytes, len(full), stack)
+            more, warm = ingest_measures(folders, policy, full_bytes, len(full), stack)
+            measures += more
             measures.append(pool)
         run_rounds(measures, args.repeats)
+        if not args.no_dask:
+            meta["worker_peak_rss_mb"] = worker_memory(warm)
     results = [as_row(m) for m in measures]
     for r in results:
         r["note"] = str(r["note"])
@@ -467,6 +485,9 @@ def main(argv=None):
         ratios[f"processes_2_over_1_{kind}"] = ratio(results, "processes_2", "ours_process", stat)
         ratios[f"ingest_speedup_2w_over_1w_incl_startup_{kind}"] = ratio(results, "ingest_w2", "ingest_w1", stat)
         ratios[f"ingest_speedup_2w_over_1w_excl_startup_{kind}"] = ratio(results, "ingest_w2_warm", "ingest_w1", stat)
+        ratios[f"ingest_efficiency_2w_incl_startup_{kind}"] = (
+            None if ratios[f"ingest_speedup_2w_over_1w_incl_startup_{kind}"] is None
+            else ratios[f"ingest_speedup_2w_over_1w_incl_startup_{kind}"] / 2)
     meta["seconds"] = time.perf_counter() - started
     meta["load_after"] = machine_load()
 
@@ -498,9 +519,13 @@ def main(argv=None):
     sub = "" if fk_row is None or fk_row["files"] == len(paths) else " (bvhio on its subset)"
     show(f"ours parse+policy+FK+features / bvhio parse+FK{sub}", "ours_process_over_bvhio_fk")
     show("numpy.loadtxt floor / ours parse", "loadtxt_over_ours_parse")
-    show("ingest 2 workers / 1 worker, incl. cluster start-up", "ingest_speedup_2w_over_1w_incl_startup")
+    show("ingest 2 workers / 1 worker, incl. cluster start-up", "ingest_speedup_2w_over_1w_incl_startup", 1.6)
+    show("  scaling efficiency (speed-up / 2 workers), incl. start-up", "ingest_efficiency_2w_incl_startup")
     show("ingest 2 workers / 1 worker, excl. cluster start-up", "ingest_speedup_2w_over_1w_excl_startup")
     show("process_file 2 plain processes / 1 (this machine's ceiling)", "processes_2_over_1")
+    if meta.get("worker_peak_rss_mb"):
+        print(f"  ingest worker peak RSS (pre-started cluster, after all rounds): "
+              f"{', '.join(f'{v:.0f} MB' for v in meta['worker_peak_rss_mb'])}", file=out)
     print(f"\nbenchmark wall time {meta['seconds']:.0f}s; machine load before: {meta['load_before']}; "
           f"after: {meta['load_after']}", file=out)
 
