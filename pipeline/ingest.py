@@ -377,7 +377,8 @@ def _ingest_on_workers(recorder: _Recorder, todo: list[FileTask], options: Inges
                     break
             recorder.write_skeletons()
             if chunk.staged is not None:
-                land_staged_clip_shard(dataset, Path(chunk.staged), keep, keys)
+                staged_rows = sum(len(r.clips) for r in chunk.results)  # all of them, also after a stop
+                land_staged_clip_shard(dataset, Path(chunk.staged), staged_rows, keep, keys)
             if stopped or len(recorder.clip_buffer) >= recorder.shard_size \
                     or len(recorder.reject_buffer) >= recorder.shard_size:
                 recorder.flush()

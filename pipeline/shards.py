@@ -196,19 +196,21 @@ def stage_clip_shard(path: Path, rows: list[dict]) -> None:
         raise
 
 
-def land_staged_clip_shard(dataset: Path, staged: Path, keep: list[int], keys: list[tuple[str, str, str]]) -> Path | None:
-    """Land the rows ``keep`` (indices, in order) of a staged shard as ``clips/part-<hash>.parquet``:
-    a rename when every row is kept (atomic), else an atomic write of those rows; the staged file is
-    gone afterwards. ``keys``: the kept rows' (character, clip, source_sha256). None when none is kept."""
+def land_staged_clip_shard(dataset: Path, staged: Path, rows: int, keep: list[int],
+                           keys: list[tuple[str, str, str]]) -> Path | None:
+    """Land the rows ``keep`` (indices, in order) of a staged shard of ``rows`` rows as
+    ``clips/part-<hash>.parquet``: a rename when every row is kept (atomic; the common case, which
+    never reads the shard), else an atomic write of those rows; the staged file is gone afterwards.
+    ``keys``: the kept rows' (character, clip, source_sha256). None when none is kept."""
     staged = Path(staged)
     if not keep:
         staged.unlink(missing_ok=True)
         return None
     path = clip_shard_path(dataset, keys)
-    table = pq.read_table(staged)
-    if len(keep) == table.num_rows:
+    if len(keep) == rows:
         os.replace(staged, path)
     else:
+        table = pq.read_table(staged)
         atomic_write_table(path, table.take(pa.array(keep, pa.int64())), _FLOAT_COLUMNS)
         staged.unlink(missing_ok=True)
     return path

@@ -128,3 +128,24 @@ def test_process_chunk_sends_keys_not_arrays(library, tmp_path):
         assert result.reject is None and "features" not in result.clips[0] and "clip" in result.clips[0]
     inline = process_chunk((None, tasks), options)
     assert inline.staged is None and inline.results[0].clips[0]["features"].size > 0
+
+
+def test_a_strict_stop_inside_a_chunk_lands_only_the_rows_before_it(tmp_path, scheduler):
+    """24 files, chunks of 3: file 10 is bad, in the middle of a chunk whose staged shard also holds
+    file 11's rows; only files 0-9 land, as in a serial run."""
+    from bad_inputs import bad_cases, write_humanoid_bvh
+    from pipeline.ingest import chunk_size
+    folder = tmp_path / "lib" / "Hero"
+    case = next(c for c in bad_cases(include_deep=False) if c.name not in ("no_hips", "no_arms", "huge_offset"))
+    for i in range(24):
+        if i == 10:
+            (folder / f"{i:02d}.bvh").write_bytes(case.data)
+        else:
+            write_humanoid_bvh(folder / f"{i:02d}.bvh", frames=3, seed=i)
+    assert chunk_size(24, 2, 64) == 3
+    for kwargs in ({}, {"scheduler": scheduler}):
+        out = tmp_path / f"ds{len(kwargs)}"
+        summary = ingest([tmp_path / "lib"], out, MIXAMO, strict=True, **kwargs)
+        assert summary.stopped_early and summary.clips_written == 10 and summary.rejects_written == 1
+        assert sorted(open_dataset(out).clip_table()["clip"]) == [f"{i:02d}" for i in range(10)]
+        _no_staged(out)
