@@ -126,6 +126,14 @@ def parse_bvh_text(text: str, path: str = "<string>", rotations_for=None) -> tup
     count; anything else, and every malformed block, goes to :func:`_frame_values_reference`
     (``numpy.loadtxt``, then Python line by line), which names the bad line. Both give the same
     float64 values (each decimal string correctly rounded)."""
+    skeleton, values, frame_time, joints = _read_values(text, path, rotations_for)
+    return skeleton, motion_from_channels(skeleton, values, frame_time, joints)
+
+
+def _read_values(text: str, path: str, after_hierarchy=None):
+    """(skeleton, channel values (F, C) in file order, frame time, ``after_hierarchy(skeleton)``):
+    the phases of :func:`parse_bvh_text` without the conversion to a Motion. ``after_hierarchy``
+    runs once the hierarchy is read, before the frames (so its errors come first, as they always have)."""
     text = text.lstrip("\ufeff")
     if not text or text.isspace():
         _fail(path, 0, "empty file (expected HIERARCHY)")
@@ -135,14 +143,14 @@ def parse_bvh_text(text: str, path: str = "<string>", rotations_for=None) -> tup
         skeleton, declared, frames_line, frame_time, i = _read_header(lines, path)
     else:
         (skeleton, declared, frames_line, frame_time, i), body = head
-    joints = rotations_for(skeleton) if rotations_for is not None else None
+    hooked = after_hierarchy(skeleton) if after_hierarchy is not None else None
     num_values = sum(len(c) for c in skeleton.channels)
     values = _frame_values_fast(body, declared, num_values) if body is not None else None
     if values is None:
         if body is not None:  # only the head was read: split the whole file for the line numbers
             lines = _split_lines(text)
         values = _frame_values_reference(lines, i, declared, frames_line, num_values, path)
-    return skeleton, motion_from_channels(skeleton, values, frame_time, joints)
+    return skeleton, values, frame_time, hooked
 
 
 def _read_header(lines: list[str], path: str):
@@ -504,15 +512,42 @@ def motion_from_channels(skeleton: Skeleton, values: np.ndarray, frame_time: flo
     return Motion(rot, trans, float(frame_time))
 
 
+def motion_of_joints(skeleton: Skeleton, values: np.ndarray, frame_time: float, joints) -> Motion:
+    """The Motion of ``joints`` only (sorted indices, every ancestor of a joint included, as
+    :meth:`Skeleton.subset` takes them): (F, len(joints)) rotations and translations, each joint's
+    exactly as :func:`motion_from_channels` gives it. Ingest converts no other joint."""
+    joints = np.asarray(joints, dtype=np.int64)
+    num_frames = values.shape[0]
+    rot = rotations.identity((num_frames, len(joints)))
+    trans = np.broadcast_to(skeleton.offsets[joints], (num_frames, len(joints), 3)).copy()
+    pos_joints, pos_cols, by_order = _value_columns(tuple(skeleton.channels[j] for j in joints), None,
+                                                    tuple(_first_columns(tuple(skeleton.channels))[joints]))
+    if len(pos_joints):
+        trans[:, pos_joints] = values[:, pos_cols]
+    for order, (members, cols) in by_order:
+        rot[:, members] = rotations.euler_to_matrix(values[:, cols], order)
+    return Motion(rot, trans, float(frame_time))
+
+
 @functools.lru_cache(maxsize=256)
-def _value_columns(channels: tuple[tuple[str, ...], ...], wanted: tuple[int, ...] | None):
+def _first_columns(channels: tuple[tuple[str, ...], ...]) -> np.ndarray:
+    """Each joint's first column in the (F, C) value table."""
+    return np.cumsum([0] + [len(c) for c in channels[:-1]]).astype(np.int64)
+
+
+@functools.lru_cache(maxsize=256)
+def _value_columns(channels: tuple[tuple[str, ...], ...], wanted: tuple[int, ...] | None,
+                   first: tuple[int, ...] | None = None):
     """Where each joint's values are: (joints with position channels, their X/Y/Z columns,
-    ((Euler order, (joints, their rotation columns in channel order)), ...)); cached per rig."""
+    ((Euler order, (joints, their rotation columns in channel order)), ...)); cached per rig.
+    ``first``: each joint's first column (default: the joints' channels laid out one after another)."""
     wanted_set = None if wanted is None else set(wanted)
     by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     pos_joints, pos_cols = [], []
     column = 0
     for j, chans in enumerate(channels):
+        if first is not None:
+            column = first[j]
         order, rot_k, pos_k = _channel_layout(chans)
         if pos_k:
             pos_joints.append(j)
@@ -559,17 +594,27 @@ def read_bvh(path: str | os.PathLike) -> tuple[Skeleton, Motion]:
 def parse_bvh_bytes(data: bytes, path: str = "<bytes>", rotations_for=None) -> tuple[Skeleton, Motion]:
     """Parse BVH bytes (UTF-8). ``rotations_for(skeleton) -> joint indices`` limits
     which joints get rotation matrices (the others stay identity)."""
-    if not data.strip():
+    return parse_bvh_text(_decode(data, path), path, rotations_for)
+
+
+def read_bvh_values(data: bytes, path: str = "<bytes>", after_hierarchy=None):
+    """BVH bytes -> (skeleton, channel values (F, C) float64 in file order, frame time in seconds,
+    ``after_hierarchy(skeleton)``): everything :func:`parse_bvh_bytes` checks, without building a
+    Motion (see :func:`motion_of_joints`). ``after_hierarchy`` runs before the frames are read."""
+    return _read_values(_decode(data, path), path, after_hierarchy)
+
+
+def _decode(data: bytes, path: str) -> str:
+    if not data or data.isspace():
         _fail(path, 0, "empty file (expected HIERARCHY)")
     nul = data.find(b"\x00", 0, 65536)
     if nul >= 0:
         _fail(path, data[:nul].count(b"\n") + 1, "binary data (NUL bytes), not a BVH text file")
     try:
-        text = data.decode("utf-8-sig")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as error:
         line_no = data[: error.start].count(b"\n") + 1
         _fail(path, line_no, f"text is not valid UTF-8 (byte 0x{data[error.start]:02x}; joint names must be UTF-8)")
-    return parse_bvh_text(text, path, rotations_for)
 
 
 _MAX_INDENT = 64

@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import __version__
-from .bvh import BvhError, parse_bvh_bytes
+from .bvh import BvhError, motion_of_joints, read_bvh_values
 from .distributed import map_in_order
 from .features import motion_features, resample, resample_index, root_rest_height, skeleton_height
 from .groups import GroupingError, body_part_groups
@@ -171,15 +171,19 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     result = FileResult(task.path, sha)
     try:
         policy = JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.policy.items()})
-        # Only joints the policy keeps, and their ancestors, need rotation matrices.
-        skeleton, motion = parse_bvh_bytes(
-            data, task.path, rotations_for=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
-        kept_skel, kept_motion, kept_index = apply_policy(skeleton, motion, policy)
+        # Only the joints the policy keeps, and their ancestors, are ever looked at: the motion is
+        # built for those alone (the policy keeps the same joints of that sub-skeleton).
+        skeleton, values, frame_time, needed = read_bvh_values(
+            data, task.path, after_hierarchy=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
+        sub_skel = skeleton.subset(needed)
+        motion = motion_of_joints(skeleton, values, frame_time, needed)
+        kept_skel, kept_motion, kept_sub = apply_policy(sub_skel, motion, policy)
+        kept_index = needed[kept_sub]
         groups = body_part_groups(kept_skel)
         # One FK pass of the kept joints at the source rate: the policy's error check and the
         # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
         positions = forward_kinematics(kept_skel.parents, kept_motion.rotations, kept_motion.translations)[0]
-        fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion, after=positions)
+        fk_error = removal_fk_error(sub_skel, motion, kept_sub, kept_skel, kept_motion, after=positions)
         out_motion = resample(kept_motion, options.fps)
         index, _ = resample_index(kept_motion, options.fps)
         out_positions = positions if index is None else positions[index]
@@ -195,7 +199,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
                                                   range(split_skel.num_joints), split_skel, split_groups))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
                                           motion.num_frames, split_skel, split_motion, fk_error))
-        _check_finite(result, skeleton, motion)
+        _check_finite(result, skeleton, values)
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)
         if not message.startswith(task.path):
@@ -209,17 +213,19 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     return result
 
 
-def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
+def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:
     """Huge but finite BVH values (an OFFSET of 1e39) overflow FK or float32 into
-    inf; reject them rather than store non-finite features."""
+    inf; reject them rather than store non-finite features. ``values``: the file's (F, C) channels."""
     for row in result.clips:
         bad = [c for c in ("root_position", "rotation_6d", "positions", "features", "policy_fk_error")
                if not np.isfinite(row[c]).all()]
         if bad:
             offsets = np.abs(skeleton.offsets).max(axis=1)
             j = int(np.argmax(offsets))
-            moved = [k for k in range(skeleton.num_joints) if skeleton.has_position_channels(k)]
-            largest = float(np.abs(motion.translations[:, moved]).max()) if moved else 0.0
+            first = np.cumsum([0] + [len(c) for c in skeleton.channels])
+            columns = [first[k] + i for k, chans in enumerate(skeleton.channels)
+                       for i, c in enumerate(chans) if c.lower().endswith("position")]
+            largest = float(np.abs(values[:, columns]).max()) if columns else 0.0
             raise ValueError(
                 f"values too large: the clip's {', '.join(bad)} overflow float32 (largest |OFFSET| "
                 f"{offsets[j]:.3g} at joint {skeleton.names[j]!r}, largest |position channel| {largest:.3g}); "

@@ -107,6 +107,16 @@ class Skeleton:
         )
         return "|".join(edges)
 
+    def subset(self, joints) -> "Skeleton":
+        """The skeleton of ``joints`` only (sorted indices that include every ancestor of each),
+        renumbered in that order, with their offsets, channels and End Sites."""
+        joints = [int(j) for j in joints]
+        index = {j: k for k, j in enumerate(joints)}
+        parents = [index[int(self.parents[j])] if self.parents[j] >= 0 else -1 for j in joints]
+        return Skeleton([self.names[j] for j in joints], np.array(parents), self.offsets[joints].copy(),
+                        [self.channels[j] for j in joints],
+                        {index[j]: off.copy() for j, off in self.end_sites.items() if j in index})
+
     def copy(self) -> "Skeleton":
         return dataclasses.replace(
             self,
