@@ -280,12 +280,16 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
             dt = time.perf_counter() - t0
         finally:
             shutil.rmtree(out, ignore_errors=True)
-        if summary.clips_written != nfiles or summary.rejects_written:
+        if summary.clips_written + summary.rejects_written != nfiles:
             raise RuntimeError(f"ingest wrote {summary.clips_written} clips, {summary.rejects_written} rejects "
                                f"of {nfiles} files")
+        outcomes.add((summary.clips_written, summary.rejects_written))
+        if len(outcomes) > 1:
+            raise RuntimeError(f"ingest runs disagree: (clips, rejects) {sorted(outcomes)}")
         return dt
 
     closes: list[float] = []
+    outcomes: set[tuple[int, int]] = set()  # (clips, rejects) of every ingest run: all must agree
 
     def start():
         return time_cluster_start(closes)
@@ -304,7 +308,7 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
 
     measures = [
         Measure("ingest_w1", "6a. ingest workers=1", nfiles, nbytes, lambda: one(1),
-                "fresh temp dir each time; serial in this process"),
+                IngestNote("fresh temp dir each time; serial in this process", outcomes)),
         Measure("ingest_w2", "6b. ingest workers=2 (incl. cluster start)", nfiles, nbytes, lambda: one(2),
                 "ingest starts and closes its own LocalCluster(2 processes)"),
         Measure("cluster_start", "6c. LocalCluster(2) start (Client ready)", 0, None, start, StartNote()),
@@ -313,6 +317,18 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
                 "ingest(scheduler=address) of a started, warmed-up LocalCluster(2): start-up excluded"),
     ]
     return measures, warm
+
+
+class IngestNote:
+    """A row's note, with the (clips, rejects) every ingest run wrote (filled in by the rounds)."""
+
+    def __init__(self, text: str, outcomes: set):
+        self.text, self.outcomes = text, outcomes
+
+    def __str__(self):
+        got = "; ".join(f"{c} clips + {r} rejects (a reject is a file the dataset refuses, e.g. a byte-identical "
+                        "copy of another file)" for c, r in sorted(self.outcomes))
+        return f"{self.text}; every run wrote {got}" if got else self.text
 
 
 def _peak_rss_mb() -> float:
