@@ -207,8 +207,8 @@ def _read_head(text: str, path: str):
     if header[-1] != len(lines):
         return None
     if key is not None and len(_split_lines(text[:line_start] + "MOTION")) == i:  # it stopped at that line
-        if len(_HIERARCHIES) >= _HIERARCHIES_KEPT:
-            _HIERARCHIES.pop(next(iter(_HIERARCHIES)))
+        if len(_HIERARCHIES) >= _HIERARCHIES_KEPT:  # drop the oldest (tolerant of another thread doing so)
+            _HIERARCHIES.pop(next(iter(_HIERARCHIES), None), None)
         _HIERARCHIES[key] = (skeleton.copy(), i)
     return (skeleton, *header), text[cut:]
 
