@@ -7,8 +7,14 @@ returns a reject with a reason a person can act on.
 
 ``ingest`` drives it over a library (serially, on a local Dask cluster, or on
 an existing scheduler), consumes the results in input order (so the outcome
-does not depend on which worker finished first), and writes shards
-atomically. Bad-input policy: every input file ends up as exactly one clip
+does not depend on which worker finished first), and lands shards
+atomically. On Dask, each worker task (:func:`process_chunk`) converts a chunk
+of files and writes its clip rows to a staged shard, a hidden temporary in the
+dataset's ``clips/``; only the rows' keys travel back. The driver records each
+file as the serial run would and lands the staged shard by a rename (or a
+rewrite without the rows it rejected, e.g. a copy of a file already ingested);
+staged shards that never land are removed (by this run, or by the next one
+after a kill), so a reader only ever sees landed shards. Bad-input policy: every input file ends up as exactly one clip
 row (plus its ``_m`` variant row with ``split="san"``) or one reject row.
 Re-running skips files already recorded (same path and content hash), so an
 interrupted run is completed by the next one, and nothing is duplicated.
@@ -22,6 +28,7 @@ import json
 import os
 import platform
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -31,16 +38,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import __version__
-from .bvh import BvhError, parse_bvh_bytes
+from .bvh import BvhError, motion_of_joints, read_bvh_values
 from .distributed import map_in_order
-from .features import motion_features, resample, root_rest_height, skeleton_height
+from .features import motion_features, resample, resample_index, root_rest_height, skeleton_height
 from .groups import GroupingError, body_part_groups
 from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, select_joints, with_ancestors
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
-    FolderBusy, FolderLock, read_columns, remove_stale_temporaries, sha256_bytes, write_clip_shard,
-    write_reject_shard,
+    FolderBusy, FolderLock, land_staged_clip_shard, read_columns, remove_stale_temporaries, sha256_bytes,
+    stage_clip_shard, staged_clip_path, write_clip_shard, write_reject_shard,
 )
 from .skeleton import Skeleton, forward_kinematics
 from .split import can_san_split, san_split
@@ -128,8 +135,12 @@ def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton
 _skeleton_row = skeleton_row  # the former private name
 
 
-def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error) -> dict:
-    positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
+              positions=None) -> dict:
+    """One clips.parquet row; ``positions``: the motion's FK positions, when the caller has them."""
+    if positions is None:
+        positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+    rot6d = matrix_to_rotation_6d(motion.rotations)
     return {
         "character": character, "clip": clip, "variant": variant,
         "source_path": task_path, "source_sha256": sha,
@@ -137,9 +148,9 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
         "fps": motion.fps, "frame_time": motion.frame_time,
         "frames": motion.num_frames, "joints": skel.num_joints,
         "root_position": as_float32_list(motion.root_position),
-        "rotation_6d": as_float32_list(matrix_to_rotation_6d(motion.rotations)),
+        "rotation_6d": as_float32_list(rot6d),
         "positions": as_float32_list(positions),
-        "features": as_float32_list(motion_features(skel, motion, positions)),
+        "features": as_float32_list(motion_features(skel, motion, positions, rot6d)),
         "policy_fk_error": fk_error,
     }
 
@@ -160,17 +171,26 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     result = FileResult(task.path, sha)
     try:
         policy = JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.policy.items()})
-        # Only joints the policy keeps, and their ancestors, need rotation matrices.
-        skeleton, motion = parse_bvh_bytes(
-            data, task.path, rotations_for=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
-        kept_skel, kept_motion, kept_index = apply_policy(skeleton, motion, policy)
+        # Only the joints the policy keeps, and their ancestors, are ever looked at: the motion is
+        # built for those alone (the policy keeps the same joints of that sub-skeleton).
+        skeleton, values, frame_time, needed = read_bvh_values(
+            data, task.path, after_hierarchy=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
+        sub_skel = skeleton.subset(needed)
+        motion = motion_of_joints(skeleton, values, frame_time, needed)
+        kept_skel, kept_motion, kept_sub = apply_policy(sub_skel, motion, policy)
+        kept_index = needed[kept_sub]
         groups = body_part_groups(kept_skel)
-        fk_error = removal_fk_error(skeleton, motion, kept_index, kept_skel, kept_motion)
+        # One FK pass of the kept joints at the source rate: the policy's error check and the
+        # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
+        positions = forward_kinematics(kept_skel.parents, kept_motion.rotations, kept_motion.translations)[0]
+        fk_error = removal_fk_error(sub_skel, motion, kept_sub, kept_skel, kept_motion, after=positions)
         out_motion = resample(kept_motion, options.fps)
+        index, _ = resample_index(kept_motion, options.fps)
+        out_positions = positions if index is None else positions[index]
         result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
                                               skeleton, groups))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, motion.fps,
-                                      motion.num_frames, kept_skel, out_motion, fk_error))
+                                      motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
         if options.split == "san" and can_san_split(kept_skel):
             split_skel, split_motion = san_split(kept_skel, out_motion)
             split_groups = body_part_groups(split_skel)
@@ -179,7 +199,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
                                                   range(split_skel.num_joints), split_skel, split_groups))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
                                           motion.num_frames, split_skel, split_motion, fk_error))
-        _check_finite(result, skeleton, motion)
+        _check_finite(result, skeleton, values)
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)
         if not message.startswith(task.path):
@@ -193,22 +213,185 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     return result
 
 
-def _check_finite(result: FileResult, skeleton: Skeleton, motion) -> None:
+def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:
     """Huge but finite BVH values (an OFFSET of 1e39) overflow FK or float32 into
-    inf; reject them rather than store non-finite features."""
+    inf; reject them rather than store non-finite features. ``values``: the file's (F, C) channels."""
     for row in result.clips:
         bad = [c for c in ("root_position", "rotation_6d", "positions", "features", "policy_fk_error")
                if not np.isfinite(row[c]).all()]
         if bad:
             offsets = np.abs(skeleton.offsets).max(axis=1)
             j = int(np.argmax(offsets))
-            moved = [k for k in range(skeleton.num_joints) if skeleton.has_position_channels(k)]
-            largest = float(np.abs(motion.translations[:, moved]).max()) if moved else 0.0
+            first = np.cumsum([0] + [len(c) for c in skeleton.channels])
+            columns = [first[k] + i for k, chans in enumerate(skeleton.channels)
+                       for i, c in enumerate(chans) if c.lower().endswith("position")]
+            largest = float(np.abs(values[:, columns]).max()) if columns else 0.0
             raise ValueError(
                 f"values too large: the clip's {', '.join(bad)} overflow float32 (largest |OFFSET| "
                 f"{offsets[j]:.3g} at joint {skeleton.names[j]!r}, largest |position channel| {largest:.3g}); "
                 "expected BVH units such as centimetres")
 
+
+# ---------------------------------------------------------------- recording results
+
+_ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions", "features")
+
+
+class _Recorder:
+    """The driver's bookkeeping: every result, in input order, becomes clip rows or one reject row,
+    checked against what the dataset (and this run so far) holds; shards land atomically."""
+
+    def __init__(self, dataset: Path, summary: IngestSummary, clip_keys, contents, skeletons, shard_size: int):
+        self.dataset, self.summary, self.shard_size = dataset, summary, shard_size
+        self.clip_keys, self.contents, self.skeletons = clip_keys, contents, skeletons
+        self.clip_buffer: list[dict] = []
+        self.reject_buffer: list[dict] = []
+        self.skeletons_dirty = False
+
+    def reason(self, result: FileResult) -> str | None:
+        """Why ``result`` cannot go in (its own reject, or a clash with what is recorded), or None."""
+        reason = result.reject
+        contents, skeletons, clip_keys = self.contents, self.skeletons, self.clip_keys
+        if reason is None and contents.get(result.sha256, result.path) != result.path:
+            reason = (f"{result.path}: same file contents as {contents[result.sha256]}, which is already in the "
+                      "dataset; a copy would duplicate its clips")
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                known = skeletons.get(clip_row["character"])
+                if known is not None:
+                    mismatch = _skeletons_match(known, skel_row)
+                    if mismatch:
+                        reason = (f"{result.path}: skeleton differs from the one character "
+                                  f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
+                        break
+                previous = clip_keys.get((clip_row["character"], clip_row["clip"]))
+                if previous is not None:
+                    what = "the same file contents" if previous[0] == result.sha256 else "other file contents"
+                    reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
+                              f"the dataset from {what} ({previous[1]}); rename the clip, or ingest changed files "
+                              "into a new --out")
+                    break
+        return reason
+
+    def record(self, result: FileResult, progress, strict: bool, buffer_clips: bool = True) -> bool:
+        """Admit or reject one result; True when the run stops here (``strict`` and a reject).
+        ``buffer_clips=False``: the accepted clip rows are landed by the caller (a staged shard)."""
+        reason = self.reason(result)
+        summary = self.summary
+        if reason is None:
+            for clip_row, skel_row in zip(result.clips, result.skeletons):
+                if clip_row["character"] not in self.skeletons:
+                    self.skeletons[clip_row["character"]] = skel_row
+                    self.skeletons_dirty = True
+                self.clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
+                self.contents.setdefault(result.sha256, result.path)
+                if buffer_clips:
+                    self.clip_buffer.append(clip_row)
+            summary.clips_written += len(result.clips)
+        else:
+            self.reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
+            summary.rejects_written += 1
+        result.reject = reason
+        if progress is not None:
+            progress(result, summary)
+        if reason is not None and strict:
+            summary.stopped_early = True
+            return True
+        return False
+
+    def write_skeletons(self) -> None:
+        if self.skeletons_dirty:  # before any clip shard of a new character lands
+            rows = [self.skeletons[c] for c in sorted(self.skeletons)]
+            atomic_write_table(self.dataset / "skeletons.parquet", pa.Table.from_pylist(rows, schema=SKELETON_SCHEMA))
+            self.skeletons_dirty = False
+
+    def flush(self) -> None:
+        self.write_skeletons()
+        if self.clip_buffer:
+            write_clip_shard(self.dataset, self.clip_buffer)
+            self.clip_buffer.clear()
+        if self.reject_buffer:
+            write_reject_shard(self.dataset, self.reject_buffer)
+            self.reject_buffer.clear()
+
+
+# ---------------------------------------------------------------- workers that write their own shards
+
+@dataclass
+class ChunkResult:
+    """What a worker sends back for a chunk of files: the results without their arrays, and the
+    staged shard holding every clip row of the chunk, in order (None: the rows travel here instead,
+    arrays included, when the worker could not write into the dataset folder)."""
+    results: list[FileResult]
+    staged: str | None = None
+
+
+def process_chunk(item: tuple[str | None, list[FileTask]], options: IngestOptions) -> ChunkResult:
+    """A worker's task: ``process_file`` on each file of a chunk, then its clip rows written to the
+    staged shard ``item[0]`` (a hidden temporary in the dataset's ``clips/``): only the rows' keys
+    travel back to the driver, which checks them and lands or drops the shard."""
+    stage, tasks = item
+    results = [process_file(task, options) for task in tasks]
+    rows = [row for result in results for row in result.clips]
+    if stage is None or not rows:
+        return ChunkResult(results)
+    try:
+        stage_clip_shard(Path(stage), rows)
+    except OSError:
+        return ChunkResult(results)  # e.g. no shared file system, a full disk: the driver writes them
+    for result in results:
+        result.clips = [{k: v for k, v in row.items() if k not in _ARRAY_COLUMNS} for row in result.clips]
+    return ChunkResult(results, stage)
+
+
+def chunk_size(files: int, workers: int, shard_size: int) -> int:
+    """Files per worker task: about four tasks per worker (so the load evens out), at most a shard."""
+    return max(1, min(shard_size, -(-files // (4 * max(workers, 1)))))
+
+
+def _ingest_on_workers(recorder: _Recorder, todo: list[FileTask], options: IngestOptions, *, workers: int,
+                       scheduler: str | None, progress, strict: bool) -> None:
+    """Workers read, convert and stage the clip shards of chunks of files; the driver consumes the
+    chunks in input order, records each file as it would serially, and lands a chunk's staged shard
+    (a rename, or a rewrite without the rows it rejected) after the skeletons it needs."""
+    dataset = recorder.dataset
+    run = uuid.uuid4().hex[:12]
+    size = chunk_size(len(todo), workers if scheduler is None else 2, recorder.shard_size)
+    chunks = [(str(staged_clip_path(dataset, run, k)), todo[i:i + size])
+              for k, i in enumerate(range(0, len(todo), size))]
+    stopped = False
+    results = map_in_order(process_chunk, chunks, options, workers=workers, scheduler=scheduler,
+                           window=2 * max(workers, 2), stop=lambda: stopped)
+    try:
+        for (_, tasks), chunk in zip(chunks, results):
+            if stopped:  # a strict stop: the chunks already handed out are dropped as they come
+                if chunk.staged is not None:
+                    Path(chunk.staged).unlink(missing_ok=True)
+                continue
+            if chunk.staged is not None and not os.path.exists(chunk.staged):
+                # A worker on another machine staged it where this process cannot see: redo it here.
+                chunk = process_chunk((None, tasks), options)
+            keep, keys, row = [], [], 0
+            for result in chunk.results:
+                first_row = row
+                row += len(result.clips)
+                stopped = recorder.record(result, progress, strict, buffer_clips=chunk.staged is None)
+                if result.reject is None:
+                    keep.extend(range(first_row, row))
+                    keys.extend((c["character"], c["clip"], c["source_sha256"]) for c in result.clips)
+                if stopped:
+                    break
+            recorder.write_skeletons()
+            if chunk.staged is not None:
+                staged_rows = sum(len(r.clips) for r in chunk.results)  # all of them, also after a stop
+                land_staged_clip_shard(dataset, Path(chunk.staged), staged_rows, keep, keys)
+            if stopped or len(recorder.clip_buffer) >= recorder.shard_size \
+                    or len(recorder.reject_buffer) >= recorder.shard_size:
+                recorder.flush()
+    finally:
+        results.close()  # stops a local cluster's workers before the leftovers are removed
+        for path in (dataset / "clips").glob(f".stage-{run}-*"):  # after an error: chunks not landed
+            path.unlink(missing_ok=True)
 
 # ---------------------------------------------------------------- the run
 
@@ -396,66 +579,17 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
         else:
             todo.append(task)
 
-    clip_buffer: list[dict] = []
-    reject_buffer: list[dict] = []
-    skeletons_dirty = False
-
-    def flush():
-        nonlocal skeletons_dirty
-        if skeletons_dirty:
-            rows = [skeletons[c] for c in sorted(skeletons)]
-            atomic_write_table(dataset / "skeletons.parquet", pa.Table.from_pylist(rows, schema=SKELETON_SCHEMA))
-            skeletons_dirty = False
-        if clip_buffer:
-            write_clip_shard(dataset, clip_buffer)
-            clip_buffer.clear()
-        if reject_buffer:
-            write_reject_shard(dataset, reject_buffer)
-            reject_buffer.clear()
-
-    window = max(4, 4 * max(workers, 1))
-    for result in map_in_order(process_file, todo, options, workers=workers, scheduler=scheduler, window=window):
-        reason = result.reject
-        if reason is None and contents.get(result.sha256, result.path) != result.path:
-            reason = (f"{result.path}: same file contents as {contents[result.sha256]}, which is already in the "
-                      "dataset; a copy would duplicate its clips")
-        if reason is None:
-            for clip_row, skel_row in zip(result.clips, result.skeletons):
-                known = skeletons.get(clip_row["character"])
-                if known is not None:
-                    mismatch = _skeletons_match(known, skel_row)
-                    if mismatch:
-                        reason = (f"{result.path}: skeleton differs from the one character "
-                                  f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
-                        break
-                previous = clip_keys.get((clip_row["character"], clip_row["clip"]))
-                if previous is not None:
-                    what = "the same file contents" if previous[0] == result.sha256 else "other file contents"
-                    reason = (f"{result.path}: clip {clip_row['clip']!r} of {clip_row['character']!r} is already in "
-                              f"the dataset from {what} ({previous[1]}); rename the clip, or ingest changed files "
-                              "into a new --out")
-                    break
-        if reason is None:
-            for clip_row, skel_row in zip(result.clips, result.skeletons):
-                if clip_row["character"] not in skeletons:
-                    skeletons[clip_row["character"]] = skel_row
-                    skeletons_dirty = True
-                clip_keys[(clip_row["character"], clip_row["clip"])] = (result.sha256, result.path)
-                contents.setdefault(result.sha256, result.path)
-                clip_buffer.append(clip_row)
-            summary.clips_written += len(result.clips)
-        else:
-            reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
-            summary.rejects_written += 1
-        result.reject = reason
-        if progress is not None:
-            progress(result, summary)
-        if reason is not None and strict:
-            summary.stopped_early = True
-            break
-        if len(clip_buffer) >= shard_size or len(reject_buffer) >= shard_size:
-            flush()
-    flush()
+    recorder = _Recorder(dataset, summary, clip_keys, contents, skeletons, shard_size)
+    if scheduler is None and workers <= 1:
+        for result in map_in_order(process_file, todo, options):
+            if recorder.record(result, progress, strict):
+                break
+            if len(recorder.clip_buffer) >= shard_size or len(recorder.reject_buffer) >= shard_size:
+                recorder.flush()
+    else:
+        _ingest_on_workers(recorder, todo, options, workers=workers, scheduler=scheduler, progress=progress,
+                           strict=strict)
+    recorder.flush()
 
     summary.characters = sorted(skeletons)
     summary.seconds = time.perf_counter() - started
