@@ -38,25 +38,48 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import __version__
+from .bone_split import can_san_split, san_split
 from .bvh import BvhError, motion_of_joints, read_bvh_values
+from .discover import FileTask, IngestError, _bvh_files, discover, recorded_name  # noqa: F401  (re-exported)
 from .distributed import map_in_order
-from .features import motion_features, resample, resample_index, root_rest_height, skeleton_height
+from .features import (
+    motion_features,
+    resample,
+    resample_index,
+    root_rest_height,
+    skeleton_height,
+)
 from .groups import GroupingError, body_part_groups
-from .policy import JointPolicy, PolicyError, apply_policy, removal_fk_error, select_joints, with_ancestors
+from .policy import (
+    JointPolicy,
+    PolicyError,
+    apply_policy,
+    removal_fk_error,
+    select_joints,
+    with_ancestors,
+)
 from .rotations import matrix_to_rotation_6d
 from .shards import (
-    CLIP_SCHEMA, REJECT_SCHEMA, SKELETON_SCHEMA, as_float32_list, atomic_write_json, atomic_write_table,
-    FolderBusy, FolderLock, land_staged_clip_shard, read_columns, remove_stale_temporaries, sha256_bytes,
-    stage_clip_shard, staged_clip_path, write_clip_shard, write_reject_shard,
+    CLIP_SCHEMA,
+    REJECT_SCHEMA,
+    SKELETON_SCHEMA,
+    FolderBusy,
+    FolderLock,
+    as_float32_list,
+    atomic_write_json,
+    atomic_write_table,
+    land_staged_clip_shard,
+    read_columns,
+    remove_stale_temporaries,
+    sha256_bytes,
+    stage_clip_shard,
+    staged_clip_path,
+    write_clip_shard,
+    write_reject_shard,
 )
 from .skeleton import Skeleton, forward_kinematics
-from .split import can_san_split, san_split
 
 SKELETON_TOLERANCE = 1e-3  # BVH units: clips of one character must share rest offsets to this
-
-
-class IngestError(RuntimeError):
-    """A problem with the run itself (not with one input file)."""
 
 
 @dataclass(frozen=True)
@@ -68,33 +91,6 @@ class IngestOptions:
 
     def comparable(self) -> dict:
         return dataclasses.asdict(self)
-
-
-@dataclass(frozen=True)
-class FileTask:
-    path: str             # as recorded in the dataset (valid UTF-8, see :func:`recorded_name`)
-    character: str
-    clip: str
-    read_path: str = ""   # the file system's name when it differs from ``path`` (a non-UTF-8 name)
-
-    @property
-    def file(self) -> str:
-        """The path to open."""
-        return self.read_path or self.path
-
-
-def recorded_name(name: str) -> str:
-    """``name`` as the dataset records it. File names are bytes; Python hands undecodable ones
-    over with lone surrogates, which Parquet (UTF-8) cannot store. Those bytes become ``\\xNN``
-    escapes (``Caf\\xe9``): the file is ingested under that name, and every other name is kept as is."""
-    try:
-        name.encode("utf-8")
-        return name
-    except UnicodeEncodeError:
-        try:
-            return os.fsencode(name).decode("utf-8", "backslashreplace")
-        except UnicodeError:
-            return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 @dataclass
@@ -394,64 +390,6 @@ def _ingest_on_workers(recorder: _Recorder, todo: list[FileTask], options: Inges
             path.unlink(missing_ok=True)
 
 # ---------------------------------------------------------------- the run
-
-def _bvh_files(root: Path) -> list[Path]:
-    """``*.bvh`` under ``root``, recursively, following symbolic links to folders (a link back to
-    a folder of its own path is a loop and is not followed). Regular files, and broken links
-    named ``*.bvh`` (they become reject rows); no FIFOs or devices."""
-    found: list[Path] = []
-    top = os.stat(root)
-    stack = [(Path(root), frozenset({(top.st_dev, top.st_ino)}))]
-    while stack:
-        folder, ancestors = stack.pop()
-        try:
-            with os.scandir(folder) as scan:
-                entries = sorted(scan, key=lambda e: e.name)
-        except OSError:
-            continue
-        subfolders = []
-        for entry in entries:
-            path = folder / entry.name
-            try:
-                is_dir = entry.is_dir()  # follows links
-            except OSError:
-                is_dir = False
-            if is_dir:
-                try:
-                    info = os.stat(path)
-                except OSError:
-                    continue
-                key = (info.st_dev, info.st_ino)
-                if key not in ancestors:
-                    subfolders.append((path, ancestors | {key}))
-            elif path.suffix.lower() == ".bvh" and (path.is_file() or (path.is_symlink() and not path.exists())):
-                found.append(path)
-        stack.extend(reversed(subfolders))
-    return sorted(found)
-
-
-def discover(libraries: Iterable[str | Path], character_from: str = "folder") -> list[FileTask]:
-    """BVH files under the given folders (recursively, following symbolic links) or given
-    directly, sorted."""
-    if character_from not in ("folder", "file"):
-        raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
-    tasks: dict[str, FileTask] = {}
-    for library in libraries:
-        root = Path(library)
-        if root.is_file():
-            files = [root]
-        elif root.is_dir():
-            files = _bvh_files(root)
-        else:
-            raise IngestError(f"{recorded_name(str(library))}: no such file or folder")
-        for f in files:
-            real = str(f.resolve()) if f.exists() else os.path.abspath(f)  # a broken link: the link itself
-            character = f.parent.name if character_from == "folder" else f.stem
-            path = recorded_name(real)
-            tasks.setdefault(real, FileTask(path, recorded_name(character), recorded_name(f.stem),
-                                            read_path=real if path != real else ""))  # first found wins
-    return sorted(tasks.values(), key=lambda t: t.path)
-
 
 def _skeletons_match(a: dict, b: dict) -> str | None:
     """None when two skeleton rows describe the same rig, else what differs."""

@@ -106,13 +106,12 @@ def test_results_metrics_report_render_load_no_torch():
     assert done.returncode == 0, done.stderr[-2000:]
 
 
-def test_old_bone_split_name_has_no_new_importers():
-    """pipeline.split is only the old name of pipeline.bone_split, kept for pipeline.ingest (edited
-    elsewhere); nothing else may import it, so the alias can go once ingest imports bone_split."""
+def test_the_san_bone_split_has_one_name():
+    """pipeline/bone_split.py is the SAN bone split; the old pipeline/split.py (beside
+    pipeline/splits/, the evaluation splits) is gone and nothing imports it."""
     modules = _modules()
-    importers = sorted(name for name, path in modules.items()
-                       if "pipeline.split" in _imports(name, path, set(modules)))
-    assert importers in ([], ["pipeline.ingest"]), importers
+    assert "pipeline.split" not in modules and "pipeline.bone_split" in modules
+    assert not [name for name, path in modules.items() if "pipeline.split" in _imports(name, path, set(modules))]
 
 
 def test_no_module_is_longer_than_max_lines():
