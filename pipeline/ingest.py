@@ -54,6 +54,7 @@ from .policy import (
     JointPolicy,
     PolicyError,
     apply_policy,
+    policy_from_dict,
     removal_fk_error,
     select_joints,
     with_ancestors,
@@ -166,7 +167,7 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
     sha = sha256_bytes(data)
     result = FileResult(task.path, sha)
     try:
-        policy = JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.policy.items()})
+        policy = policy_from_dict(options.policy)
         # Only the joints the policy keeps, and their ancestors, are ever looked at: the motion is
         # built for those alone (the policy keeps the same joints of that sub-skeleton).
         skeleton, values, frame_time, needed = read_bvh_values(

@@ -1,5 +1,5 @@
 """What ``palum-batch --help`` shows of the pipeline, without importing it (pipeline.policy
-imports numpy): the built-in joint policies. pipeline.policy re-exports these names."""
+imports numpy): the built-in joint policies (TOML files, and ``auto``, pipeline.roles). pipeline.policy re-exports these names."""
 
 from __future__ import annotations
 
@@ -8,5 +8,9 @@ from pathlib import Path
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 
 
+#: Built-in policies that are code, not TOML: ``auto`` keeps joints by role (pipeline.roles).
+CODE_POLICIES = ("auto",)
+
+
 def builtin_policies() -> list[str]:
-    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+    return sorted([p.stem for p in BUILTIN_DIR.glob("*.toml")] + list(CODE_POLICIES))

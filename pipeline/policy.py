@@ -8,7 +8,10 @@ A policy is data (SPEC.md, "Joint policy"): a TOML file with
 
 Matching is on namespace-stripped names and case-insensitive. Built-in
 policies live in ``pipeline/builtin/<name>.toml`` (``mixamo``, ``cmu``);
-``load_policy`` takes a built-in name or a path.
+``auto`` (:class:`pipeline.roles.RolePolicy`) is code: it keeps joints by
+their body role, whatever the naming convention. ``load_policy`` takes a
+built-in name or a path; :func:`policy_from_dict` rebuilds any of them from
+``to_dict()`` (a dataset manifest's ``options.policy``).
 
 Removing a joint keeps the motion of its kept descendants: the removed
 joint's local rotation is composed into its kept children
@@ -59,7 +62,11 @@ class JointPolicy:
 
 
 def load_policy(name_or_path: str | Path) -> JointPolicy:
-    """A built-in policy by name (``mixamo``, ``cmu``) or a TOML policy file."""
+    """A built-in policy by name (``mixamo``, ``cmu``, ``auto``) or a TOML policy file."""
+    if str(name_or_path) == "auto":
+        from .roles import RolePolicy
+
+        return RolePolicy()
     path = Path(name_or_path)
     if not path.suffix and str(name_or_path) in builtin_policies():
         path = BUILTIN_DIR / f"{name_or_path}.toml"
@@ -86,9 +93,27 @@ def load_policy(name_or_path: str | Path) -> JointPolicy:
     )
 
 
+def policy_from_dict(data: dict) -> JointPolicy:
+    """The policy whose ``to_dict()`` is ``data`` (lists or tuples)."""
+    if data.get("kind") == "roles":
+        from .roles import RolePolicy
+
+        return RolePolicy(**{k: v for k, v in data.items() if k != "kind"})
+    return JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
 def select_joints(skeleton: Skeleton, policy: JointPolicy) -> np.ndarray:
     """Indices (sorted) of the joints the policy keeps. The root must be kept.
-    (Cached on the policy and the skeleton's names and parents: a library's clips share rigs.)"""
+    (Cached on the policy and the skeleton's names and parents: a library's clips share rigs.)
+    A policy with a ``select(skeleton)`` method (``auto``) chooses for itself; its errors
+    (:class:`pipeline.roles.RoleError`) become :class:`PolicyError`."""
+    if hasattr(policy, "select"):
+        from .roles import RoleError
+
+        try:
+            return policy.select(skeleton)
+        except RoleError as error:
+            raise PolicyError(f"policy {policy.name!r}: {error}") from None
     key = (tuple(skeleton.names), tuple(int(p) for p in skeleton.parents))
     try:
         hash(policy)

@@ -27,7 +27,7 @@ from .bvh import BvhError, parse_bvh_bytes
 from .dataset import Dataset, DatasetError, open_dataset, skeleton_from_row
 from .groups import GroupingError, body_part_groups
 from .ingest import skeleton_row
-from .policy import JointPolicy, PolicyError, apply_policy
+from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict
 from .shards import sha256_bytes
 from .skeleton import Skeleton
 
@@ -70,7 +70,7 @@ def policy_from_manifest(dataset: Dataset) -> JointPolicy:
     if not isinstance(policy, dict):
         raise DatasetError(f"{dataset.root}/manifest.json: records no joint policy (options.policy)")
     # As pipeline.ingest.process_file rebuilds it.
-    return JointPolicy(**{k: tuple(v) if isinstance(v, list) else v for k, v in policy.items()})
+    return policy_from_dict(policy)
 
 
 def target_from_row(row: dict, origin: str = "dataset") -> TargetRig:

@@ -270,7 +270,7 @@ def test_cli_ingest_inspect(library, tmp_path):
 
 def test_cli_bad_policy_name(library, tmp_path):
     result = CliRunner().invoke(cli, ["ingest", str(library), "--out", str(tmp_path / "o"), "--policy", "nope"])
-    assert result.exit_code == 1 and "nope: no such policy file (built-in policies: cmu, mixamo)" in result.output
+    assert result.exit_code == 1 and "nope: no such policy file (built-in policies: auto, cmu, mixamo)" in result.output
 
 
 def test_ingest_with_two_dask_workers_equals_serial(library, tmp_path):
