@@ -44,6 +44,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "repose": ("cli.repose:repose_command",
                "Rewrite IN.bvh onto another rest pose and/or into another joint-naming convention, keeping "
                "every global position."),
+    "rig": ("cli.rig:rig_command",
+            "Show every joint's body role and group in FILE.bvh, what the auto policy drops and why, and the "
+            "heights."),
     "demo": ("cli.demo:demo_command", "Run the whole main job on a built-in procedural example."),
     "diagnose": ("cli.diagnose:diagnose_command",
                  "The collapse check of CHECKPOINT on DATASET: encode the first window of COUNT different "

@@ -392,3 +392,70 @@ def test_real_cmu_files_every_role_and_the_cmu_joints():
         assert set(REQUIRED_ROLES) <= set(found.roles), path
         assert skeleton.names[found.roles["left_upper_arm"]] == "LeftShoulder"
         assert found.kept == tuple(select_joints(skeleton, load_policy("cmu")).tolist()), path
+
+
+# ---------------------------------------------------------------------------------------------
+# palum-batch rig
+
+
+def _write(tmp_path, skeleton: Skeleton, name: str) -> Path:
+    from pipeline.bvh import write_bvh
+    from pipeline.skeleton import rest_motion
+
+    path = tmp_path / name
+    write_bvh(path, skeleton, rest_motion(skeleton, 2))
+    return path
+
+
+def test_rig_command_text_and_json(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from pipeline.features import root_rest_height, skeleton_height
+
+    skeleton = humanoid_skeleton(fingers=True, accessories=True)
+    path = _write(tmp_path, skeleton, "Robo.bvh")
+    result = CliRunner().invoke(cli, ["rig", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "the auto policy keeps 22" in result.output
+    assert "LeftHandIndex1" in result.output and "finger" in result.output
+    result = CliRunner().invoke(cli, ["rig", str(path), "--json"])
+    report = json.loads(result.output)
+    table = {j["name"]: j for j in report["joint_table"]}
+    assert table["LeftArm"]["role"] == "left_upper_arm" and table["LeftArm"]["groups"] == ["left_arm"]
+    assert table["Spine2"]["groups"] == ["torso", "left_arm", "right_arm", "head"]
+    assert table["Hat"]["kept"] is False and "accessory" in table["Hat"]["dropped"]
+    reduced, _, _ = apply_policy(skeleton, None, load_policy("mixamo"))
+    assert report["san_height"] == pytest.approx(skeleton_height(reduced))
+    assert report["root_rest_height"] == pytest.approx(root_rest_height(reduced))
+    assert report["name_grouping"] == {"ok": True, "agrees": True, "error": None}
+
+
+def test_rig_command_rigify_says_name_grouping_fails(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import cli
+
+    path = _write(tmp_path, mixamo_rig().rename(RIGIFY_NAMES).skeleton(), "rigify.bvh")
+    result = CliRunner().invoke(cli, ["rig", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "DEF-spine.004" in result.output and "neck" in result.output
+    assert "note: grouping by names alone" in result.output
+
+
+def test_rig_command_missing_arm_is_an_error_naming_the_file(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import cli
+
+    full = humanoid_skeleton(fingers=False, accessories=False)
+    skeleton = full.subset([j for j, n in enumerate(full.names)
+                            if not any(n.startswith(f"Left{p}") for p in ("Shoulder", "Arm", "ForeArm", "Hand"))])
+    path = _write(tmp_path, skeleton, "one_arm.bvh")
+    result = CliRunner().invoke(cli, ["rig", str(path)])
+    assert result.exit_code == 1
+    assert str(path) in result.output and "left_hand" in result.output and "--policy FILE.toml" in result.output
+    result = CliRunner().invoke(cli, ["rig", str(tmp_path / "absent.bvh")])
+    assert result.exit_code == 1 and "absent.bvh" in result.output

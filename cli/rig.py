@@ -1,0 +1,61 @@
+"""`palum-batch rig`: what the ``auto`` joint policy finds in one BVH rig."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+@click.command("rig")
+@click.argument("path", metavar="FILE.bvh", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print the report as one JSON object.")
+def rig_command(path, as_json):
+    """Show every joint's body role and group in FILE.bvh, what the auto policy drops and why, and the heights.
+
+    Roles (hips, spine, neck, head; per side clavicle, upper arm, forearm, hand, thigh,
+    shin, foot, toe) are found from names, the hierarchy and the rest pose, for Mixamo,
+    UE4/UE5, Rigify DEF-, CMU, 3ds Max Biped, Daz Genesis and SMPL names
+    (pipeline/roles.py). Heights are in the file's units (Y up): SAN's height and the
+    root's rest height above the lowest joint, of the rig the auto policy keeps.
+    A rig whose roles cannot all be found is an error (exit 1) naming the missing ones;
+    such a rig needs a joint policy file (--policy FILE.toml of ingest and retarget).
+
+    \b
+    Examples:
+      palum-batch rig Aj/Walk.bvh
+      palum-batch rig rigs/mannequin.bvh --json
+    """
+    from pipeline.bvh import BvhError, read_bvh
+    from pipeline.roles import RoleError, describe_rig
+
+    try:
+        skeleton, _ = read_bvh(path)
+        report = describe_rig(skeleton)
+    except (BvhError, RoleError) as error:
+        message = str(error)
+        raise click.ClickException(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    except OSError as error:
+        raise click.ClickException(f"{error.filename or path}: {error.strerror or error}") from None
+    report = {"file": str(path), **report}
+    if as_json:
+        click.echo(json.dumps(report, indent=1))
+        return
+    click.echo(f"{path}: {report['joints']} joints, root {report['root']!r}; the auto policy keeps {report['kept']}")
+    width = max(len(j["name"]) for j in report["joint_table"])
+    for joint in report["joint_table"]:
+        if joint["kept"]:
+            what = f"{joint['role'] or '(between roles)':<16} {', '.join(joint['groups'])}"
+        else:
+            what = f"{'dropped':<16} {joint['dropped']}"
+        click.echo(f"  {joint['name']:<{width}}  {what}")
+    click.echo(f"SAN height {report['san_height']:.4g}; root rest height "
+               + (f"{report['root_rest_height']:.4g}" if report["root_rest_height"] is not None
+                  else f"unknown ({report['height_error']})"))
+    grouping = report["name_grouping"]
+    if not grouping["ok"]:
+        click.echo(f"note: grouping by names alone (what ingest and retarget use today) fails on this rig: "
+                   f"{grouping['error']}")
+    elif not grouping["agrees"]:
+        click.echo("note: grouping by names alone (what ingest and retarget use today) finds other groups "
+                   "than the roles")
