@@ -27,7 +27,8 @@ def rig_command(path, as_json):
       palum-batch rig rigs/mannequin.bvh --json
     """
     from pipeline.bvh import BvhError, read_bvh
-    from pipeline.roles import RoleError, describe_rig
+    from pipeline.rig_report import describe_rig
+    from pipeline.roles import RoleError
 
     try:
         skeleton, _ = read_bvh(path)
@@ -54,8 +55,8 @@ def rig_command(path, as_json):
                   else f"unknown ({report['height_error']})"))
     grouping = report["name_grouping"]
     if not grouping["ok"]:
-        click.echo(f"note: grouping by names alone (what ingest and retarget use today) fails on this rig: "
-                   f"{grouping['error']}")
+        click.echo(f"note: names alone do not give the body-part groups ({grouping['error']}); ingest and "
+                   "retarget take them from the roles, as listed")
     elif not grouping["agrees"]:
-        click.echo("note: grouping by names alone (what ingest and retarget use today) finds other groups "
-                   "than the roles")
+        click.echo("note: grouping by names (what ingest and retarget use) finds other groups than the roles "
+                   "list here")

@@ -14,19 +14,20 @@ conventions (CMU ``LeftHip``/``LeftCollar``, SMPL ``left_shoulder``,
    and head) down to its leaves;
 3. joints on no such chain (accessories) join their parent's group, the torso
    when the parent is shared.
+
+Where names alone do not find every group (Rigify's head ``DEF-spine.006`` says
+nothing), the groups come from the body roles (:mod:`pipeline.roles`: names,
+hierarchy and rest geometry) with the same sharing; a rig neither finds is an error.
 """
 
 from __future__ import annotations
 
 import functools
-import re
 
 import numpy as np
 
-from .names.normalise import split_words
-from .skeleton import Skeleton, strip_namespace
-
-GROUP_NAMES = ("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head")
+from .joint_words import GROUP_NAMES, joint_side, name_tokens  # noqa: F401  (also pipeline.groups' names)
+from .skeleton import Skeleton
 
 _LEG_WORDS = {"upleg", "leg", "knee", "foot", "toe", "toebase", "ankle", "thigh", "shin", "calf", "hip",
               "femur", "tibia", "ball"}
@@ -37,26 +38,6 @@ _HEAD_WORDS = {"head", "neck", "skull", "jaw", "nose", "eye", "headtop"}
 
 class GroupingError(ValueError):
     """A skeleton whose body parts cannot be found."""
-
-
-def name_tokens(name: str) -> list[str]:
-    """``mixamorig:LeftForeArm`` -> ["left", "fore", "arm"]; ``L_Clavicle`` -> ["l", "clavicle"].
-
-    :func:`pipeline.names.normalise.split_words` in its ASCII mode (non-ASCII letters separate)."""
-    return split_words(strip_namespace(name), ascii_only=True)
-
-
-def joint_side(name: str) -> str:
-    """'left', 'right' or 'centre' from a joint name."""
-    raw = strip_namespace(name)
-    tokens = name_tokens(raw)
-    if not tokens:
-        return "centre"
-    if tokens[0] in ("left", "l") or tokens[-1] in ("left", "l") or re.match(r"^l[A-Z]", raw):
-        return "left"
-    if tokens[0] in ("right", "r") or tokens[-1] in ("right", "r") or re.match(r"^r[A-Z]", raw):
-        return "right"
-    return "centre"
 
 
 def joint_part(name: str) -> str | None:
@@ -108,8 +89,61 @@ def body_part_groups(skeleton: Skeleton, shared_joints: bool = True) -> list[lis
     (Groups depend on the names and parents only; they are cached on those, as a
     library's clips share rigs, and each call gets its own lists.)
     """
+    try:
+        groups = _groups(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents), shared_joints)
+    except GroupingError as error:
+        groups = _groups_from_roles(skeleton, shared_joints)
+        if groups is None:
+            raise error from None
+    return [list(g) for g in groups]
+
+
+def name_groups(skeleton: Skeleton, shared_joints: bool = True) -> list[list[int]]:
+    """:func:`body_part_groups` from names and topology alone (no fallback to the roles); raises
+    :class:`GroupingError`."""
     groups = _groups(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents), shared_joints)
     return [list(g) for g in groups]
+
+
+def _groups_from_roles(skeleton: Skeleton, shared_joints: bool) -> list[list[int]] | None:
+    """When names alone do not find the groups (Rigify's head is ``DEF-spine.006``): the groups of
+    the body roles (:meth:`pipeline.roles.RoleMap.groups`, from names, hierarchy and rest geometry);
+    a dropped joint on one group's chain (CMU ``LHipJoint``) joins that group (on several, the
+    torso) and any other joint its parent's (the torso when the parent is shared), as in the
+    name-based grouping. None when the roles cannot all be found either."""
+    from .roles import RoleError, find_roles
+
+    try:
+        roles = find_roles(skeleton)
+    except RoleError:
+        return None
+    groups = [set(g) for g in roles.groups(skeleton)]
+    spine_top = int(skeleton.parents[roles.roles["left_clavicle"]])
+    owner: dict[int, int] = {}
+    for k in range(len(GROUP_NAMES) - 1, -1, -1):  # torso last, so it wins for shared joints
+        for j in groups[k]:
+            owner[j] = k
+    # Dropped joints on one group's chain (CMU LHipJoint) join it; on several (a pelvis above both
+    # thighs) the torso.
+    chains: dict[int, set[int]] = {}
+    for k in range(1, len(GROUP_NAMES)):
+        for j in groups[k]:
+            a = int(skeleton.parents[j])
+            while a > 0 and a not in owner:
+                chains.setdefault(a, set()).add(k)
+                a = int(skeleton.parents[a])
+    for a, members in chains.items():
+        owner[a] = members.pop() if len(members) == 1 else 0
+        groups[owner[a]].add(a)
+    for j in range(1, skeleton.num_joints):
+        if j not in owner:
+            owner[j] = owner[int(skeleton.parents[j])]
+            groups[owner[j]].add(j)
+    if not shared_joints:
+        for k in range(1, len(GROUP_NAMES)):
+            groups[k].discard(0)
+            groups[k].discard(spine_top)
+    return [sorted(g) for g in groups]
 
 
 class _Rig:

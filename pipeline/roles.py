@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .groups import GROUP_NAMES, joint_side, name_tokens
+from .joint_words import GROUP_NAMES, joint_side, name_tokens
 from .skeleton import Skeleton, strip_namespace
 
 SIDES = ("left", "right")
@@ -175,20 +175,15 @@ class _Finder:
         self.rest = skeleton.rest_positions()
         extent = np.ptp(self.rest, axis=0) if self.n > 1 else np.zeros(3)
         self.scale = float(max(extent.max(), 1e-9))
-        depth = [0] * self.n
+        self.depth = [0] * self.n
         for j in range(1, self.n):
-            depth[j] = depth[parents_j] + 1 if (parents_j := int(skeleton.parents[j])) >= 0 else 0
-        self.depth = depth
-        self.finger = [bool(set(t) & _FINGER_WORDS) or self._finger_prefix(j) for j, t in enumerate(self.tokens)]
+            self.depth[j] = self.depth[int(skeleton.parents[j])] + 1
+        self.finger = [bool(set(t) & _FINGER_WORDS) for t in self.tokens]
         self.helper = [bool(set(t) & _HELPER_WORDS) for t in self.tokens]
         self.end = [bool(set(t) & _END_WORDS) and not self.children[j] for j, t in enumerate(self.tokens)]
         self.roles: dict[str, int] = {}
         self.missing: list[str] = []
         self.notes: list[str] = []
-
-    def _finger_prefix(self, j: int) -> bool:
-        # Rigify f_index.01.L; Daz lIndex1 / lThumb1 are caught by the finger words
-        return "f" in self.tokens[j][:2] and bool(set(self.tokens[j]) & _FINGER_WORDS)
 
     def _usable(self, j: int) -> bool:
         return not (self.finger[j] or self.helper[j] or self.end[j])
@@ -205,7 +200,7 @@ class _Finder:
             return None
         return "left" if dx > 0 else "right"
 
-    def _ends(self, words: set[str], what: str) -> dict[str, int]:
+    def _ends(self, words: set[str]) -> dict[str, int]:
         """side -> the shallowest usable joint named with one of ``words``."""
         found: dict[str, int] = {}
         for j in range(1, self.n):
@@ -220,8 +215,8 @@ class _Finder:
 
     def run(self) -> RoleMap:
         s = self.s
-        hands = self._ends(_HAND_WORDS, "hand")
-        feet = self._ends(_FOOT_WORDS, "foot")
+        hands = self._ends(_HAND_WORDS)
+        feet = self._ends(_FOOT_WORDS)
         for side in SIDES:
             if side not in hands:
                 self.missing += [f"{side}_{r}" for r in ARM_ROLES]
@@ -410,8 +405,7 @@ class _Finder:
             ancestors = _path(s, j)[:-1]
             if self.finger[j] or any(self.finger[a] for a in ancestors if a not in kept):
                 dropped[j] = "finger"
-            elif self.helper[j] or self._limb_helper(j) and not self.children[j] or (
-                    self._limb_helper(j) and any(k in kept for k in self._subtree(j))):
+            elif self.helper[j] or (self._limb_helper(j) and any(k in kept for k in self._subtree(j))):
                 dropped[j] = "twist, roll or helper bone (composed into its children)"
             elif j in between_legs:
                 dropped[j] = f"between the hips and the {between_legs[j]} thigh (composed into it)"
@@ -443,56 +437,3 @@ class RolePolicy:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "kind": "roles", "description": self.description}
-
-
-# ---------------------------------------------------------------------------------------------
-# A rig's report (`palum-batch rig`)
-
-
-def describe_rig(skeleton: Skeleton) -> dict:
-    """What the ``auto`` policy makes of ``skeleton``: per joint its role, its body-part groups (kept
-    joints; shared joints are in several) or why it is dropped; the heights of the kept rig (BVH
-    units, Y up: SAN's height, :func:`pipeline.features.skeleton_height`, and the root's rest height
-    above the lowest joint, :func:`pipeline.features.root_rest_height`, both as ingest records them);
-    and whether grouping by names alone (:func:`pipeline.groups.body_part_groups`, which ingest and
-    retarget use today) finds the same groups. Raises :class:`RoleError` naming missing roles."""
-    from .features import root_rest_height, skeleton_height
-    from .groups import GroupingError, body_part_groups
-    from .policy import reduce_skeleton
-
-    found = find_roles(skeleton)
-    role_of = found.role_of()
-    groups = found.groups(skeleton)
-    member: dict[int, list[str]] = {}
-    for name, group in zip(GROUP_NAMES, groups):
-        for j in group:
-            member.setdefault(j, []).append(name)
-    kept = np.array(found.kept, dtype=np.int64)
-    reduced = reduce_skeleton(skeleton, kept)
-    position = {int(j): k for k, j in enumerate(kept)}
-    reduced_groups = [[position[j] for j in group] for group in groups]
-    joints = []
-    for j, name in enumerate(skeleton.names):
-        parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
-        entry = {"index": j, "name": name, "parent": parent, "role": role_of.get(j),
-                 "kept": j in position, "groups": member.get(j, []), "dropped": found.dropped.get(j)}
-        entry["between"] = entry["kept"] and entry["role"] is None  # kept: it lies between role joints
-        joints.append(entry)
-    try:
-        by_names = body_part_groups(reduced)
-        name_grouping = {"ok": True, "agrees": [sorted(g) for g in by_names] == reduced_groups, "error": None}
-    except GroupingError as error:
-        name_grouping = {"ok": False, "agrees": False, "error": str(error)}
-    try:
-        root_height = root_rest_height(reduced)
-    except ValueError as error:
-        root_height, height_error = None, str(error)
-    else:
-        height_error = None
-    return {
-        "root": skeleton.names[0], "joints": skeleton.num_joints, "kept": len(kept),
-        "roles": {role: skeleton.names[j] for role, j in found.roles.items()},
-        "joint_table": joints,
-        "san_height": skeleton_height(reduced, reduced_groups), "root_rest_height": root_height,
-        "height_error": height_error, "name_grouping": name_grouping,
-    }

@@ -433,7 +433,7 @@ def test_rig_command_text_and_json(tmp_path):
     assert report["name_grouping"] == {"ok": True, "agrees": True, "error": None}
 
 
-def test_rig_command_rigify_says_name_grouping_fails(tmp_path):
+def test_rig_command_rigify_says_names_alone_do_not_group(tmp_path):
     from click.testing import CliRunner
 
     from cli.main import cli
@@ -442,7 +442,7 @@ def test_rig_command_rigify_says_name_grouping_fails(tmp_path):
     result = CliRunner().invoke(cli, ["rig", str(path)])
     assert result.exit_code == 0, result.output
     assert "DEF-spine.004" in result.output and "neck" in result.output
-    assert "note: grouping by names alone" in result.output
+    assert "note: names alone do not give the body-part groups" in result.output
 
 
 def test_rig_command_missing_arm_is_an_error_naming_the_file(tmp_path):
@@ -459,3 +459,55 @@ def test_rig_command_missing_arm_is_an_error_naming_the_file(tmp_path):
     assert str(path) in result.output and "left_hand" in result.output and "--policy FILE.toml" in result.output
     result = CliRunner().invoke(cli, ["rig", str(tmp_path / "absent.bvh")])
     assert result.exit_code == 1 and "absent.bvh" in result.output
+
+
+# ---------------------------------------------------------------------------------------------
+# Groups from roles where names say too little, and --policy auto through ingest and targets
+
+
+def test_groups_from_roles_for_rigify_and_the_same_as_names_elsewhere():
+    from pipeline.groups import GROUP_NAMES, _groups_from_roles, body_part_groups
+
+    mixamo = mixamo_rig().skeleton()
+    rigify = mixamo_rig().rename(RIGIFY_NAMES).skeleton()
+    assert mixamo.names != rigify.names
+    for shared in (True, False):
+        # names alone fail on Rigify (its head says nothing); the roles give Mixamo's groups
+        assert body_part_groups(rigify, shared) == body_part_groups(mixamo, shared)
+        assert _groups_from_roles(mixamo, shared) == body_part_groups(mixamo, shared)
+    head = body_part_groups(rigify)[GROUP_NAMES.index("head")]
+    assert rigify.names.index("DEF-spine.006") in head and rigify.names.index("Hat") in head
+
+
+def test_policy_auto_ingests_ue5_and_rigify_libraries_and_targets(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from pipeline.bvh import write_bvh
+    from pipeline.dataset import open_dataset
+    from pipeline.targets import resolve_targets
+
+    skeleton = humanoid_skeleton(fingers=True, accessories=True)
+    motion = procedural_motion(skeleton, frames=24)
+    for convention, rig in (("Mix", mixamo_rig()), ("Ue", mixamo_rig().rename(UE5_NAMES)),
+                            ("Rig", mixamo_rig().rename(RIGIFY_NAMES))):
+        (tmp_path / "lib" / convention).mkdir(parents=True)
+        renamed = rig.skeleton()
+        assert renamed.parents.tolist() == skeleton.parents.tolist()  # same joint order: same motion
+        write_bvh(tmp_path / "lib" / convention / "Walk.bvh", renamed, motion)
+    out = tmp_path / "ds"
+    result = CliRunner().invoke(cli, ["ingest", str(tmp_path / "lib"), "--out", str(out), "--policy", "auto",
+                                      "--quiet"])
+    assert result.exit_code == 0, result.output
+    dataset = open_dataset(out)
+    assert dataset.manifest["options"]["policy"]["name"] == "auto"
+    rows = {name: dict(row) for name, row in dataset._skeleton_rows.items()}
+    assert sorted(rows) == ["Mix", "Rig", "Ue"]
+    for name in ("Rig", "Ue"):
+        assert len(rows[name]["kept_index"]) == len(rows["Mix"]["kept_index"]) == 22
+        assert list(rows[name]["kept_index"]) == list(rows["Mix"]["kept_index"])
+        assert [list(g) for g in rows[name]["groups"]] == [list(g) for g in rows["Mix"]["groups"]]
+        assert rows[name]["height"] == pytest.approx(rows["Mix"]["height"])
+    # a Rigify BVH target through the dataset's (auto) policy
+    target = resolve_targets([str(tmp_path / "lib" / "Rig" / "Walk.bvh")], dataset)[0]
+    assert target.skeleton.num_joints == 22 and "DEF-spine.006" in target.skeleton.names

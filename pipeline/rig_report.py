@@ -1,0 +1,58 @@
+"""What the ``auto`` joint policy makes of one rig: the report of ``palum-batch rig`` (issue 9, item 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .features import root_rest_height, skeleton_height
+from .groups import GroupingError, name_groups
+from .joint_words import GROUP_NAMES
+from .policy import reduce_skeleton
+from .roles import find_roles
+from .skeleton import Skeleton
+
+
+def describe_rig(skeleton: Skeleton) -> dict:
+    """What the ``auto`` policy makes of ``skeleton``: per joint its role, its body-part groups (kept
+    joints; shared joints are in several) or why it is dropped; the heights of the kept rig (BVH
+    units, Y up: SAN's height, :func:`pipeline.features.skeleton_height`, and the root's rest height
+    above the lowest joint, :func:`pipeline.features.root_rest_height`, both as ingest records them);
+    and whether grouping by names alone (:func:`pipeline.groups.name_groups`; where it fails,
+    :func:`pipeline.groups.body_part_groups`, which ingest and retarget use, takes the roles' groups)
+    finds the same groups. Raises :class:`pipeline.roles.RoleError` naming missing roles."""
+    found = find_roles(skeleton)
+    role_of = found.role_of()
+    groups = found.groups(skeleton)
+    member: dict[int, list[str]] = {}
+    for name, group in zip(GROUP_NAMES, groups):
+        for j in group:
+            member.setdefault(j, []).append(name)
+    kept = np.array(found.kept, dtype=np.int64)
+    reduced = reduce_skeleton(skeleton, kept)
+    position = {int(j): k for k, j in enumerate(kept)}
+    reduced_groups = [[position[j] for j in group] for group in groups]
+    joints = []
+    for j, name in enumerate(skeleton.names):
+        parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
+        entry = {"index": j, "name": name, "parent": parent, "role": role_of.get(j),
+                 "kept": j in position, "groups": member.get(j, []), "dropped": found.dropped.get(j)}
+        entry["between"] = entry["kept"] and entry["role"] is None  # kept: it lies between role joints
+        joints.append(entry)
+    try:
+        by_names = name_groups(reduced)
+        name_grouping = {"ok": True, "agrees": [sorted(g) for g in by_names] == reduced_groups, "error": None}
+    except GroupingError as error:
+        name_grouping = {"ok": False, "agrees": False, "error": str(error)}
+    try:
+        root_height = root_rest_height(reduced)
+    except ValueError as error:
+        root_height, height_error = None, str(error)
+    else:
+        height_error = None
+    return {
+        "root": skeleton.names[0], "joints": skeleton.num_joints, "kept": len(kept),
+        "roles": {role: skeleton.names[j] for role, j in found.roles.items()},
+        "joint_table": joints,
+        "san_height": skeleton_height(reduced, reduced_groups), "root_rest_height": root_height,
+        "height_error": height_error, "name_grouping": name_grouping,
+    }
