@@ -511,3 +511,25 @@ def test_policy_auto_ingests_ue5_and_rigify_libraries_and_targets(tmp_path):
     # a Rigify BVH target through the dataset's (auto) policy
     target = resolve_targets([str(tmp_path / "lib" / "Rig" / "Walk.bvh")], dataset)[0]
     assert target.skeleton.num_joints == 22 and "DEF-spine.006" in target.skeleton.names
+
+
+def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
+    """What switching the default policy to auto would change on Mixamo: nothing in the data (the
+    manifest's options.policy aside)."""
+    import pyarrow.parquet as pq
+
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+
+    files = _real("mixamo/std_bvhs/*.bvh")
+    for policy in ("mixamo", "auto"):
+        ingest(files, tmp_path / policy, load_policy(policy), split="san", character_from="file")
+    a, b = open_dataset(tmp_path / "mixamo"), open_dataset(tmp_path / "auto")
+    assert sorted(a._skeleton_rows) == sorted(b._skeleton_rows) and len(a._skeleton_rows) == 9
+    for name, row in a._skeleton_rows.items():
+        assert str(dict(row)) == str(dict(b._skeleton_rows[name])), name
+    clips = [pq.read_table(root / "clips").to_pandas().sort_values(["character", "clip"]).reset_index(drop=True)
+             for root in (tmp_path / "mixamo", tmp_path / "auto")]
+    assert len(clips[0]) == len(clips[1]) == 9
+    for x, y in zip(clips[0]["features"], clips[1]["features"]):
+        assert np.array_equal(np.stack(x), np.stack(y))
