@@ -45,7 +45,7 @@ def main() -> None:
     dataset = open_dataset(args.dataset)
     payload = load_checkpoint(args.checkpoint)
     model = model_from_checkpoint(payload).eval()
-    pairs = [(p["source_character"], p["target_character"], p["source_clip"]) for p in manifest.validation_pairs]
+    pairs = [(p.source_character, p.target_character, p.clip) for p in manifest.validation_pairs]
     characters = sorted({c for s, t, _ in pairs for c in (s, t)})
     bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"], characters)
     info = {c: dataset.character(c) for c in characters}
