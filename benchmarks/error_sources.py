@@ -65,7 +65,7 @@ def main() -> None:
         def error(root, rot):
             return clip_error(fk_positions(target.skeleton, root, rot), truth.positions, target.height)
 
-        copy_root, copy_rot = copy_rotation_retarget(info[s].skeleton.names, target.skeleton.names,
+        copy_root, copy_rot = copy_rotation_retarget(info[s].skeleton, target.skeleton,
                                                      source.root_position, source.rotation_6d,
                                                      info[s].root_height, target.root_height)
         model_root, model_rot = result.root_position, result.rotation_6d

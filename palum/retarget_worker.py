@@ -143,6 +143,7 @@ class _Source:
 
         info = dataset.character(name)
         self.names = list(info.skeleton.names)
+        self.skeleton = info.skeleton
         self.root_height = float(info.root_height)
         self.input = None
         if encoder_id is not None:
@@ -188,13 +189,14 @@ def target_positions(target: TargetInput, root_position: np.ndarray, rotation_6d
 
 def compute_rows(task: RetargetTask) -> list[dict]:
     """The task's result rows, in plan order (clip by clip, targets in order)."""
-    from .baselines import copy_rotation_retarget
+    from .baselines import copy_rotation_plan, copy_rotation_retarget, skeleton_from_arrays
     from .infer import RetargetJob
 
     dataset = _dataset(task.dataset)
     clips, problems = _load_clips(dataset, task.clips)
     sources: dict[str, _Source | str] = {}
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
+    copy_plans: dict[tuple[str, str], tuple] = {}  # (character, target) -> (target skeleton, plan)
     jobs, job_keys = [], []
     for item in task.clips:
         key = (item.character, item.clip)
@@ -220,9 +222,13 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             row_key = (*key, target_name)
             try:
                 if task.method == "copy":
+                    if (item.character, target_name) not in copy_plans:
+                        rig = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
+                        copy_plans[(item.character, target_name)] = (rig, copy_rotation_plan(source.skeleton, rig))
+                    rig, plan = copy_plans[(item.character, target_name)]
                     outputs[row_key] = copy_rotation_retarget(
-                        source.names, target.joint_names, clip.root_position, clip.rotation_6d,
-                        source.root_height, target.root_height)
+                        source.skeleton, rig, clip.root_position, clip.rotation_6d,
+                        source.root_height, target.root_height, plan=plan)
                 else:
                     jobs.append(RetargetJob(source.input, _target_input(target), clip.root_position, clip.rotation_6d))
                     job_keys.append(row_key)

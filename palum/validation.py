@@ -93,7 +93,7 @@ class Validator:
             outputs = []
             for p in self.pairs:
                 source, target, clip = self.info[p.source], self.info[p.target], self.clips[(p.source, p.clip)]
-                outputs.append(copy_rotation_retarget(source.skeleton.names, target.skeleton.names,
+                outputs.append(copy_rotation_retarget(source.skeleton, target.skeleton,
                                                       clip.root_position, clip.rotation_6d, source.root_height,
                                                       target.root_height))
         else:
