@@ -277,6 +277,24 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
+def train_step(objective: nn.Module, model: PalumModel, optimizer: torch.optim.Optimizer, batch: TrainingBatch,
+               cyc_scale: float = 1.0, autocast=None) -> dict[str, float]:
+    """One optimiser step of the training loop: the objective's losses (``objective`` is a
+    :class:`TrainingObjective`, or its DistributedDataParallel wrapper), backward, gradient norm
+    clipped at 1, ``optimizer.step()``. Returns the loss terms as floats. The lr is the
+    optimiser's (the loop sets it per step); ``autocast`` is a context manager or None."""
+    if autocast is None:
+        losses = objective(batch, cyc_scale=cyc_scale)
+    else:
+        with autocast:
+            losses = objective(batch, cyc_scale=cyc_scale)
+    optimizer.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    optimizer.step()
+    return {k: float(v.detach()) for k, v in losses.items()}
+
+
 def train(options: TrainOptions, config: PalumConfig) -> dict:
     """Train (or resume) and return a summary dict. Writes OUT/checkpoint.pt,
     OUT/losses.csv, OUT/losses.png, OUT/run.json."""
@@ -417,13 +435,7 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
             group["lr"] = lr_of(step)
         batch = next(batches).to(device)
         cyc_scale = min(1.0, step / config.cyc_warmup_steps) if config.cyc_warmup_steps else 1.0
-        with autocast:
-            losses = objective(batch, cyc_scale=cyc_scale)
-        optimizer.zero_grad(set_to_none=True)
-        losses["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
-        last = {k: float(v.detach()) for k, v in losses.items()}
+        last = train_step(objective, model, optimizer, batch, cyc_scale, autocast)
         if not np.isfinite(last["total"]):
             raise TrainingError(f"step {step}: the loss is not finite ({last}); lower the lr or check the data")
         done = step + 1

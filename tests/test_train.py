@@ -33,7 +33,7 @@ from palum.checkpoint import (
 from palum.kinematics import FEATURE_DIM
 from palum.model import PalumModel
 from palum.skeleton_batch import SkeletonBatch, TrainingBatch
-from palum.train import TrainingError, TrainingObjective, TrainOptions, train
+from palum.train import TrainingError, TrainingObjective, TrainOptions, train, train_step
 from pipeline.synthetic import build_example_dataset, write_example_splits
 
 pytestmark = pytest.mark.usefixtures("single_thread")
@@ -94,16 +94,11 @@ def fixed_batch(data, config: PalumConfig) -> TrainingBatch:
 
 
 def one_step(objective: nn.Module, model: PalumModel, batch: TrainingBatch) -> dict[str, float]:
-    """The loop's step: AdamW at the config's lr, clip to norm 1."""
+    """The loop's own step (palum.train.train_step) with AdamW at the config's lr."""
     config = model.config
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, betas=config.betas,
                                   weight_decay=config.weight_decay)
-    losses = objective(batch)
-    optimizer.zero_grad(set_to_none=True)
-    losses["total"].backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-    optimizer.step()
-    return {k: float(v.detach()) for k, v in losses.items()}
+    return train_step(objective, model, optimizer, batch)
 
 
 def _init_gloo(rank: int, world: int, init_file: Path) -> None:
