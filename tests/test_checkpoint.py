@@ -312,8 +312,8 @@ def test_the_shipped_checkpoint_is_format_2():
     raw = torch.load(SHIPPED, weights_only=True)
     assert raw["format"] == CHECKPOINT_FORMAT and plain(raw)
     payload = load_checkpoint(SHIPPED)
-    assert payload["optimizer"] is None and payload["rng"] is None and payload["step"] == 1200
+    assert payload["optimizer"] is None and payload["rng"] is None and payload["step"] == 900
     assert checkpoint_encoder(payload["meta"]) == ("builtin:v1", 64)
     # fine-tuned (models/palum-small/README.md): it says what it started from
-    assert payload["meta"]["init_from"]["step"] == 1250
+    assert payload["meta"]["init_from"]["step"] == 1200
     assert payload["config"]["root_scale_height_weight"] == 0.3
