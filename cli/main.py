@@ -44,6 +44,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "repose": ("cli.repose:repose_command",
                "Rewrite IN.bvh onto another rest pose and/or into another joint-naming convention, keeping "
                "every global position."),
+    "variants": ("cli.variants:variants_command",
+                 "Build renamed and re-posed variants of the split manifest's test characters, with a split "
+                 "manifest per variant."),
     "rig": ("cli.rig:rig_command",
             "Show every joint's body role and group in FILE.bvh, what the auto policy drops and why, and the "
             "heights."),
