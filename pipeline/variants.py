@@ -185,7 +185,9 @@ def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str,
                      dataset_path: str, note: dict) -> dict:
     """A split manifest of ``pairs`` with each target replaced by ``targets[target]`` (the
     identity for the unmodified manifest); the variant characters are test characters with the
-    frames, missing clips and topology of the character they come from."""
+    frames, missing clips and topology of the character they come from. The excluded pairs are
+    the manifest's excluded pairs onto the targets (renamed the same way), all of them even when
+    ``pairs`` is limited."""
     from .splits import SCENARIOS
     from .splits.base import _pair_sort_key
     from .splits.validate import _counts
@@ -200,9 +202,8 @@ def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str,
     for s in SCENARIOS:
         scenarios[s].sort(key=_pair_sort_key)
     raw["scenarios"] = scenarios
-    kept = {(p["source_character"], p["source_clip"]) for _, p in pairs}
     raw["excluded"] = [dict(e, target_character=targets[e["target_character"]]) for e in raw["excluded"]
-                       if e["target_character"] in targets and (e["source_character"], e["source_clip"]) in kept]
+                       if e["target_character"] in targets]
     raw["characters"]["test"] = sorted(set(raw["characters"]["test"]) | set(renamed.values()))
     for per in raw["frames"].values():
         for old, new in renamed.items():

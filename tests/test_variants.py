@@ -18,9 +18,12 @@ from cli.main import cli
 from palum.evaluate import limit_pairs, manifest_pairs
 from pipeline.dataset import open_dataset
 from pipeline.repose import limb_elevation
-from pipeline.splits import read_manifest
+from pipeline.splits import SplitManifest, read_manifest
+from pipeline.splits.validate import _counts
 from pipeline.synthetic import build_example_dataset
-from pipeline.variants import VariantError, build_variants, load_variant_spec, target_test_pairs
+from pipeline.variants import (
+    VariantError, build_variants, load_variant_spec, target_test_pairs, variant_manifest,
+)
 
 SPEC = """
 [[variant]]
@@ -84,7 +87,24 @@ def test_variant_manifests_only_swap_targets(example):
         assert pairs[key].values.tolist() == swapped[key].values.tolist(), name
         assert variant.dataset_id == open_dataset(example["summary"]["dataset"]).dataset_id
         assert variant.header["variant"]["name"] == name
+        excluded = [(e.source_character, e.clip, e.target_character) for e in variant.excluded()]
+        assert excluded == [(e.source_character, e.clip, e.target_character + f"@{name}")
+                            for e in manifest.excluded() if e.target_character in manifest.characters_test]
     assert json.loads((example["out"] / "variants.json").read_text())["pairs"] == len(original)
+
+
+def test_excluded_pairs_onto_test_characters_follow_the_target(example):
+    raw = json.loads(read_manifest(example["splits"]).to_json())
+    moved = raw["scenarios"]["uc+sm"].pop(0)
+    raw["excluded"].append({**moved, "scenario": "uc+sm", "reason": "frame counts differ (made up)",
+                            "source_frames": 60, "target_frames": 61})
+    raw["header"]["counts"] = _counts(raw)
+    manifest = SplitManifest(raw)
+    pairs = target_test_pairs(manifest)
+    variant = SplitManifest(variant_manifest(manifest, pairs, {"Stretch_m": "Stretch_m@x"}, "id", "ds", {}))
+    assert [(e.source_character, e.clip, e.target_character, e.reason) for e in variant.excluded()] == [
+        (moved["source_character"], moved["source_clip"], "Stretch_m@x", "frame counts differ (made up)")]
+    assert [p.target_character for p in variant.pairs()] == ["Stretch_m@x"] * len(pairs)
 
 
 def test_limit_takes_the_pairs_evaluate_would(example):
