@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import tomllib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -255,8 +254,10 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
                            f"({', '.join(manifest.characters_test) or 'none'})")
     out = Path(out)
     library, built = out / "library", out / "dataset"
-    if built.exists():
-        raise VariantError(f"{built}: already exists; give an empty --out (the variant dataset is rebuilt whole)")
+    for folder in (library, built):
+        if folder.exists():
+            raise VariantError(f"{folder}: already exists; give a new or empty --out (the variant library "
+                               "and dataset are built whole)")
     needed: dict[str, set[str]] = {}
     for _, p in pairs:
         needed.setdefault(p["source_character"], set()).add(p["source_clip"])
@@ -264,8 +265,6 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
     targets = sorted({p["target_character"] for _, p in pairs})
 
     origin: dict[str, tuple[str, str]] = {}  # written character -> (stored character, variant or "")
-    if library.exists():
-        shutil.rmtree(library)
     written = 0
     for character in sorted(needed):
         try:
