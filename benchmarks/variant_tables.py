@@ -44,6 +44,26 @@ def variant_table(name: str, variant: dict, base: dict, metric: str = "table") -
     return "\n".join(lines)
 
 
+def by_target(folder: Path, names: list[str], metric: str = "error") -> str:
+    """A markdown table: per method and test character, the mean over its character pairs (both
+    uc cells, intra and cross) of ``metric``, unmodified and on each variant (targets
+    ``<Character>@<variant>`` matched back to ``<Character>``)."""
+    import pandas as pd
+
+    frames = []
+    for name in ["unmodified", *names]:
+        table = pd.read_parquet(folder / name / "character_pairs.parquet")
+        table["variant"] = name
+        table["character"] = table["target_character"].str.replace(f"@{name}$", "", regex=True)
+        frames.append(table)
+    table = pd.concat(frames).groupby(["method", "character", "variant"])[metric].mean().unstack()
+    columns = ["unmodified", *names]
+    lines = ["| method | target | " + " | ".join(columns) + " |", "|---|---|" + "---:|" * len(columns)]
+    for (method, character), row in table[columns].iterrows():
+        lines.append(f"| {method} | {character} | " + " | ".join(f"{row[c]:.5f}" for c in columns) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folder", type=Path, help="holds one evaluate --out folder per variant, and unmodified/")
@@ -53,11 +73,14 @@ def main() -> None:
     base = _metrics(args.folder / "unmodified")
     for name in args.variants:
         variant = _metrics(args.folder / name)
-        pairs = {m: variant["evaluated_pairs"][m] for m in variant["methods"]}
-        failed = {m: variant["failed_pairs"][m] for m in variant["methods"]}
-        print(f"### {name}\n\npairs scored: {pairs}; failed or missing: {failed}\n")
+        counts = ", ".join(f"{m} {variant['evaluated_pairs'][m]} scored, {variant['failed_pairs'][m]} failed or "
+                           "missing" for m in variant["methods"])
+        print(f"### {name}\n\npairs: {counts}\n")
         print(variant_table(name, variant, base, args.metric))
         print()
+    if args.metric == "table":
+        print("### Per test character (mean over its character pairs, both uc cells)\n")
+        print(by_target(args.folder, args.variants))
 
 
 if __name__ == "__main__":
