@@ -77,6 +77,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.repose import snap_to_axis
 from pipeline.roles import SIDES, RoleError, RoleMap, find_roles
 from pipeline.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from pipeline.skeleton import Skeleton, strip_namespace
@@ -84,7 +85,6 @@ from pipeline.skeleton import Skeleton, strip_namespace
 IDENTITY_6D = np.array([1, 0, 0, 0, 1, 0], dtype=np.float32)
 #: A rest bone within this many degrees of the canonical T-pose direction counts as canonical.
 REST_TOLERANCE_DEGREES = 1.0
-_AXIS_SNAP_COS = np.cos(np.deg2rad(25.0))
 
 
 class RoleFallbackWarning(UserWarning):
@@ -162,15 +162,6 @@ def _unit(v: np.ndarray) -> np.ndarray | None:
     return None if n < 1e-9 else v / n
 
 
-def _snap(direction: np.ndarray) -> np.ndarray:
-    k = int(np.argmax(np.abs(direction)))
-    if abs(direction[k]) < _AXIS_SNAP_COS:
-        return direction
-    axis = np.zeros(3)
-    axis[k] = np.sign(direction[k])
-    return axis
-
-
 def _smallest_rotation(a: np.ndarray, b: np.ndarray, fallback_axis: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit ``a`` to unit ``b`` (about ``fallback_axis`` when opposite)."""
     axis = np.cross(a, b)
@@ -200,11 +191,11 @@ def estimate_rest_frames(skeleton: Skeleton, roles: RoleMap | None = None,
     left = _unit(rest[r["left_upper_arm"]] - rest[r["right_upper_arm"]])
     if up is None or left is None:
         return frames
-    up = _snap(up)
+    up = snap_to_axis(up)
     left = _unit(left - (left @ up) * up)
     if left is None:
         return frames
-    left = _snap(left)
+    left = snap_to_axis(left)
     left = left - (left @ up) * up
     left = left / np.linalg.norm(left)
     forward = np.cross(left, up)

@@ -263,11 +263,11 @@ def body_axes(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if np.linalg.norm(up) < 1e-9 or np.linalg.norm(left) < 1e-9:
         raise ReposeError(f"cannot tell up and left in the rest pose of skeleton with root "
                           f"{skeleton.names[0]!r}: the spine or the shoulders have no length")
-    up = _snap(up / np.linalg.norm(up))
+    up = snap_to_axis(up / np.linalg.norm(up))
     left = left - (left @ up) * up
     if np.linalg.norm(left) < 1e-9:
         raise ReposeError("the shoulders are above each other in the rest pose; cannot tell left")
-    left = _snap(left / np.linalg.norm(left))
+    left = snap_to_axis(left / np.linalg.norm(left))
     left = left - (left @ up) * up  # a snapped left stays perpendicular to a snapped up; else re-orthogonalise
     left = left / np.linalg.norm(left)
     return up, left, np.cross(left, up)
@@ -276,7 +276,7 @@ def body_axes(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 _SNAP_COS = np.cos(np.deg2rad(25.0))
 
 
-def _snap(direction: np.ndarray) -> np.ndarray:
+def snap_to_axis(direction: np.ndarray) -> np.ndarray:
     """The nearest signed coordinate axis when ``direction`` (unit) is within 25 degrees of it
     (a leaning spine still means +Y), else ``direction`` itself."""
     k = int(np.argmax(np.abs(direction)))
