@@ -47,6 +47,9 @@ def main() -> None:
     parser.add_argument("--checkpoint", action="append", default=[])
     parser.add_argument("--curve", action="append", default=[], help="a run's losses.csv")
     parser.add_argument("--json", help="write the checkpoint scores here")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="score with a config field changed that needs no retraining, e.g. "
+                             "--set root_scale_height_weight=0.3 (a float)")
     args = parser.parse_args()
 
     if args.checkpoint:
@@ -66,12 +69,15 @@ def main() -> None:
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
                                               manifest.characters_train)
             validator = Validator(args.dataset, manifest, bank, max_pairs=None)
+            if args.overrides:
+                payload = {**payload, "config": {**payload["config"], **dict(
+                    (key, float(value)) for key, value in (o.split("=", 1) for o in args.overrides))}}
             model = model_from_checkpoint(payload)
-            scores[path] = {"step": payload["step"], **validator.score(model), **validator.foot_sliding(model)}
+            scores[path] = {"step": payload["step"], **validator.score_with_sliding(model)}
             s = scores[path]
             print(f"| {path} | {s['step']} | {s['val_intra']:.5f} | {s['val_cross']:.5f} | {s['val_mean']:.5f} | "
                   f"{s['val_sliding']:.4f} |", flush=True)
-        copy = {**validator.score(None), **validator.foot_sliding(None)}
+        copy = validator.score_with_sliding(None)
         scores["copy"] = copy
         print(f"| copy-rotation baseline | – | {copy['val_intra']:.5f} | {copy['val_cross']:.5f} | "
               f"{copy['val_mean']:.5f} | {copy['val_sliding']:.4f} |")

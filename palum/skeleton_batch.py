@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 # Body-part groups, always in this order (docs/CONVENTIONS.md); defined in pipeline.groups.
+from pipeline.features import chain_height
 from pipeline.groups import GROUP_NAMES
 
 NUM_GROUPS = len(GROUP_NAMES)
@@ -81,15 +82,7 @@ class SkeletonInput:
         left-leg joint (SAN's height without End Sites)."""
         if self.height > 0:
             return float(self.height)
-        depth = np.zeros(self.num_joints, dtype=np.int64)
-        for j in range(1, self.num_joints):
-            depth[j] = depth[self.parents[j]] + 1
-        total = 0.0
-        for group in (self.groups[5], self.groups[1]):  # head, left leg
-            j = max(group, key=lambda k: (depth[k], -k))
-            while self.parents[j] >= 0:
-                total += float(np.linalg.norm(self.offsets[j]))
-                j = self.parents[j]
+        total = chain_height(self.parents, self.offsets, self.groups)
         return total if total > 0 else self.root_height
 
     def rest_positions(self) -> np.ndarray:

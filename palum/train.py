@@ -26,9 +26,9 @@ import math
 import os
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Mapping
 
 import numpy as np
 import torch
@@ -49,7 +49,12 @@ from .checkpoint import (  # noqa: F401  (the checkpoint names stay importable f
 from .config import PalumConfig
 from .data import CharacterBank, WindowStream, open_training_data, training_batches
 from .model import PalumModel
-from .paired import PairedWindowStream, ProportionAugment, load_training_clips, paired_batches
+from .paired import (
+    PairedWindowStream,
+    ProportionAugment,
+    load_training_clips,
+    paired_batches,
+)
 from .skeleton_batch import TrainingBatch
 
 
@@ -211,6 +216,15 @@ def _initial_weights(path: str | Path, meta: Mapping) -> tuple[dict, int]:
         raise TrainingError(f"{path}: cannot start from it: trained with name encoder {encoder!r}, this run uses "
                             f"{meta['name_encoder_id']!r}")
     return payload["model"], int(payload.get("step") or 0)
+
+
+def _log_row(csv_path: Path, step: int, losses: Mapping[str, float], lr: float, rate: float | None,
+             scores: Mapping[str, float]) -> None:
+    """Appends one losses.csv row (CSV_HEADER's columns); missing terms and scores stay empty."""
+    terms = ",".join(f"{losses[k]:.6g}" if k in losses else "" for k in LOSS_TERMS)
+    validation = ",".join(f"{scores[k]:.6g}" if k in scores else "" for k in VALIDATION_COLUMNS)
+    with open(csv_path, "a") as handle:
+        handle.write(f"{step},{terms},{lr:.3g},{'' if rate is None else f'{rate:.1f}'},{validation}\n")
 
 
 def _truncate_losses(csv_path: Path, step: int) -> None:
@@ -412,14 +426,13 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
 
     def lr_of(step: int) -> float:
         return lr_at(step, config.lr, config.warmup_steps, config.lr_schedule, options.steps, config.min_lr_ratio)
+
     if validator is not None and initial_weights is not None and start_step == 0:
         # A fine-tuning run scores its starting weights first: best.pt is never worse than them.
         scores = validator.score(model, device)
         best_val = scores["val_mean"]
         save_checkpoint(best_path, model, None, 0, {**meta, "selected_by": "val_mean", **scores}, None)
-        with open(csv_path, "a") as handle:
-            handle.write("0," + "," * len(LOSS_TERMS) + f"{lr_of(0):.3g},,"
-                         + ",".join(f"{scores[k]:.6g}" for k in VALIDATION_COLUMNS) + "\n")
+        _log_row(csv_path, 0, {}, lr_of(0), None, scores)
 
     bar = None
     if context.is_main and options.progress:
@@ -451,10 +464,7 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
                     save_checkpoint(best_path, model, None, done, {**meta, "selected_by": "val_mean",
                                                                   **scores}, None)
             tick, logged = time.perf_counter(), done
-            terms = ",".join(f"{last[k]:.6g}" if k in last else "" for k in LOSS_TERMS)
-            validation = ",".join(f"{scores[k]:.6g}" if k in scores else "" for k in VALIDATION_COLUMNS)
-            with open(csv_path, "a") as handle:
-                handle.write(f"{done},{terms},{lr_of(step):.3g},{rate:.1f},{validation}\n")
+            _log_row(csv_path, done, last, lr_of(step), rate, scores)
             if validate_now and bar is not None:
                 bar.write(f"step {done}: validation intra {scores['val_intra']:.5f} cross {scores['val_cross']:.5f} "
                           f"mean {scores['val_mean']:.5f} (best {best_val:.5f})")

@@ -112,8 +112,7 @@ class Validator:
 
     def clip_errors(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[float]:
         """One evaluation error per pair, in ``self.pairs`` order (``model`` None: copy)."""
-        return [clip_error(predicted, self.clips[(p.target, p.clip)].positions, self.info[p.target].height)
-                for p, predicted in zip(self.pairs, self.predicted_positions(model, device))]
+        return self._clip_errors(self.predicted_positions(model, device))
 
     def copy_clip_errors(self) -> list[float]:
         """The copy-rotation baseline's error per pair, in ``self.pairs`` order."""
@@ -123,22 +122,24 @@ class Validator:
         """``{"val_sliding", "val_gt_sliding"}``: the evaluation's foot sliding (palum/metrics.py, target
         heights per second) of the prediction and of the ground truth itself, mean over the pairs whose
         ground truth has a foot contact (``model`` None: copy)."""
-        predicted_sliding, truth_sliding = [], []
-        for p, predicted in zip(self.pairs, self.predicted_positions(model, device)):
-            info, truth = self.info[p.target], self.clips[(p.target, p.clip)]
-            feet = foot_joints(info.skeleton.names, info.skeleton.parents, info.groups)
-            slide, gt_slide, contacts = foot_sliding(predicted, truth.positions, feet, truth.fps, info.height)
-            if contacts:
-                predicted_sliding.append(slide)
-                truth_sliding.append(gt_slide)
-        mean = (lambda v: float(np.mean(v)) if v else math.nan)  # noqa: E731
-        return {"val_sliding": mean(predicted_sliding), "val_gt_sliding": mean(truth_sliding)}
+        return self._sliding(self.predicted_positions(model, device))
 
     def score(self, model: PalumModel | None, device: torch.device | str = "cpu") -> dict[str, float]:
         """``{"val_intra", "val_cross", "val_mean"}``: the report's averaging order (clip -> character
         pair -> kind); NaN for a kind without pairs; ``val_mean`` is the mean of the non-empty kinds.
         ``model`` None scores the copy-rotation baseline on the same pairs."""
-        errors = self.clip_errors(model, device)
+        return self._errors(self.clip_errors(model, device))
+
+    def score_with_sliding(self, model: PalumModel | None, device: torch.device | str = "cpu") -> dict[str, float]:
+        """:meth:`score` and :meth:`foot_sliding` together, from one retargeting pass."""
+        predicted = self.predicted_positions(model, device)
+        return {**self._errors(self._clip_errors(predicted)), **self._sliding(predicted)}
+
+    def _clip_errors(self, predicted: Sequence[np.ndarray]) -> list[float]:
+        return [clip_error(positions, self.clips[(p.target, p.clip)].positions, self.info[p.target].height)
+                for p, positions in zip(self.pairs, predicted)]
+
+    def _errors(self, errors: Sequence[float]) -> dict[str, float]:
         per_pair: dict[tuple[str, str, str], list[float]] = {}
         for p, e in zip(self.pairs, errors):
             per_pair.setdefault((p.kind, p.source, p.target), []).append(e)
@@ -149,6 +150,18 @@ class Validator:
         present = [out[k] for k in ("val_intra", "val_cross") if not math.isnan(out[k])]
         out["val_mean"] = float(np.mean(present)) if present else math.nan
         return out
+
+    def _sliding(self, predicted: Sequence[np.ndarray]) -> dict[str, float]:
+        predicted_sliding, truth_sliding = [], []
+        for p, positions in zip(self.pairs, predicted):
+            info, truth = self.info[p.target], self.clips[(p.target, p.clip)]
+            feet = foot_joints(info.skeleton.names, info.skeleton.parents, info.groups)
+            slide, gt_slide, contacts = foot_sliding(positions, truth.positions, feet, truth.fps, info.height)
+            if contacts:
+                predicted_sliding.append(slide)
+                truth_sliding.append(gt_slide)
+        return {"val_sliding": float(np.mean(predicted_sliding)) if predicted_sliding else math.nan,
+                "val_gt_sliding": float(np.mean(truth_sliding)) if truth_sliding else math.nan}
 
 
 @torch.no_grad()

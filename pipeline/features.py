@@ -57,38 +57,33 @@ def root_rest_height(skeleton: Skeleton) -> float:
     return height
 
 
-def _chain_length(skeleton: Skeleton, tip: int) -> float:
-    length = 0.0
-    j = tip
-    while skeleton.parents[j] >= 0:
-        length += float(np.linalg.norm(skeleton.offsets[j]))
-        j = skeleton.parents[j]
-    return length
-
-
-def skeleton_height(skeleton: Skeleton, groups: list[list[int]] | None = None) -> float:
-    """SAN's ``get_height``: rest bone lengths from the head's end joint down to the
-    root plus from the root down to the left toe's end; an End Site at the end of
-    either chain counts as its last bone."""
-    groups = groups or body_part_groups(skeleton)
-    depth = _depths(skeleton)
+def chain_height(parents, offsets, groups, end_sites=None) -> float:
+    """SAN's ``get_height`` on plain arrays: rest bone lengths from the head group's deepest
+    joint down to the root plus from the root to the left leg group's deepest joint (ties:
+    the lower index); an End Site (``end_sites``: joint -> offset) at the end of either chain
+    counts as its last bone. parents (J,), offsets (J, 3), groups in GROUP_NAMES order."""
+    parents = [int(p) for p in parents]
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):  # parents come before children
+        depth[j] = depth[parents[j]] + 1
+    end_sites = end_sites or {}
     total = 0.0
     for group in (groups[5], groups[1]):  # head, left leg
         tip = max(group, key=lambda j: (depth[j], -j))
-        total += _chain_length(skeleton, tip)
-        if tip in skeleton.end_sites:
-            total += float(np.linalg.norm(skeleton.end_sites[tip]))
+        length, j = 0.0, tip
+        while parents[j] >= 0:
+            length += float(np.linalg.norm(offsets[j]))
+            j = parents[j]
+        total += length
+        if tip in end_sites:
+            total += float(np.linalg.norm(end_sites[tip]))
     return total
 
 
-def _depths(skeleton: Skeleton) -> list[int]:
-    """Depth of every joint (root 0), in one pass: parents come before children.
-    (Walking up from each joint instead is quadratic on a deep chain.)"""
-    depth = [0] * skeleton.num_joints
-    parents = skeleton.parents.tolist()
-    for j in range(1, skeleton.num_joints):
-        depth[j] = depth[parents[j]] + 1
-    return depth
+def skeleton_height(skeleton: Skeleton, groups: list[list[int]] | None = None) -> float:
+    """SAN's ``get_height`` (:func:`chain_height`) of a skeleton, its End Sites included."""
+    groups = groups or body_part_groups(skeleton)
+    return chain_height(skeleton.parents, skeleton.offsets, groups, skeleton.end_sites)
 
 
 def resample_index(motion: Motion, target_fps: float | None) -> tuple[np.ndarray | None, float]:

@@ -246,12 +246,19 @@ class _Finder:
             self._fail("")
         return self._map(hips, spine_top)
 
+    def _limb_chain(self, base: int, end: int) -> list[int] | None:
+        """The joints strictly between ``base`` and its descendant ``end``, helpers left out; None
+        when ``end`` is not below ``base``."""
+        path = _path(self.s, end)
+        if base not in path:
+            return None
+        return [j for j in path[path.index(base) + 1:-1] if not self._limb_helper(j)]
+
     def _arm(self, side: str, hand: int, top: int) -> None:
-        path = _path(self.s, hand)
-        if top not in path:
+        chain = self._limb_chain(top, hand)
+        if chain is None:
             self.missing += [f"{side}_{r}" for r in ARM_ROLES[:3]]
             return
-        chain = [j for j in path[path.index(top) + 1:-1] if not self._limb_helper(j)]
         self.roles[f"{side}_hand"] = hand
         if len(chain) < 3:
             self.missing += [f"{side}_{r}" for r in ARM_ROLES[:3 - len(chain)]]
@@ -265,8 +272,7 @@ class _Finder:
         self.roles[f"{side}_forearm"] = chain[-1]
 
     def _leg(self, side: str, foot: int, hips: int) -> None:
-        path = _path(self.s, foot)
-        chain = [j for j in path[path.index(hips) + 1:-1] if not self._limb_helper(j)]
+        chain = self._limb_chain(hips, foot)
         self.roles[f"{side}_foot"] = foot
         if len(chain) < 2:
             self.missing += [f"{side}_{r}" for r in LEG_ROLES[:2 - len(chain)]]
