@@ -103,6 +103,7 @@ class DistributedContext:
     rank: int = 0
     world_size: int = 1
     local_rank: int = 0
+    owns_group: bool = False  # train() started the process group, so it destroys it at the end
 
     @property
     def is_main(self) -> bool:
@@ -131,14 +132,16 @@ CSV_HEADER = "step," + ",".join(LOSS_TERMS) + ",lr,samples_per_s," + ",".join(VA
 
 
 def setup_distributed(device: str) -> DistributedContext:
-    """Start torch.distributed when launched by torchrun (WORLD_SIZE > 1)."""
+    """Start torch.distributed when launched by torchrun (WORLD_SIZE > 1). A process group the
+    caller already started is used as it is, and left for the caller to destroy."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
+    if world <= 1 and not dist.is_initialized():
         return DistributedContext()
-    backend = "nccl" if device.startswith("cuda") else "gloo"
-    if not dist.is_initialized():
-        dist.init_process_group(backend=backend)
-    return DistributedContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+    owns_group = not dist.is_initialized()
+    if owns_group:
+        dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+    return DistributedContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")),
+                              owns_group)
 
 
 def resolve_device(name: str, context: DistributedContext) -> torch.device:
@@ -488,5 +491,6 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         (out / "run.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     if context.world_size > 1:
         dist.barrier()
+    if context.owns_group:
         dist.destroy_process_group()
     return summary

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import datetime
+import faulthandler
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -101,10 +104,28 @@ def one_step(objective: nn.Module, model: PalumModel, batch: TrainingBatch) -> d
     return train_step(objective, model, optimizer, batch)
 
 
+DDP_TIMEOUT_S = 240  # a two-process test that has not finished by then is stuck, not slow
+
+
 def _init_gloo(rank: int, world: int, init_file: Path) -> None:
+    """Join a gloo group through ``init_file``; a stuck rank dumps every thread's stack to stderr
+    and exits, so a deadlock fails the test with a traceback instead of hanging the suite."""
+    faulthandler.dump_traceback_later(DDP_TIMEOUT_S, exit=True)
     if sys.platform.startswith("linux"):
         os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")
-    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world,
+                            timeout=datetime.timedelta(seconds=DDP_TIMEOUT_S // 2))
+
+
+def spawn_two(worker, *args) -> None:
+    """Run ``worker(rank, 2, *args)`` in two processes; fail (never hang) past the time limit."""
+    context = mp.spawn(worker, args=(2, *args), nprocs=2, join=False)
+    deadline = time.monotonic() + DDP_TIMEOUT_S + 30
+    while not context.join(timeout=5):
+        if time.monotonic() > deadline:
+            for process in context.processes:
+                process.kill()
+            pytest.fail(f"the two DDP processes did not finish in {DDP_TIMEOUT_S + 30} s")
 
 
 def _ddp_step_worker(rank: int, world: int, folder: str) -> None:
@@ -152,7 +173,7 @@ def test_ddp_step_on_two_processes_equals_one_process_on_the_whole_batch(data, t
     initial = {k: v.clone() for k, v in model.state_dict().items()}
     batch = fixed_batch(data, config)
     torch.save({"config": config.to_dict(), "state": initial, "batch": batch}, tmp_path / "setup.pt")
-    mp.spawn(_ddp_step_worker, args=(2, str(tmp_path)), nprocs=2, join=True)
+    spawn_two(_ddp_step_worker, str(tmp_path))
 
     one_step(TrainingObjective(model), model, batch)  # one process, all 4 samples
     rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
@@ -171,15 +192,18 @@ def _ddp_train_worker(rank: int, world: int, folder: str, dataset: str, splits: 
     torch.set_num_threads(1)
     folder = Path(folder)
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
-    runs = [("straight", 3, False), ("resumed", 2, False), ("resumed", 3, True)]
-    for k, (name, steps, resume) in enumerate(runs):
-        _init_gloo(rank, world, folder / f"init{k}")  # train() destroys the group at its end
-        train(TrainOptions(dataset=dataset, splits=splits, out=str(folder / name), steps=steps, resume=resume,
-                           checkpoint_every=2, log_every=1, progress=False), CONFIG)
+    _init_gloo(rank, world, folder / "init")  # one group for the three runs: train() leaves it alone
+    try:
+        for name, steps, resume in [("straight", 3, False), ("resumed", 2, False), ("resumed", 3, True)]:
+            train(TrainOptions(dataset=dataset, splits=splits, out=str(folder / name), steps=steps, resume=resume,
+                               checkpoint_every=2, log_every=1, progress=False), CONFIG)
+            assert dist.is_initialized()
+    finally:
+        dist.destroy_process_group()
 
 
 def test_ddp_training_resumes_exactly_with_every_ranks_rng(data, tmp_path):
-    mp.spawn(_ddp_train_worker, args=(2, str(tmp_path), data["dataset"], data["splits"]), nprocs=2, join=True)
+    spawn_two(_ddp_train_worker, str(tmp_path), data["dataset"], data["splits"])
     straight = load_checkpoint(tmp_path / "straight" / "checkpoint.pt")
     resumed = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")
     assert straight["meta"]["world_size"] == 2 and straight["step"] == resumed["step"] == 3
