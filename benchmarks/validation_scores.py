@@ -40,6 +40,33 @@ def curve_rows(losses_csv: str | Path) -> list[tuple[int, float, float, float, f
     return out
 
 
+def variant_rigs(dataset, manifest, bank, name: str) -> dict:
+    """Validation target character -> (SkeletonInput, Skeleton) of its ``name`` variant: the rig
+    re-posed and renamed as data_manifests/variants.toml says (pipeline.variants.apply_variant), its
+    names embedded with the built-in encoder, its rest root height scaled as its legs' drop."""
+    from dataclasses import replace
+
+    from pipeline.names import BUILTIN_ID, load_encoder
+    from pipeline.variants import apply_variant, load_variant_spec
+
+    variants = {v.name: v for v in load_variant_spec(ROOT / "data_manifests" / "variants.toml")}
+    if name not in variants:
+        sys.exit(f"--variant {name}: not in data_manifests/variants.toml ({', '.join(variants)})")
+    if bank.encoder_id != BUILTIN_ID:
+        sys.exit(f"--variant needs the built-in name encoder; the checkpoint uses {bank.encoder_id}")
+    encoder = load_encoder("builtin")
+    out = {}
+    for character in sorted({p.target_character for p in manifest.validation_pairs}):
+        info = dataset.character(character)
+        rig, _ = apply_variant(info.skeleton, None, variants[name])
+        original = bank.inputs[character]
+        moved = replace(original, offsets=rig.offsets, name_emb=encoder.encode(rig.names))
+        legs = sorted({j for g in (1, 2) for j in original.groups[g]})
+        drop = -moved.rest_positions()[legs, 1].min() / -original.rest_positions()[legs, 1].min()
+        out[character] = (replace(moved, root_height=original.root_height * float(drop)), rig)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dataset", default="data/mixamo")
@@ -50,6 +77,12 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="score with a config field changed that needs no retraining, e.g. "
                              "--set root_scale_height_weight=0.3 (a float)")
+    parser.add_argument("--variant", default=None, metavar="NAME",
+                        help="retarget onto the validation targets rewritten as this variant of "
+                             "data_manifests/variants.toml (renamed and/or re-posed exactly: their clips stay the "
+                             "ground truth); the validation counterpart of `palum-batch variants`")
+    parser.add_argument("--foot-lock", action="store_true",
+                        help="score the model's output with palum.foot_lock applied, as `evaluate` does by default")
     args = parser.parse_args()
 
     if args.checkpoint:
@@ -68,7 +101,9 @@ def main() -> None:
             payload = load_checkpoint(path)
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
                                               manifest.characters_train)
-            validator = Validator(args.dataset, manifest, bank, max_pairs=None)
+            rigs = variant_rigs(dataset, manifest, bank, args.variant) if args.variant else None
+            validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=args.foot_lock,
+                                  target_rigs=rigs)
             if args.overrides:
                 payload = {**payload, "config": {**payload["config"], **dict(
                     (key, float(value)) for key, value in (o.split("=", 1) for o in args.overrides))}}

@@ -39,12 +39,15 @@ def format_table(report) -> str:
 @click.option("--renders", type=click.IntRange(min=0), default=2, show_default=True,
               help="GIFs of the worst and best clips next to report.md (worst, best, 2nd worst, ...); 0 for none.")
 @click.option("--device", default="cpu", show_default=True, help="Device for the model: cpu, cuda or cuda:N.")
+@click.option("--foot-lock/--no-foot-lock", default=True, show_default=True,
+              help="palum only: hold the target's feet still on the frames where the source's feet are "
+                   "planted (two-bone IK on the legs; the root is not moved). The copy baseline is never locked.")
 @click.option("--contact-height", type=click.FloatRange(min=0), default=EvalOptions.contact_height,
               show_default=True, help="Foot contact: height above the foot's lowest point, in target heights.")
 @click.option("--contact-speed", type=click.FloatRange(min=0), default=EvalOptions.contact_speed,
               show_default=True, help="Foot contact: ground-truth foot speed below this, in target heights/s.")
 def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pairs, renders, device,
-                     contact_height, contact_speed):
+                     foot_lock, contact_height, contact_speed):
     """Retarget the split manifest's evaluation pairs and score them against the ground truth.
 
     Error (SAN-compatible, comparable with the paper's Table 1): global joint positions of
@@ -71,10 +74,12 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
     from pipeline.splits import SplitError
 
     options = EvalOptions(contact_height=contact_height, contact_speed=contact_speed)
+    retarget_kwargs = {**({"device": device} if device != "cpu" else {}),
+                       **({} if foot_lock else {"foot_lock": False})}
     try:
         report = evaluate(splits, out, dataset=dataset, checkpoint=checkpoint, method=method, workers=workers,
                           limit=limit_pairs, renders=renders, options=options,
-                          retarget_kwargs={"device": device} if device != "cpu" else None,
+                          retarget_kwargs=retarget_kwargs or None,
                           progress=lambda msg: click.echo(msg, err=True))
     except (EvaluationError, DatasetError, SplitError) as error:
         raise click.ClickException(str(error)) from None

@@ -383,7 +383,7 @@ def run_retarget(method: str, dataset: Path, out: Path, pairs: pd.DataFrame, *, 
     except RetargetError as exc:
         raise EvaluationError(
             f"retargeting with {method} into {out} failed: {exc} (an evaluate --out resumes only the same run: "
-            "same checkpoint, splits and --limit-pairs; use a new --out otherwise)") from None
+            "same checkpoint, splits, --limit-pairs and --foot-lock; use a new --out otherwise)") from None
 
 
 # ----------------------------------------------------------------------------
@@ -466,10 +466,14 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
         scored["method"] = m
         frames.append(scored)
     scores = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=SCORE_COLUMNS)
+    palum_manifest = out / "results-palum" / "manifest.json"
+    foot_lock = (json.loads(palum_manifest.read_text()).get("foot_lock")
+                 if "palum" in methods and palum_manifest.is_file() else None)
     return write_report(out, scores, manifest, methods=methods, excluded=manifest_excluded(manifest),
                         dataset=ds, info={"splits": os.fspath(splits), "dataset": os.fspath(dataset_path),
                                           "checkpoint": os.fspath(checkpoint) if checkpoint else None,
-                                          "checkpoint_id": ckpt_id, "limit_pairs": limit},
+                                          "checkpoint_id": ckpt_id, "limit_pairs": limit,
+                                          "palum_foot_lock": foot_lock},
                         options=options, renders=renders, render_frames=render_frames, notes=notes)
 
 

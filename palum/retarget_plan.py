@@ -74,6 +74,7 @@ class RetargetTask:
     targets: dict[str, TargetInput]
     infer_batch: int = 32
     torch_threads: int | None = None
+    foot_lock: bool = False  # palum only: planted feet held still (palum.foot_lock)
 
     @property
     def num_rows(self) -> int:
@@ -239,6 +240,7 @@ def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetT
         chunk = ordered[first:first + batch_clips]
         hashed = [(i.character, i.clip, str(by_key[(i.character, i.clip)].source_sha256), t, identities[t])
                   for i in chunk for t in i.targets]
-        tasks.append(RetargetTask(index=index, part=part_name(hashed, common["method"], common["checkpoint_id"]),
+        method = common["method"] + ("+foot-lock" if common.get("foot_lock") else "")  # another output
+        tasks.append(RetargetTask(index=index, part=part_name(hashed, method, common["checkpoint_id"]),
                                   clips=chunk, **common))
     return tasks

@@ -144,7 +144,9 @@ class _Source:
         info = dataset.character(name)
         self.names = list(info.skeleton.names)
         self.skeleton = info.skeleton
+        self.groups = info.groups
         self.root_height = float(info.root_height)
+        self.height = float(info.height)
         self.input = None
         if encoder_id is not None:
             embeddings = _name_cache(str(dataset.root)).get(encoder_id, self.names)
@@ -180,11 +182,40 @@ def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
 
 def target_positions(target: TargetInput, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
     """(F, J, 3) global FK positions on the target's kept skeleton (non-root joints at their rest offsets)."""
+    return _positions(target.parents, target.offsets, root_position, rotation_6d)
+
+
+def _positions(parents: np.ndarray, offsets: np.ndarray, root_position: np.ndarray,
+               rotation_6d: np.ndarray) -> np.ndarray:
     frames = root_position.shape[0]
     rotations = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
-    translations = np.broadcast_to(target.offsets, (frames, len(target.parents), 3)).copy()
+    translations = np.broadcast_to(offsets, (frames, len(parents), 3)).copy()
     translations[:, 0] = root_position
-    return forward_kinematics(target.parents, rotations, translations)[0]
+    return forward_kinematics(parents, rotations, translations)[0]
+
+
+def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
+    """Hold the retargeted feet still where the source's are planted (palum.foot_lock), in place in
+    ``outputs``; a row the lock fails on becomes an error row saying so."""
+    from .baselines import skeleton_from_arrays
+    from .foot_lock import lock_retargeted_feet
+
+    rigs, source_positions = {}, {}
+    for key, (source, clip, target) in zip(keys, contexts):
+        out = outputs.get(key)
+        if isinstance(out, str):
+            continue
+        try:
+            if target.name not in rigs:
+                rigs[target.name] = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
+            if key[:2] not in source_positions:
+                source_positions[key[:2]] = _positions(source.skeleton.parents, source.skeleton.offsets,
+                                                       clip.root_position, clip.rotation_6d)
+            outputs[key] = (out[0], lock_retargeted_feet(source.skeleton, source.groups, source.height,
+                                                         source_positions[key[:2]], clip.fps, rigs[target.name],
+                                                         target.groups, out[0], out[1]))
+        except Exception as error:
+            outputs[key] = f"foot lock failed: {_reason(error)}"
 
 
 def compute_rows(task: RetargetTask) -> list[dict]:
@@ -197,7 +228,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     sources: dict[str, _Source | str] = {}
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
     copy_plans: dict[tuple[str, str], tuple] = {}  # (character, target) -> (target skeleton, plan)
-    jobs, job_keys = [], []
+    jobs, job_keys, job_contexts = [], [], []
     for item in task.clips:
         key = (item.character, item.clip)
         reason = problems.get(key)
@@ -232,11 +263,14 @@ def compute_rows(task: RetargetTask) -> list[dict]:
                 else:
                     jobs.append(RetargetJob(source.input, _target_input(target), clip.root_position, clip.rotation_6d))
                     job_keys.append(row_key)
+                    job_contexts.append((source, clip, target))
             except Exception as error:
                 outputs[row_key] = _reason(error)
     if jobs:
         model, _ = cached_model(task.checkpoint, task.device)
         outputs.update(_infer(model, jobs, job_keys, task))
+        if task.foot_lock:
+            _lock_feet(outputs, job_keys, job_contexts)
 
     rows = []
     for item in task.clips:

@@ -62,7 +62,8 @@ class Validator:
     """Scores a model on (a fixed subset of) the validation pairs; holds their data in memory."""
 
     def __init__(self, dataset_dir: str | Path, manifest: SplitManifest | Mapping, bank: CharacterBank,
-                 max_pairs: int | None = 48, batch_size: int = 64):
+                 max_pairs: int | None = 48, batch_size: int = 64, foot_lock: bool = False,
+                 target_rigs: Mapping[str, tuple] | None = None):
         manifest = SplitManifest.of(manifest)  # validated: its validation pairs use training characters only
         candidates = manifest.validation_pairs
         if not candidates:
@@ -72,6 +73,10 @@ class Validator:
                       for p in select_pairs(candidates, max_pairs)]
         self.bank = bank
         self.batch_size = batch_size
+        self.foot_lock = foot_lock  # the model's output gets palum.foot_lock, as `evaluate` does by default
+        # character -> (SkeletonInput, Skeleton) it is retargeted onto instead of its own rig: the same
+        # character renamed / re-posed exactly (pipeline.repose), so its clips stay the ground truth
+        self.target_rigs = dict(target_rigs or {})
         dataset = open_dataset(dataset_dir)
         self.info = {c: dataset.character(c) for c in {x for p in self.pairs for x in (p.source, p.target)}}
         needed = {(p.source, p.clip) for p in self.pairs} | {(p.target, p.clip) for p in self.pairs}
@@ -86,29 +91,42 @@ class Validator:
 
     def predicted_positions(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[np.ndarray]:
         """(F, J_B, 3) FK positions of each pair's retargeted clip, in ``self.pairs`` order; ``model``
-        None is the copy-rotation baseline (palum/baselines.py)."""
+        None is the copy-rotation baseline (palum/baselines.py), never foot-locked."""
+        def target_of(p):  # (model input, FK skeleton, rest root height) of the pair's target
+            if p.target in self.target_rigs:
+                rig_input, rig = self.target_rigs[p.target]
+                return rig_input, rig, rig_input.root_height
+            return self.bank.inputs.get(p.target), self.info[p.target].skeleton, self.info[p.target].root_height
+
+        targets = [target_of(p) for p in self.pairs]
         if model is None:
             from .baselines import copy_rotation_retarget
 
             outputs = []
-            for p in self.pairs:
-                source, target, clip = self.info[p.source], self.info[p.target], self.clips[(p.source, p.clip)]
-                outputs.append(copy_rotation_retarget(source.skeleton, target.skeleton,
-                                                      clip.root_position, clip.rotation_6d, source.root_height,
-                                                      target.root_height))
+            for p, (_, rig, root_height) in zip(self.pairs, targets):
+                source, clip = self.info[p.source], self.clips[(p.source, p.clip)]
+                outputs.append(copy_rotation_retarget(source.skeleton, rig, clip.root_position, clip.rotation_6d,
+                                                      source.root_height, root_height))
         else:
             jobs = []
-            for p in self.pairs:
+            for p, (rig_input, _, _) in zip(self.pairs, targets):
                 clip = self.clips[(p.source, p.clip)]
-                jobs.append(RetargetJob(self.bank.inputs[p.source], self.bank.inputs[p.target],
-                                        clip.root_position, clip.rotation_6d))
+                jobs.append(RetargetJob(self.bank.inputs[p.source], rig_input, clip.root_position, clip.rotation_6d))
             was_training = model.training
             try:
                 results = retarget_clips(model, jobs, batch_size=self.batch_size, device=device)
             finally:
                 model.train(was_training)
             outputs = [(r.root_position, r.rotation_6d) for r in results]
-        return [fk_positions(self.info[p.target].skeleton, root, rot) for p, (root, rot) in zip(self.pairs, outputs)]
+            if self.foot_lock:
+                from .foot_lock import lock_retargeted_feet
+
+                for n, (p, (root, rot), (_, rig, _)) in enumerate(zip(self.pairs, outputs, targets)):
+                    source, clip = self.info[p.source], self.clips[(p.source, p.clip)]
+                    outputs[n] = (root, lock_retargeted_feet(source.skeleton, source.groups, source.height,
+                                                             clip.positions, clip.fps, rig,
+                                                             self.info[p.target].groups, root, rot))
+        return [fk_positions(rig, root, rot) for (root, rot), (_, rig, _) in zip(outputs, targets)]
 
     def clip_errors(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[float]:
         """One evaluation error per pair, in ``self.pairs`` order (``model`` None: copy)."""

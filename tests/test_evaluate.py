@@ -393,6 +393,16 @@ def test_evaluate_cli_both_with_a_real_checkpoint(world, tmp_path):
     assert (palum["error"] > 0).all() and np.isfinite(palum["error"]).all()
     with Image.open(out / "worst-1.gif") as im:                  # source, palum, copy, ground truth
         assert im.size[0] == 4 * 300
+    assert metrics["inputs"]["palum_foot_lock"] is True and "palum foot lock: `True`" in (out / "report.md").read_text()
+    # --no-foot-lock: the network's raw output, recorded as such; copy's rows are the same either way
+    raw = tmp_path / "raw"
+    result = CliRunner().invoke(evaluate_command, [
+        "--checkpoint", str(ckpt), "--splits", str(world["splits"]), "--dataset", str(world["dataset"]),
+        "--out", str(raw), "--limit-pairs", "8", "--renders", "0", "--no-foot-lock"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((raw / "metrics.json").read_text())["inputs"]["palum_foot_lock"] is False
+    raw_pairs = pq.read_table(raw / "pairs.parquet").to_pandas()
+    np.testing.assert_array_equal(raw_pairs[raw_pairs["method"] == "copy"]["error"], pairs[pairs["method"] == "copy"]["error"])
 
 
 def test_evaluate_cli_errors_name_the_missing_file(world, tmp_path):

@@ -325,3 +325,31 @@ def test_t5_checkpoint_needs_its_encoder_for_new_target_names(fixture, tmp_path,
     with pytest.raises(RetargetError, match=message):
         retarget_library(dataset, [tmp_path / "Other.bvh"], tmp_path / "no", checkpoint=checkpoint,
                          characters=["Robo"], clips_glob="Short")
+
+
+def test_foot_lock_bends_only_the_legs_and_is_part_of_the_plan(fixture, serial_run, tmp_path):
+    """palum's default holds planted feet (palum.foot_lock): same roots, same upper body, other legs;
+    an unlocked run is another plan (other part names), recorded in the manifest."""
+    import json
+
+    out = tmp_path / "unlocked"
+    retarget_library(fixture["dataset"], ["Stretch", fixture["tpose"]], out, checkpoint=fixture["checkpoint"],
+                     batch_clips=2, foot_lock=False)
+    locked, unlocked = serial_run["rows"], read_results(out)
+    assert [tuple(r[k] for k in KEY) for r in locked] == [tuple(r[k] for k in KEY) for r in unlocked]
+    stretch = open_dataset(fixture["dataset"]).character("Stretch")
+    legs = sorted(set(stretch.groups[1] + stretch.groups[2]) - {0})
+    others = [j for j in range(len(stretch.skeleton.names)) if j not in legs]
+    legs_moved = 0
+    for a, b in zip(locked, unlocked):
+        (root_a, rot_a, _), (root_b, rot_b, _) = result_arrays(a), result_arrays(b)
+        np.testing.assert_array_equal(root_a, root_b)
+        if a["target"] == "Stretch":
+            np.testing.assert_array_equal(rot_a[:, others], rot_b[:, others])
+            legs_moved += int(not np.array_equal(rot_a[:, legs], rot_b[:, legs]))
+    assert legs_moved > 0
+    manifests = [json.loads((folder / "manifest.json").read_text()) for folder in (serial_run["out"], out)]
+    assert [m["foot_lock"] for m in manifests] == [True, False]
+    assert not set(manifests[0]["parts"]) & set(manifests[1]["parts"])
+    copy = retarget_library(fixture["dataset"], ["Stretch"], tmp_path / "copy", method="copy", characters=["Robo"])
+    assert json.loads((tmp_path / "copy" / "manifest.json").read_text())["foot_lock"] is False and copy["errors"] == 0
