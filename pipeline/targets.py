@@ -9,7 +9,9 @@ A target spec (``palum-batch retarget --to SPEC``) is one of
 
 A BVH target goes through exactly what ingest does to a clip's rig: the
 dataset's joint policy (``manifest.json`` options.policy) via
-:func:`pipeline.policy.apply_policy`, body-part groups, SAN height and rest
+:func:`pipeline.policy.apply_policy`, or, for a rig that policy cannot read (a
+UE5 or Rigify rig onto a Mixamo library), the automatic role policy
+(:func:`target_from_any_bvh`); then body-part groups, SAN height and rest
 root height, and becomes a skeleton row of ``skeletons.parquet``'s schema
 (:func:`pipeline.ingest.skeleton_row`), so results and exports treat both
 kinds alike.
@@ -103,6 +105,26 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
     return target_from_row(row, origin=source)
 
 
+def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> TargetRig:
+    """:func:`target_from_bvh` with ``policy`` (the dataset's); a rig that policy cannot read (another
+    naming convention: UE5, Rigify, CMU, SMPL ... onto a Mixamo library, or the other way round)
+    is read with the automatic role policy (pipeline.roles), as ingest does with no policy given.
+    Only when both fail is it an error, with both reasons."""
+    from .policy import load_policy
+    from .roles import RolePolicy
+
+    try:
+        return target_from_bvh(path, policy)
+    except TargetError as first:
+        if isinstance(policy, RolePolicy):
+            raise
+        try:
+            return target_from_bvh(path, load_policy("auto"))
+        except TargetError as second:
+            raise TargetError(f"{first}; the automatic role policy cannot read it either: "
+                              f"{str(second).removeprefix('target ')}") from None
+
+
 def _bvh_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".bvh")
 
@@ -111,7 +133,8 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
                     policy: JointPolicy | None = None) -> list[TargetRig]:
     """Targets for ``specs`` (character names of ``dataset``, BVH files, folders of BVH files), in order.
 
-    ``policy`` defaults to the dataset's. A name that is both a dataset character and an existing
+    ``policy`` defaults to the dataset's; a BVH file it cannot read is read with the automatic role
+    policy (:func:`target_from_any_bvh`). A name that is both a dataset character and an existing
     path means the character. Two targets with one name are an error.
     """
     if dataset is not None and not isinstance(dataset, Dataset):
@@ -133,9 +156,9 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
             files = _bvh_files(path)
             if not files:
                 raise TargetError(f"target folder {path} holds no .bvh files")
-            out.extend(target_from_bvh(f, policy) for f in files)
+            out.extend(target_from_any_bvh(f, policy) for f in files)
         elif path.is_file():
-            out.append(target_from_bvh(path, policy))
+            out.append(target_from_any_bvh(path, policy))
         else:
             where = f" of dataset {dataset.root}" if dataset is not None else ""
             raise TargetError(

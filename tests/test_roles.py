@@ -513,6 +513,45 @@ def test_policy_auto_ingests_ue5_and_rigify_libraries_and_targets(tmp_path):
     assert target.skeleton.num_joints == 22 and "DEF-spine.006" in target.skeleton.names
 
 
+def test_other_conventions_are_targets_of_a_mixamo_library_with_no_flags(tmp_path):
+    """A library ingested with the mixamo policy takes UE5, Rigify and A-posed rigs as BVH targets
+    (the automatic role policy reads what the dataset's cannot); a rig neither can read is an error
+    giving both reasons."""
+    from pipeline.bvh import write_bvh
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.repose import a_pose_rotations, repose
+    from pipeline.skeleton import rest_motion
+    from pipeline.targets import TargetError, resolve_targets
+
+    skeleton = humanoid_skeleton(fingers=True, accessories=True)
+    (tmp_path / "lib" / "Mix").mkdir(parents=True)
+    write_bvh(tmp_path / "lib" / "Mix" / "Walk.bvh", skeleton, procedural_motion(skeleton, frames=24))
+    ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("mixamo"))
+    dataset = open_dataset(tmp_path / "ds")
+    mix = dict(dataset._skeleton_rows["Mix"])
+    ue5 = mixamo_rig().rename(UE5_NAMES).skeleton()
+    a_posed, _ = repose(ue5, None, a_pose_rotations(ue5, 40.0))
+    files = []
+    for name, rig in (("ue5", ue5), ("rigify", mixamo_rig().rename(RIGIFY_NAMES).skeleton()), ("ue5_a", a_posed)):
+        files.append(tmp_path / f"{name}.bvh")
+        write_bvh(files[-1], rig, rest_motion(rig, 1))
+    targets = resolve_targets([str(f) for f in files], dataset)
+    for target in targets:
+        assert target.skeleton.num_joints == len(mix["kept_index"]) == 22, target.name
+        assert [list(g) for g in target.groups] == [list(g) for g in mix["groups"]], target.name
+    assert "thigh_l" in targets[0].skeleton.names and "DEF-thigh.L" in targets[1].skeleton.names
+
+    plain = humanoid_skeleton(fingers=False, accessories=False)
+    one_arm = plain.subset([j for j, n in enumerate(plain.names)
+                            if not any(n.startswith(f"Left{p}") for p in ("Shoulder", "Arm", "ForeArm", "Hand"))])
+    write_bvh(tmp_path / "one_arm.bvh", one_arm, rest_motion(one_arm, 1))
+    with pytest.raises(TargetError) as error:
+        resolve_targets([str(tmp_path / "one_arm.bvh")], dataset)
+    message = str(error.value)
+    assert "one_arm.bvh" in message and "automatic role policy" in message and "left_hand" in message
+
+
 def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
     """What switching the default policy to auto would change on Mixamo: nothing in the data (the
     manifest's options.policy aside)."""
