@@ -81,6 +81,8 @@ def main() -> None:
                         help="retarget onto the validation targets rewritten as this variant of "
                              "data_manifests/variants.toml (renamed and/or re-posed exactly: their clips stay the "
                              "ground truth); the validation counterpart of `palum-batch variants`")
+    parser.add_argument("--t-pose", action="store_true",
+                        help="give the model every rig in a T-pose (palum.rest_pose), as `evaluate` does by default")
     parser.add_argument("--foot-lock", action="store_true",
                         help="score the model's output with palum.foot_lock applied, as `evaluate` does by default")
     args = parser.parse_args()
@@ -103,7 +105,7 @@ def main() -> None:
                                               manifest.characters_train)
             rigs = variant_rigs(dataset, manifest, bank, args.variant) if args.variant else None
             validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=args.foot_lock,
-                                  target_rigs=rigs)
+                                  target_rigs=rigs, t_pose=args.t_pose)
             if args.overrides:
                 payload = {**payload, "config": {**payload["config"], **dict(
                     (key, float(value)) for key, value in (o.split("=", 1) for o in args.overrides))}}

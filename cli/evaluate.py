@@ -42,12 +42,16 @@ def format_table(report) -> str:
 @click.option("--foot-lock/--no-foot-lock", default=True, show_default=True,
               help="palum only: hold the target's feet still on the frames where the source's feet are "
                    "planted (two-bone IK on the legs; the root is not moved). The copy baseline is never locked.")
+@click.option("--t-pose/--no-t-pose", default=True, show_default=True,
+              help="palum only: a rig resting away from a T-pose (an A-pose, CMU's hanging arms) is re-posed "
+                   "exactly onto one for the model, and the output put back on the target's own rest pose. "
+                   "Mixamo rigs are untouched either way.")
 @click.option("--contact-height", type=click.FloatRange(min=0), default=EvalOptions.contact_height,
               show_default=True, help="Foot contact: height above the foot's lowest point, in target heights.")
 @click.option("--contact-speed", type=click.FloatRange(min=0), default=EvalOptions.contact_speed,
               show_default=True, help="Foot contact: ground-truth foot speed below this, in target heights/s.")
 def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pairs, renders, device,
-                     foot_lock, contact_height, contact_speed):
+                     foot_lock, t_pose, contact_height, contact_speed):
     """Retarget the split manifest's evaluation pairs and score them against the ground truth.
 
     Error (SAN-compatible, comparable with the paper's Table 1): global joint positions of
@@ -75,7 +79,7 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
 
     options = EvalOptions(contact_height=contact_height, contact_speed=contact_speed)
     retarget_kwargs = {**({"device": device} if device != "cpu" else {}),
-                       **({} if foot_lock else {"foot_lock": False})}
+                       **({} if foot_lock else {"foot_lock": False}), **({} if t_pose else {"t_pose": False})}
     try:
         report = evaluate(splits, out, dataset=dataset, checkpoint=checkpoint, method=method, workers=workers,
                           limit=limit_pairs, renders=renders, options=options,

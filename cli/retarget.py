@@ -31,6 +31,10 @@ def _split_names(values) -> list[str] | None:
 @click.option("--foot-lock/--no-foot-lock", default=True, show_default=True,
               help="palum only: hold the target's feet still on the frames where the source's feet are "
                    "planted (two-bone IK on the legs; the root is not moved). The copy baseline is never locked.")
+@click.option("--t-pose/--no-t-pose", default=True, show_default=True,
+              help="palum only: a rig resting away from a T-pose (an A-pose, CMU's hanging arms) is re-posed "
+                   "exactly onto one for the model, and the output put back on the target's own rest pose. "
+                   "Mixamo rigs are untouched either way.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes of a local Dask cluster; 1 runs in this process.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -42,8 +46,8 @@ def _split_names(values) -> list[str] | None:
               help="Name encoder spec, only needed when the checkpoint's encoder was a local T5 directory "
                    "(t5:/path/to/dir) and target joint names are not in the dataset's name cache.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, foot_lock, workers,
-                     scheduler, batch_clips, device, encoder, quiet):
+def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, foot_lock, t_pose,
+                     workers, scheduler, batch_clips, device, encoder, quiet):
     """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
@@ -81,7 +85,8 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
         summary = retarget_library(motions, list(targets), out, checkpoint=checkpoint, method=method,
                                    characters=_split_names(characters), clips_glob=clips_glob, workers=workers,
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
-                                   progress=progress, encoder=encoder, foot_lock=foot_lock)
+                                   progress=progress, encoder=encoder, foot_lock=foot_lock,
+                                   t_pose=t_pose)
     except (RetargetError, DatasetError, NameEmbeddingError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept

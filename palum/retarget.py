@@ -268,7 +268,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                      pairs: Iterable[tuple[str, str, str]] | None = None, workers: int = 1,
                      scheduler: str | None = None, batch_clips: int = 16, device: str = "cpu",
                      progress: Callable[[TaskReport | None, RetargetProgress], None] | None = None,
-                     encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True) -> dict:
+                     encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True,
+                     t_pose: bool = True) -> dict:
     """Retarget the selected clips of ``motions_dataset`` onto ``targets``; write RESULTS at ``out``.
 
     ``targets``: character names of the dataset, BVH files or folders (pipeline.targets).
@@ -279,6 +280,9 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     after each task in task order.
     ``foot_lock`` (palum only): hold the target's feet still where the source's are planted
     (palum.foot_lock: two-bone IK on the legs, the root untouched); the copy baseline never is.
+    ``t_pose`` (palum only): rigs resting away from a T-pose (A-pose, CMU) are re-posed exactly
+    onto one for the model and the output is put back on the target's own rest pose
+    (palum.rest_pose); Mixamo rigs are untouched either way.
     Returns a summary dict (counts, error rows, model loads per worker process, timings).
     """
     started = time.perf_counter()
@@ -295,7 +299,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     common = dict(results=str(results.resolve()), dataset=str(dataset.root.resolve()), method=method,
                   checkpoint=str(setup.path) if setup.path else None, checkpoint_id=setup.id,
                   encoder_id=setup.encoder_id, device=device, targets=target_inputs, infer_batch=infer_batch,
-                  torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"))
+                  torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"),
+                  t_pose=bool(t_pose and method == "palum"))
     tasks = _plan_tasks(rows, by_key, rigs, batch_clips, common)
     part_names = [t.part for t in tasks]
     run_id = _stable_hash(part_names)[:16]
@@ -314,7 +319,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
             "targets": [r.name for r in rigs], "target_sources": {r.name: r.origin for r in rigs},
             "selection": {"characters": list(characters) if characters is not None else None,
                           "clips_glob": clips_glob, "pairs": pairs is not None},
-            "batch_clips": batch_clips, "foot_lock": common["foot_lock"], "parts": part_names,
+            "batch_clips": batch_clips, "foot_lock": common["foot_lock"], "t_pose": common["t_pose"],
+            "parts": part_names,
             "versions": _versions(),
         }
         write_manifest(results, {**manifest, "complete": False})

@@ -75,6 +75,7 @@ class RetargetTask:
     infer_batch: int = 32
     torch_threads: int | None = None
     foot_lock: bool = False  # palum only: planted feet held still (palum.foot_lock)
+    t_pose: bool = False     # palum only: the model sees every rig in a T-pose (palum.rest_pose)
 
     @property
     def num_rows(self) -> int:
@@ -240,7 +241,8 @@ def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetT
         chunk = ordered[first:first + batch_clips]
         hashed = [(i.character, i.clip, str(by_key[(i.character, i.clip)].source_sha256), t, identities[t])
                   for i in chunk for t in i.targets]
-        method = common["method"] + ("+foot-lock" if common.get("foot_lock") else "")  # another output
+        method = (common["method"] + ("+foot-lock" if common.get("foot_lock") else "")
+                  + ("+t-pose" if common.get("t_pose") else ""))  # another output, another plan
         tasks.append(RetargetTask(index=index, part=part_name(hashed, method, common["checkpoint_id"]),
                                   clips=chunk, **common))
     return tasks

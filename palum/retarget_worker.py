@@ -148,11 +148,28 @@ class _Source:
         self.root_height = float(info.root_height)
         self.height = float(info.height)
         self.input = None
+        self.t_posed = None  # palum.rest_pose.TPosed, made on first use
         if encoder_id is not None:
             embeddings = _name_cache(str(dataset.root)).get(encoder_id, self.names)
             self.input = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
                                        name_emb=embeddings, groups=info.groups, root_height=info.root_height,
                                        height=info.height)
+
+
+def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, cache: dict):
+    """(source, target) as :class:`palum.rest_pose.TPosed`: on a T-pose with ``task.t_pose``, else as
+    they rest."""
+    from .baselines import skeleton_from_arrays
+    from .rest_pose import TPosed, t_posed
+
+    if not task.t_pose:
+        return TPosed(source.input), TPosed(_target_input(target))
+    if source.t_posed is None:
+        source.t_posed = t_posed(source.skeleton, source.input)
+    if target.name not in cache:
+        rig = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
+        cache[target.name] = t_posed(rig, _target_input(target))
+    return source.t_posed, cache[target.name]
 
 
 def _target_input(target: TargetInput):
@@ -201,7 +218,7 @@ def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
     from .foot_lock import lock_retargeted_feet
 
     rigs, source_positions = {}, {}
-    for key, (source, clip, target) in zip(keys, contexts):
+    for key, (source, clip, target, _) in zip(keys, contexts):
         out = outputs.get(key)
         if isinstance(out, str):
             continue
@@ -229,6 +246,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
     copy_plans: dict[tuple[str, str], tuple] = {}  # (character, target) -> (target skeleton, plan)
     jobs, job_keys, job_contexts = [], [], []
+    t_posed_targets: dict = {}  # target name -> palum.rest_pose.TPosed
     for item in task.clips:
         key = (item.character, item.clip)
         reason = problems.get(key)
@@ -261,14 +279,19 @@ def compute_rows(task: RetargetTask) -> list[dict]:
                         source.skeleton, rig, clip.root_position, clip.rotation_6d,
                         source.root_height, target.root_height, plan=plan)
                 else:
-                    jobs.append(RetargetJob(source.input, _target_input(target), clip.root_position, clip.rotation_6d))
+                    source_pose, target_pose = _model_rigs(source, target, task, t_posed_targets)
+                    jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
+                                            source_pose.to_model(clip.rotation_6d)))
                     job_keys.append(row_key)
-                    job_contexts.append((source, clip, target))
+                    job_contexts.append((source, clip, target, target_pose))
             except Exception as error:
                 outputs[row_key] = _reason(error)
     if jobs:
         model, _ = cached_model(task.checkpoint, task.device)
         outputs.update(_infer(model, jobs, job_keys, task))
+        for key, (_, _, _, target_pose) in zip(job_keys, job_contexts):  # back onto the target's rest pose
+            if not isinstance(outputs[key], str):
+                outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
         if task.foot_lock:
             _lock_feet(outputs, job_keys, job_contexts)
 

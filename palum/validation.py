@@ -63,7 +63,7 @@ class Validator:
 
     def __init__(self, dataset_dir: str | Path, manifest: SplitManifest | Mapping, bank: CharacterBank,
                  max_pairs: int | None = 48, batch_size: int = 64, foot_lock: bool = False,
-                 target_rigs: Mapping[str, tuple] | None = None):
+                 target_rigs: Mapping[str, tuple] | None = None, t_pose: bool = False):
         manifest = SplitManifest.of(manifest)  # validated: its validation pairs use training characters only
         candidates = manifest.validation_pairs
         if not candidates:
@@ -77,6 +77,7 @@ class Validator:
         # character -> (SkeletonInput, Skeleton) it is retargeted onto instead of its own rig: the same
         # character renamed / re-posed exactly (pipeline.repose), so its clips stay the ground truth
         self.target_rigs = dict(target_rigs or {})
+        self.t_pose = t_pose  # the model sees every rig in a T-pose (palum.rest_pose), as `evaluate` does
         dataset = open_dataset(dataset_dir)
         self.info = {c: dataset.character(c) for c in {x for p in self.pairs for x in (p.source, p.target)}}
         needed = {(p.source, p.clip) for p in self.pairs} | {(p.target, p.clip) for p in self.pairs}
@@ -108,16 +109,24 @@ class Validator:
                 outputs.append(copy_rotation_retarget(source.skeleton, rig, clip.root_position, clip.rotation_6d,
                                                       source.root_height, root_height))
         else:
-            jobs = []
-            for p, (rig_input, _, _) in zip(self.pairs, targets):
+            from .rest_pose import TPosed, t_posed
+
+            def posed(skeleton, skeleton_input):
+                return t_posed(skeleton, skeleton_input) if self.t_pose else TPosed(skeleton_input)
+
+            jobs, target_poses = [], []
+            for p, (rig_input, rig, _) in zip(self.pairs, targets):
                 clip = self.clips[(p.source, p.clip)]
-                jobs.append(RetargetJob(self.bank.inputs[p.source], rig_input, clip.root_position, clip.rotation_6d))
+                source_pose = posed(self.info[p.source].skeleton, self.bank.inputs[p.source])
+                target_poses.append(posed(rig, rig_input))
+                jobs.append(RetargetJob(source_pose.input, target_poses[-1].input, clip.root_position,
+                                        source_pose.to_model(clip.rotation_6d)))
             was_training = model.training
             try:
                 results = retarget_clips(model, jobs, batch_size=self.batch_size, device=device)
             finally:
                 model.train(was_training)
-            outputs = [(r.root_position, r.rotation_6d) for r in results]
+            outputs = [(r.root_position, pose.from_model(r.rotation_6d)) for r, pose in zip(results, target_poses)]
             if self.foot_lock:
                 from .foot_lock import lock_retargeted_feet
 

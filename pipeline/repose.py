@@ -126,12 +126,32 @@ def _resolve_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.n
 def global_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.ndarray:
     """(J, 3, 3) ``A[j] = A[parent] @ R[j]``: each joint's global rotation in the new rest
     pose, measured on the old skeleton (see the module docstring)."""
-    local = _resolve_rest_rotations(skeleton, rest_rotations)
+    return accumulate_rest_rotations(skeleton.parents, _resolve_rest_rotations(skeleton, rest_rotations))
+
+
+def accumulate_rest_rotations(parents: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """(J, 3, 3) ``A[j] = A[parent] @ R[j]`` from the (J, 3, 3) local rest rotations ``R``."""
     accumulated = np.empty_like(local)
     accumulated[0] = local[0]
-    for j in range(1, skeleton.num_joints):
-        accumulated[j] = accumulated[skeleton.parents[j]] @ local[j]
+    for j in range(1, len(parents)):
+        accumulated[j] = accumulated[parents[j]] @ local[j]
     return accumulated
+
+
+def repose_arrays(parents: np.ndarray, offsets: np.ndarray, local_rotations: np.ndarray | None,
+                  accumulated: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The re-pose on bare arrays: (J, 3) rest offsets and (..., J, 3, 3) local rotations onto
+    the rest pose whose global rest rotations are ``accumulated`` (J, 3, 3)
+    (:func:`accumulate_rest_rotations`). Offsets: ``o'[j] = A[p] @ o[j]``; rotations:
+    ``L'[j] = A[p] @ L[j] @ A[j]^-1`` (the root's A[p] is the identity), so every global
+    position is unchanged. ``local_rotations`` may be None (offsets only)."""
+    parents = np.asarray(parents)
+    parent_rest = np.concatenate([np.eye(3)[None], accumulated[parents[1:]]])  # A[p] (root: I)
+    new_offsets = np.asarray(offsets, dtype=np.float64).copy()
+    new_offsets[1:] = np.einsum("jab,jb->ja", parent_rest[1:], new_offsets[1:])
+    if local_rotations is None:
+        return new_offsets, None
+    return new_offsets, parent_rest @ local_rotations @ np.swapaxes(accumulated, -1, -2)
 
 
 def repose(skeleton: Skeleton, motion: Motion | None, rest_rotations: Mapping) -> tuple[Skeleton, Motion | None]:
@@ -148,17 +168,14 @@ def repose(skeleton: Skeleton, motion: Motion | None, rest_rotations: Mapping) -
     accumulated = global_rest_rotations(skeleton, rest_rotations)
     parents = skeleton.parents
     parent_rest = np.concatenate([np.eye(3)[None], accumulated[parents[1:]]])  # A[p] (root: I)
+    if motion is not None and motion.rotations.shape[1] != skeleton.num_joints:
+        raise ReposeError(f"motion has {motion.rotations.shape[1]} joints, skeleton has {skeleton.num_joints}")
     new = skeleton.copy()
-    new.offsets = skeleton.offsets.copy()
-    new.offsets[1:] = np.einsum("jab,jb->ja", parent_rest[1:], skeleton.offsets[1:])
+    new.offsets, new_rotations = repose_arrays(parents, skeleton.offsets,
+                                               None if motion is None else motion.rotations, accumulated)
     new.end_sites = {j: accumulated[j] @ off for j, off in skeleton.end_sites.items()}
     if motion is None:
         return new, None
-    if motion.rotations.shape[1] != skeleton.num_joints:
-        raise ReposeError(f"motion has {motion.rotations.shape[1]} joints, skeleton has {skeleton.num_joints}")
-    inverse = np.swapaxes(accumulated, -1, -2)  # A[j]^-1
-    # L'[j] = A[p] @ L[j] @ A[j]^-1  (the root's A[p] is the identity)
-    new_rotations = parent_rest[None] @ motion.rotations @ inverse[None]
     new_translations = motion.translations.copy()
     new_translations[:, 1:] = np.einsum("jab,fjb->fja", parent_rest[1:], motion.translations[:, 1:])
     return new, Motion(new_rotations, new_translations, motion.frame_time)
@@ -312,6 +329,52 @@ def limb_elevation(skeleton: Skeleton, limb: str = "left_arm") -> float:
     if np.linalg.norm(direction) < 1e-12:
         return 0.0
     return float(np.rad2deg(np.arcsin(np.clip(direction @ up / np.linalg.norm(direction), -1, 1))))
+
+
+def limb_rest_deviation(skeleton: Skeleton) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+    """Limb -> (degrees, rest direction, T-pose direction): how far each limb's rest direction
+    (limb root to hand / foot, :func:`limb_chains`) is from the T-pose's (arms straight out to the
+    body's left / right, legs straight down; :func:`body_axes`)."""
+    up, left, _ = body_axes(skeleton)
+    rest = skeleton.rest_positions()
+    canonical = {"left_arm": left, "right_arm": -left, "left_leg": -up, "right_leg": -up}
+    out = {}
+    for limb, (root, end) in limb_chains(skeleton).items():
+        direction = rest[end] - rest[root]
+        norm = np.linalg.norm(direction)
+        if norm < 1e-9:
+            raise ReposeError(f"the {limb.replace('_', ' ')} of skeleton with root {skeleton.names[0]!r} has no "
+                              "length in its rest pose")
+        direction = direction / norm
+        angle = float(np.degrees(np.arccos(np.clip(direction @ canonical[limb], -1.0, 1.0))))
+        out[limb] = (angle, direction, canonical[limb])
+    return out
+
+
+def t_pose_rotations(skeleton: Skeleton, min_degrees: float = 15.0) -> dict[str, np.ndarray]:
+    """Rest rotations (for :func:`repose`) that turn every limb resting more than ``min_degrees``
+    away from the T-pose (:func:`limb_rest_deviation`) onto it, by the smallest rotation of its
+    limb root: an A-pose's or CMU's hanging arms go out sideways, splayed legs straight down.
+    Limbs nearer than that are left alone, so a Mixamo rig gets none. Nothing above the limb
+    roots turns, so each rotation is the same in the joint's local frame and in the world."""
+    out = {}
+    roots = limb_roots(skeleton)
+    for limb, (angle, direction, want) in limb_rest_deviation(skeleton).items():
+        if angle <= min_degrees:
+            continue
+        axis = np.cross(direction, want)
+        if np.linalg.norm(axis) < 1e-9:  # opposite: any perpendicular axis
+            axis = np.cross(direction, [0.0, 0.0, 1.0] if abs(direction[2]) < 0.9 else [1.0, 0.0, 0.0])
+        out[skeleton.names[roots[limb]]] = axis_angle_matrix(axis, angle)
+    return out
+
+
+def restore_rotations(parents: np.ndarray, local_rotations: np.ndarray, accumulated: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`repose_arrays` on rotations: (..., J, 3, 3) local rotations on the
+    re-posed rig back onto the original rest pose, ``L[j] = A[p]^-1 @ L'[j] @ A[j]``."""
+    parents = np.asarray(parents)
+    parent_rest = np.concatenate([np.eye(3)[None], accumulated[parents[1:]]])
+    return np.swapaxes(parent_rest, -1, -2) @ local_rotations @ accumulated
 
 
 def random_rest_rotations(skeleton: Skeleton, rng: np.random.Generator, max_degrees: float = 30.0,

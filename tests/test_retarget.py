@@ -353,3 +353,27 @@ def test_foot_lock_bends_only_the_legs_and_is_part_of_the_plan(fixture, serial_r
     assert not set(manifests[0]["parts"]) & set(manifests[1]["parts"])
     copy = retarget_library(fixture["dataset"], ["Stretch"], tmp_path / "copy", method="copy", characters=["Robo"])
     assert json.loads((tmp_path / "copy" / "manifest.json").read_text())["foot_lock"] is False and copy["errors"] == 0
+
+
+def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
+    """palum re-poses an A-posed target onto the T-pose it came from for the model and back
+    (palum.rest_pose): the same global positions as onto the T-pose file; --no-t-pose differs."""
+    import json
+
+    from pipeline.repose import repose_bvh_file
+
+    a_posed = tmp_path / "rigs" / "MiniA.bvh"
+    a_posed.parent.mkdir()
+    repose_bvh_file(fixture["tpose"], a_posed, a_pose=45.0)
+    targets = [fixture["tpose"], a_posed]
+    runs = {}
+    for t_pose in (True, False):
+        out = tmp_path / f"t-pose-{t_pose}"
+        retarget_library(fixture["dataset"], targets, out, checkpoint=fixture["checkpoint"], characters=["Robo"],
+                         t_pose=t_pose, foot_lock=False)
+        rows = {(r["clip"], r["target"]): result_arrays(r)[2] for r in read_results(out)}
+        runs[t_pose] = {clip: (rows[(clip, "Mini")], rows[(clip, "MiniA")]) for clip, _ in rows}
+        assert json.loads((out / "manifest.json").read_text())["t_pose"] is t_pose
+    for clip, (t_positions, a_positions) in runs[True].items():
+        np.testing.assert_allclose(a_positions, t_positions, atol=1e-3, err_msg=clip)  # BVH units (cm)
+    assert any(np.abs(a - t).max() > 0.1 for t, a in runs[False].values())
