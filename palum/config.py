@@ -94,6 +94,13 @@ class PalumConfig:
     # target are scaled by factors in [1 / (1 + s), 1 + s], s = augment_proportions (0 = off).
     augment_proportions: float = 0.0
     augment_prob: float = 0.5
+    # Rig augmentation of paired samples (palum/rig_augment.py): with probability augment_rig_prob
+    # per side, the arms' rest pose turns by up to augment_rest_degrees (the legs' by a third),
+    # the window's rotations conjugated so the ground truth is exact (0 = off); independently,
+    # with probability augment_rename_prob, the side takes UE5 or Rigify joint names.
+    augment_rest_degrees: float = 0.0
+    augment_rename_prob: float = 0.0
+    augment_rig_prob: float = 0.5
 
     # --- optimisation (AdamW) ----------------------------------------------------
     lr: float = 1e-4
@@ -120,6 +127,11 @@ class PalumConfig:
             raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not 0.0 <= self.paired_self_prob <= 1.0:
             raise ValueError(f"paired_self_prob must be in [0, 1], got {self.paired_self_prob}")
+        if not (0.0 <= self.augment_rig_prob <= 1.0 and 0.0 <= self.augment_rename_prob <= 1.0
+                and 0.0 <= self.augment_rest_degrees <= 90.0):
+            raise ValueError(f"augment_rig_prob and augment_rename_prob must be in [0, 1] and "
+                             f"augment_rest_degrees in [0, 90], got {self.augment_rig_prob}, "
+                             f"{self.augment_rename_prob} and {self.augment_rest_degrees}")
         if not 0.0 <= self.augment_prob <= 1.0 or self.augment_proportions < 0:
             raise ValueError(f"augment_prob must be in [0, 1] and augment_proportions >= 0, got "
                              f"{self.augment_prob} and {self.augment_proportions}")

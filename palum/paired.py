@@ -175,13 +175,14 @@ class ProportionAugment:
 
 
 def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank,
-                  augment: ProportionAugment | None = None) -> TrainingBatch:
-    """A TrainingBatch whose targets carry the paired ground truth (re-proportioned by ``augment``)."""
+                  augment: ProportionAugment | None = None, rig_augment=None) -> TrainingBatch:
+    """A TrainingBatch whose targets carry the paired ground truth, with other rest poses and
+    names by ``rig_augment`` (palum/rig_augment.py) and other proportions by ``augment``."""
     sources = [a for a, _ in pairs]
     targets = [b for _, b in pairs]
     source_roots = [w.root_position for w in sources]
     target_roots = [w.root_position for w in targets]
-    if augment is None:
+    if augment is None and rig_augment is None:
         source_skeletons = bank.batch([w.character for w in sources])
         target_skeletons = bank.batch([w.character for w in targets])
     else:
@@ -189,10 +190,16 @@ def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank,
         for side, (windows, roots) in enumerate(((sources, source_roots), (targets, target_roots))):
             for k, window in enumerate(windows):
                 original = bank.inputs[window.character]
-                changed = augment.draw(original)
+                skeleton = original
+                if rig_augment is not None:
+                    drawn = rig_augment.draw(window.character, original, window.rotation_6d)
+                    if drawn is not None:  # global positions unchanged: the root path stays
+                        skeleton = drawn[0]
+                        windows[k] = replace(window, rotation_6d=drawn[1])
+                changed = augment.draw(skeleton) if augment is not None else None
                 if changed is not None:
-                    roots[k] = rescale_root_path(roots[k], original, changed, augment.height_weight)
-                inputs[side].append(changed or original)
+                    roots[k] = rescale_root_path(roots[k], skeleton, changed, augment.height_weight)
+                inputs[side].append(changed or skeleton)
         source_skeletons, target_skeletons = (SkeletonBatch.from_skeletons(x) for x in inputs)
     return TrainingBatch(
         torch.from_numpy(np.stack(source_roots)), torch.from_numpy(stack_rotations(sources)),
@@ -202,11 +209,11 @@ def collate_pairs(pairs: Sequence[tuple[Window, Window]], bank: CharacterBank,
 
 
 def paired_batches(stream: PairedWindowStream, bank: CharacterBank, batch_size: int,
-                   augment: ProportionAugment | None = None) -> Iterator[TrainingBatch]:
+                   augment: ProportionAugment | None = None, rig_augment=None) -> Iterator[TrainingBatch]:
     """Endless paired TrainingBatches of ``batch_size`` samples."""
     batch: list[tuple[Window, Window]] = []
     for pair in stream:
         batch.append(pair)
         if len(batch) == batch_size:
-            yield collate_pairs(batch, bank, augment)
+            yield collate_pairs(batch, bank, augment, rig_augment)
             batch = []

@@ -26,7 +26,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -205,6 +205,28 @@ def _restore_rng(saved: dict, device: torch.device, context: DistributedContext,
                   "the data streams and noise differ from an uninterrupted run", file=sys.stderr)
         torch.manual_seed(seed + context.rank + 1_000_003 * step)
         np.random.set_state(saved["numpy"])
+
+
+def _rig_augment(config: PalumConfig, options: TrainOptions, dataset, characters: Sequence[str], encoder_id: str,
+                 context: DistributedContext):
+    """The run's :class:`palum.rig_augment.RigAugment`, or None when the config turns it off. Renamed
+    joints are embedded with the run's name encoder (--encoder)."""
+    if config.augment_rest_degrees <= 0 and config.augment_rename_prob <= 0:
+        return None
+    from pipeline.names import load_encoder
+
+    from .rig_augment import RigAugment, renamed_embeddings
+
+    skeletons = {c: dataset.character(c).skeleton for c in characters}
+    renamed = {}
+    if config.augment_rename_prob > 0:
+        encoder = load_encoder(options.encoder, options.allow_download)
+        if encoder.encoder_id != encoder_id:
+            raise TrainingError(f"--encoder {options.encoder} is {encoder.encoder_id!r}, the dataset's names were "
+                                f"embedded with {encoder_id!r}")
+        renamed = renamed_embeddings(skeletons, encoder)
+    return RigAugment(skeletons, config.augment_rest_degrees, config.augment_rename_prob, config.augment_rig_prob,
+                      renamed, seed=options.seed + 1000 * context.rank)
 
 
 def _initial_weights(path: str | Path, meta: Mapping) -> tuple[dict, int]:
@@ -398,7 +420,8 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         augment = (ProportionAugment(config.augment_proportions, config.augment_prob,
                                      config.root_scale_height_weight, seed=options.seed + 1000 * context.rank)
                    if config.augment_proportions > 0 else None)
-        batches = paired_batches(paired_stream, bank, config.batch_size, augment)
+        batches = paired_batches(paired_stream, bank, config.batch_size, augment,
+                                 _rig_augment(config, options, dataset, characters, encoder_id, context))
     else:
         stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
                               rank=context.rank, world_size=context.world_size)
