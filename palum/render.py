@@ -6,7 +6,9 @@ Each panel is drawn with Pillow in an orthographic view (``three-quarter``:
 35 degrees of yaw from the front, 15 degrees of elevation; or ``side`` /
 ``front``). The camera follows the panel's root over the floor (a grid that
 scrolls as the character travels), so walking clips stay in frame; all panels
-share one scale, so characters of different sizes look different sizes.
+share one scale, so characters of different sizes look different sizes (unless
+one is over 3x taller than another: rigs in other units, each then fills its
+own panel).
 Joints and bones are coloured by body part (:data:`GROUP_COLOURS`, in
 ``GROUP_NAMES`` order; a bone takes its child joint's colour). Frames are
 palette images drawn directly, so 100 frames x 3 panels take well under a
@@ -168,19 +170,22 @@ def render_frames(panels: Sequence[Panel], *, max_frames: int | None = None, pan
         frames = min(frames, max(1, int(max_frames)))
     pts = [_to_y_up(p.positions, up_axis) for p in panels]
     floors = [float(p[..., 1].min()) for p in pts]
-    statures = [float(p[..., 1].max()) - f for p, f in zip(pts, floors)]
-    stature = max(max(statures), 1e-6)
+    statures = [max(float(p[..., 1].max()) - f, 1e-6) for p, f in zip(pts, floors)]
+    # One scale for all panels, so sizes compare; but rigs in other units (CMU's inches beside
+    # Mixamo's centimetres) each fill their own panel.
+    if max(statures) > 3 * min(statures):
+        panel_statures = statures
+    else:
+        panel_statures = [max(statures)] * len(panels)
     body_h = height - header - footer
-    scale = 0.72 * body_h / stature
-    step = _nice_step(stature)
-    reach = 0.6 * stature
     title_font, small_font = _font(13), _font(11)
     palette = [c for rgb in _PALETTE for c in rgb]
     images = []
     for f in range(frames):
         img = Image.new("P", (width * len(panels), height), _BG)
         img.putpalette(palette)
-        for k, (panel, p, floor) in enumerate(zip(panels, pts, floors)):
+        for k, (panel, p, floor, stature) in enumerate(zip(panels, pts, floors, panel_statures)):
+            scale, step, reach = 0.72 * body_h / stature, _nice_step(stature), 0.6 * stature
             sub = Image.new("P", (width, height), _BG)   # drawn apart, so nothing spills into a neighbour
             sub.putpalette(palette)
             draw = ImageDraw.Draw(sub)

@@ -467,6 +467,26 @@ def test_render_groups_and_output_formats(world, tmp_path):
         Panel("bad", np.zeros((3, 4, 3)), np.array([-1, 0, 1]), np.zeros(4))
 
 
+def test_render_figures_in_other_units_each_fill_their_panel(world):
+    """Panels share one scale (sizes compare) unless one figure is over 3x taller than another
+    (a rig in inches beside one in centimetres): then each fills its own panel."""
+    from palum.render import _GROUP0, render_frames
+
+    def drawn_height(frame, panel: int) -> int:
+        index = np.asarray(frame)[:, 300 * panel:300 * (panel + 1)]  # palette indices
+        bones = (index >= _GROUP0) & (index < _GROUP0 + 6)  # the figure's colours, not grid or text
+        rows = np.flatnonzero(bones[22:-18].any(axis=1))
+        return int(rows.max() - rows.min())
+
+    big = _panels(world)[0]
+    ratios = {}
+    for factor in (0.6, 0.1):
+        small = Panel("small", big.positions * factor, big.parents, big.joint_groups)
+        frame = render_frames([big, small], max_frames=1)[0]
+        ratios[factor] = drawn_height(frame, 1) / drawn_height(frame, 0)
+    assert ratios[0.6] < 0.75 and ratios[0.1] > 0.8, ratios  # shared scale; then its own
+
+
 def test_render_cli_addresses(world, copy_run, tmp_path):
     runner = CliRunner()
     r = runner.invoke(render_command, [f"{world['dataset']}::Robo::Turn Walk", "--vs",
