@@ -467,13 +467,13 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
         frames.append(scored)
     scores = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=SCORE_COLUMNS)
     palum_manifest = out / "results-palum" / "manifest.json"
-    foot_lock = (json.loads(palum_manifest.read_text()).get("foot_lock")
-                 if "palum" in methods and palum_manifest.is_file() else None)
+    recorded = json.loads(palum_manifest.read_text()) if "palum" in methods and palum_manifest.is_file() else {}
     return write_report(out, scores, manifest, methods=methods, excluded=manifest_excluded(manifest),
                         dataset=ds, info={"splits": os.fspath(splits), "dataset": os.fspath(dataset_path),
                                           "checkpoint": os.fspath(checkpoint) if checkpoint else None,
                                           "checkpoint_id": ckpt_id, "limit_pairs": limit,
-                                          "palum_foot_lock": foot_lock},
+                                          "palum_foot_lock": recorded.get("foot_lock"),
+                                          "palum_t_pose": recorded.get("t_pose")},
                         options=options, renders=renders, render_frames=render_frames, notes=notes)
 
 
