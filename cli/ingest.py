@@ -15,12 +15,33 @@ EXIT_REJECTS = 3  # the run finished, some files were rejected (see `inspect`)
 EXIT_STRICT_STOP = 4  # --strict stopped at the first rejected file
 
 
+def _default_policy(out: str):
+    """The policy OUT was ingested with (so re-running extends it), else the automatic role policy."""
+    import json
+    from pathlib import Path
+
+    from pipeline.policy import PolicyError, load_policy, policy_from_dict
+
+    manifest = Path(out) / "manifest.json"
+    if manifest.is_file():
+        try:
+            recorded = json.loads(manifest.read_text()).get("options", {}).get("policy")
+        except (OSError, ValueError) as error:
+            raise PolicyError(f"{manifest}: cannot read the dataset's joint policy: {error}") from None
+        if isinstance(recorded, dict):
+            return policy_from_dict(recorded)
+    return load_policy("auto")
+
+
 @click.command("ingest")
 @click.argument("libraries", nargs=-1, required=True, type=click.Path(exists=True))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False),
               help="Dataset directory to create or extend.")
-@click.option("--policy", default="mixamo", show_default=True,
-              help=f"Joint policy: a built-in name ({', '.join(builtin_policies())}) or a TOML policy file.")
+@click.option("--policy", default=None,
+              help=f"Joint policy: a built-in name ({', '.join(builtin_policies())}) or a TOML policy file. "
+                   "Default: the policy --out was ingested with when it exists, else 'auto' (every joint's role "
+                   "from its name, the hierarchy and the rest pose: Mixamo, UE4/UE5, Rigify, CMU, 3ds Max Biped, "
+                   "Daz, SMPL; for Mixamo it keeps exactly what 'mixamo' keeps).")
 @click.option("--split", type=click.Choice(["none", "san"]), default="none", show_default=True,
               help="'san' also adds each standard character's SAN-split `<name>_m` variant, its clips split too.")
 @click.option("--fps", type=click.FloatRange(min=0), default=30.0, show_default=True,
@@ -58,7 +79,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     from pipeline.policy import PolicyError, load_policy
 
     try:
-        joint_policy = load_policy(policy)
+        joint_policy = load_policy(policy) if policy is not None else _default_policy(out)
     except PolicyError as error:
         raise click.ClickException(str(error)) from None
 

@@ -194,7 +194,7 @@ def _invoke(*args):
 def test_cli_exit_3_when_some_files_are_rejected(small_library, tmp_path):
     library, goods, cases = small_library
     out = tmp_path / "ds"
-    result = _invoke(library, "--out", out)
+    result = _invoke(library, "--out", out, "--policy", "mixamo")  # the corpus' reasons are the mixamo policy's
     assert result.exit_code == 3, result.output
     assert f"2 clips written, {len(cases)} rejected" in result.output
     _, clips, rejects = _rows(out)

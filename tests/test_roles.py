@@ -552,6 +552,33 @@ def test_other_conventions_are_targets_of_a_mixamo_library_with_no_flags(tmp_pat
     assert "one_arm.bvh" in message and "automatic role policy" in message and "left_hand" in message
 
 
+def test_ingest_with_no_policy_is_auto_and_extends_a_dataset_with_its_own(tmp_path):
+    """No --policy: a new dataset gets the automatic role policy (a UE5 library ingests with no
+    flags); an existing dataset is extended with the policy it was made with."""
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from pipeline.bvh import write_bvh
+    from pipeline.dataset import open_dataset
+
+    skeleton = humanoid_skeleton(fingers=True, accessories=True)
+    motion = procedural_motion(skeleton, frames=24)
+    for convention, rig in (("Ue", mixamo_rig().rename(UE5_NAMES)), ("Mix", mixamo_rig())):
+        (tmp_path / convention / convention).mkdir(parents=True)
+        write_bvh(tmp_path / convention / convention / "Walk.bvh", rig.skeleton(), motion)
+    run = lambda *args: CliRunner().invoke(cli, ["ingest", *map(str, args), "--quiet"])  # noqa: E731
+    result = run(tmp_path / "Ue", "--out", tmp_path / "ue")
+    assert result.exit_code == 0, result.output
+    assert open_dataset(tmp_path / "ue").manifest["options"]["policy"]["name"] == "auto"
+    assert run(tmp_path / "Mix", "--out", tmp_path / "mix", "--policy", "mixamo").exit_code == 0
+    (tmp_path / "Mix" / "Mix2").mkdir()
+    write_bvh(tmp_path / "Mix" / "Mix2" / "Walk.bvh", mixamo_rig().skeleton(), procedural_motion(skeleton, frames=24, seed=5))
+    result = run(tmp_path / "Mix", "--out", tmp_path / "mix")
+    assert result.exit_code == 0, result.output
+    dataset = open_dataset(tmp_path / "mix")
+    assert dataset.manifest["options"]["policy"]["name"] == "mixamo" and sorted(dataset.characters) == ["Mix", "Mix2"]
+
+
 def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
     """What switching the default policy to auto would change on Mixamo: nothing in the data (the
     manifest's options.policy aside)."""
