@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from cli.palum_options import palum_output_options
 from palum.options import EvalOptions
 
 
@@ -39,13 +40,7 @@ def format_table(report) -> str:
 @click.option("--renders", type=click.IntRange(min=0), default=2, show_default=True,
               help="GIFs of the worst and best clips next to report.md (worst, best, 2nd worst, ...); 0 for none.")
 @click.option("--device", default="cpu", show_default=True, help="Device for the model: cpu, cuda or cuda:N.")
-@click.option("--foot-lock/--no-foot-lock", default=True, show_default=True,
-              help="palum only: hold the target's feet still on the frames where the source's feet are "
-                   "planted (two-bone IK on the legs; the root is not moved). The copy baseline is never locked.")
-@click.option("--t-pose/--no-t-pose", default=True, show_default=True,
-              help="palum only: a rig resting away from a T-pose (an A-pose, CMU's hanging arms) is re-posed "
-                   "exactly onto one for the model, and the output put back on the target's own rest pose. "
-                   "Mixamo rigs are untouched either way.")
+@palum_output_options
 @click.option("--contact-height", type=click.FloatRange(min=0), default=EvalOptions.contact_height,
               show_default=True, help="Foot contact: height above the foot's lowest point, in target heights.")
 @click.option("--contact-speed", type=click.FloatRange(min=0), default=EvalOptions.contact_speed,

@@ -6,6 +6,8 @@ import sys
 
 import click
 
+from cli.palum_options import palum_output_options
+
 EXIT_ERROR_ROWS = 3  # the run finished, some clips became error rows
 
 
@@ -28,13 +30,7 @@ def _split_names(values) -> list[str] | None:
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Results directory.")
 @click.option("--method", type=click.Choice(["palum", "copy"]), default="palum", show_default=True,
               help="'copy' runs the copy-rotation baseline through the same machinery.")
-@click.option("--foot-lock/--no-foot-lock", default=True, show_default=True,
-              help="palum only: hold the target's feet still on the frames where the source's feet are "
-                   "planted (two-bone IK on the legs; the root is not moved). The copy baseline is never locked.")
-@click.option("--t-pose/--no-t-pose", default=True, show_default=True,
-              help="palum only: a rig resting away from a T-pose (an A-pose, CMU's hanging arms) is re-posed "
-                   "exactly onto one for the model, and the output put back on the target's own rest pose. "
-                   "Mixamo rigs are untouched either way.")
+@palum_output_options
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes of a local Dask cluster; 1 runs in this process.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
