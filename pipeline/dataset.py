@@ -153,6 +153,10 @@ class Dataset:
     def characters(self) -> list[str]:
         return sorted(self._skeleton_rows)
 
+    def skeleton_rows(self) -> dict[str, dict]:
+        """Character -> its ``skeletons.parquet`` row (SKELETON_SCHEMA, as stored; a copy of each)."""
+        return {name: dict(row) for name, row in self._skeleton_rows.items()}
+
     def character(self, name: str) -> CharacterInfo:
         try:
             row = self._skeleton_rows[name]

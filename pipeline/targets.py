@@ -144,7 +144,7 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
             raise TargetError("resolve_targets needs a dataset or a joint policy")
         policy = policy_from_manifest(dataset)
     characters = dataset.characters if dataset is not None else []
-    rows = dataset._skeleton_rows if dataset is not None else {}
+    rows = dataset.skeleton_rows() if dataset is not None else {}
     out: list[TargetRig] = []
     for spec in specs:
         text = str(spec)

@@ -501,7 +501,7 @@ def test_policy_auto_ingests_ue5_and_rigify_libraries_and_targets(tmp_path):
     assert result.exit_code == 0, result.output
     dataset = open_dataset(out)
     assert dataset.manifest["options"]["policy"]["name"] == "auto"
-    rows = {name: dict(row) for name, row in dataset._skeleton_rows.items()}
+    rows = dataset.skeleton_rows()
     assert sorted(rows) == ["Mix", "Rig", "Ue"]
     for name in ("Rig", "Ue"):
         assert len(rows[name]["kept_index"]) == len(rows["Mix"]["kept_index"]) == 22
@@ -529,7 +529,7 @@ def test_other_conventions_are_targets_of_a_mixamo_library_with_no_flags(tmp_pat
     write_bvh(tmp_path / "lib" / "Mix" / "Walk.bvh", skeleton, procedural_motion(skeleton, frames=24))
     ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("mixamo"))
     dataset = open_dataset(tmp_path / "ds")
-    mix = dict(dataset._skeleton_rows["Mix"])
+    mix = dataset.skeleton_rows()["Mix"]
     ue5 = mixamo_rig().rename(UE5_NAMES).skeleton()
     a_posed, _ = repose(ue5, None, a_pose_rotations(ue5, 40.0))
     files = []
@@ -591,9 +591,10 @@ def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
     for policy in ("mixamo", "auto"):
         ingest(files, tmp_path / policy, load_policy(policy), split="san", character_from="file")
     a, b = open_dataset(tmp_path / "mixamo"), open_dataset(tmp_path / "auto")
-    assert sorted(a._skeleton_rows) == sorted(b._skeleton_rows) and len(a._skeleton_rows) == 9
-    for name, row in a._skeleton_rows.items():
-        assert str(dict(row)) == str(dict(b._skeleton_rows[name])), name
+    rows_a, rows_b = a.skeleton_rows(), b.skeleton_rows()
+    assert sorted(rows_a) == sorted(rows_b) and len(rows_a) == 9
+    for name, row in rows_a.items():
+        assert str(row) == str(rows_b[name]), name
     clips = [pq.read_table(root / "clips").to_pandas().sort_values(["character", "clip"]).reset_index(drop=True)
              for root in (tmp_path / "mixamo", tmp_path / "auto")]
     assert len(clips[0]) == len(clips[1]) == 9
