@@ -115,7 +115,30 @@ def test_deep_hierarchy_is_ingested_in_seconds(corpus):
     assert len(groups[5]) == DEEP_LEVELS + 2  # spine top, the neck chain, the head
     seconds = corpus["per_file"][str(corpus["cases"]["deep_hierarchy"].path)]
     print(f"deep hierarchy ({DEEP_LEVELS} levels): {seconds:.1f} s; whole corpus {corpus['seconds']:.1f} s")
-    assert seconds < 25, "a stage is no longer linear in the hierarchy depth"
+
+
+def test_the_per_file_stage_is_linear_in_the_hierarchy_depth(tmp_path):
+    """4x the depth takes about 4x the time (a quadratic stage: 16x); measured against itself in
+    this run, best of three, so a busy machine does not fail it."""
+    from bad_inputs import deep_chain_bvh_text
+
+    options = IngestOptions(policy=MIXAMO.to_dict())
+
+    def best_time(depth: int) -> float:
+        path = tmp_path / DEEP_CHARACTER / f"deep{depth}.bvh"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(deep_chain_bvh_text(depth, "neck"))
+        times = []
+        for _ in range(3):
+            started = time.perf_counter()
+            result = process_file(FileTask(str(path), DEEP_CHARACTER, path.stem), options)
+            times.append(time.perf_counter() - started)
+            assert result.reject is None, result.reject
+        return min(times)
+
+    small, large = best_time(DEEP_LEVELS // 40), best_time(DEEP_LEVELS // 10)
+    print(f"depth x4: {large / small:.1f}x the time")
+    assert large / small < 8, f"depth x4 took {large / small:.1f}x the time ({small:.3f} s -> {large:.3f} s)"
 
 
 def test_huge_frame_count_does_not_allocate_for_it(corpus):
