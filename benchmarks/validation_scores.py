@@ -40,13 +40,15 @@ def curve_rows(losses_csv: str | Path) -> list[tuple[int, float, float, float, f
     return out
 
 
-def variant_rigs(dataset, manifest, bank, name: str) -> dict:
+def variant_rigs(dataset, manifest, bank, name: str, use_role_names: bool = False) -> dict:
     """Validation target character -> (SkeletonInput, Skeleton) of its ``name`` variant: the rig
     re-posed and renamed as data_manifests/variants.toml says (pipeline.variants.apply_variant), its
-    names embedded with the built-in encoder, its rest root height scaled as its legs' drop."""
+    names embedded with the built-in encoder (each role joint under its Mixamo name with
+    ``use_role_names``, as `retarget --role-names`), its rest root height scaled as its legs' drop."""
     from dataclasses import replace
 
     from pipeline.names import BUILTIN_ID, load_encoder
+    from pipeline.roles import role_names
     from pipeline.variants import apply_variant, load_variant_spec
 
     variants = {v.name: v for v in load_variant_spec(ROOT / "data_manifests" / "variants.toml")}
@@ -60,7 +62,8 @@ def variant_rigs(dataset, manifest, bank, name: str) -> dict:
         info = dataset.character(character)
         rig, _ = apply_variant(info.skeleton, None, variants[name])
         original = bank.inputs[character]
-        moved = replace(original, offsets=rig.offsets, name_emb=encoder.encode(rig.names))
+        names = role_names(rig) if use_role_names else rig.names
+        moved = replace(original, offsets=rig.offsets, name_emb=encoder.encode(names))
         legs = sorted({j for g in (1, 2) for j in original.groups[g]})
         drop = -moved.rest_positions()[legs, 1].min() / -original.rest_positions()[legs, 1].min()
         out[character] = (replace(moved, root_height=original.root_height * float(drop)), rig)
@@ -81,6 +84,8 @@ def main() -> None:
                         help="retarget onto the validation targets rewritten as this variant of "
                              "data_manifests/variants.toml (renamed and/or re-posed exactly: their clips stay the "
                              "ground truth); the validation counterpart of `palum-batch variants`")
+    parser.add_argument("--role-names", action="store_true",
+                        help="with --variant: embed each role joint under its Mixamo name, as `evaluate` does by default")
     parser.add_argument("--t-pose", action="store_true",
                         help="give the model every rig in a T-pose (palum.rest_pose), as `evaluate` does by default")
     parser.add_argument("--foot-lock", action="store_true",
@@ -103,7 +108,7 @@ def main() -> None:
             payload = load_checkpoint(path)
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
                                               manifest.characters_train)
-            rigs = variant_rigs(dataset, manifest, bank, args.variant) if args.variant else None
+            rigs = variant_rigs(dataset, manifest, bank, args.variant, args.role_names) if args.variant else None
             validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=args.foot_lock,
                                   target_rigs=rigs, t_pose=args.t_pose)
             if args.overrides:

@@ -46,7 +46,7 @@ def format_table(report) -> str:
 @click.option("--contact-speed", type=click.FloatRange(min=0), default=EvalOptions.contact_speed,
               show_default=True, help="Foot contact: ground-truth foot speed below this, in target heights/s.")
 def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pairs, renders, device,
-                     foot_lock, t_pose, contact_height, contact_speed):
+                     foot_lock, t_pose, role_names, contact_height, contact_speed):
     """Retarget the split manifest's evaluation pairs and score them against the ground truth.
 
     Error (SAN-compatible, comparable with the paper's Table 1): global joint positions of
@@ -74,7 +74,8 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
 
     options = EvalOptions(contact_height=contact_height, contact_speed=contact_speed)
     retarget_kwargs = {**({"device": device} if device != "cpu" else {}),
-                       **({} if foot_lock else {"foot_lock": False}), **({} if t_pose else {"t_pose": False})}
+                       **({} if foot_lock else {"foot_lock": False}), **({} if t_pose else {"t_pose": False}),
+                       **({} if role_names else {"role_names": False})}
     try:
         report = evaluate(splits, out, dataset=dataset, checkpoint=checkpoint, method=method, workers=workers,
                           limit=limit_pairs, renders=renders, options=options,

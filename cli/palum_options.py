@@ -6,7 +6,13 @@ import click
 
 
 def palum_output_options(command):
-    """``--foot-lock/--no-foot-lock`` and ``--t-pose/--no-t-pose`` (both on by default)."""
+    """``--foot-lock/--no-foot-lock``, ``--t-pose/--no-t-pose`` and ``--role-names/--raw-names``
+    (all on by default)."""
+    command = click.option(
+        "--role-names/--raw-names", default=True, show_default=True,
+        help="palum only: the name encoder reads each body-role joint under its Mixamo name (UE5 thigh_l, "
+             "Rigify DEF-thigh.L and CMU LeftHip read as LeftUpLeg; pipeline/roles.py). Mixamo rigs' names are "
+             "unchanged either way.")(command)
     command = click.option(
         "--t-pose/--no-t-pose", default=True, show_default=True,
         help="palum only: a rig resting away from a T-pose (an A-pose, CMU's hanging arms) is re-posed exactly "

@@ -43,7 +43,7 @@ def _split_names(values) -> list[str] | None:
                    "(t5:/path/to/dir) and target joint names are not in the dataset's name cache.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, foot_lock, t_pose,
-                     workers, scheduler, batch_clips, device, encoder, quiet):
+                     role_names, workers, scheduler, batch_clips, device, encoder, quiet):
     """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
@@ -82,7 +82,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
                                    characters=_split_names(characters), clips_glob=clips_glob, workers=workers,
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
-                                   t_pose=t_pose)
+                                   t_pose=t_pose, role_names=role_names)
     except (RetargetError, DatasetError, NameEmbeddingError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept

@@ -192,13 +192,14 @@ def _prepare_model(dataset: Dataset, checkpoint: str | Path | None, device: str,
 
 
 def _resolve_target_inputs(targets: Iterable[str | Path], dataset: Dataset, method: str, setup: _ModelSetup,
-                           encoder: str | None) -> tuple[list[TargetRig], dict[str, TargetInput]]:
+                           encoder: str | None, use_role_names: bool = False
+                           ) -> tuple[list[TargetRig], dict[str, TargetInput]]:
     """The target rigs, and what a task needs of each (with its name embeddings for palum)."""
     try:
         rigs = resolve_targets(list(targets), dataset)
     except TargetError as error:
         raise RetargetError(str(error)) from None
-    embeddings = (target_name_embeddings(rigs, dataset, setup.encoder_id, setup.name_dim, encoder)
+    embeddings = (target_name_embeddings(rigs, dataset, setup.encoder_id, setup.name_dim, encoder, use_role_names)
                   if method == "palum" else {})
     return rigs, {r.name: TargetInput.from_rig(r, embeddings.get(r.name)) for r in rigs}
 
@@ -269,7 +270,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                      scheduler: str | None = None, batch_clips: int = 16, device: str = "cpu",
                      progress: Callable[[TaskReport | None, RetargetProgress], None] | None = None,
                      encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True,
-                     t_pose: bool = True) -> dict:
+                     t_pose: bool = True, role_names: bool = True) -> dict:
     """Retarget the selected clips of ``motions_dataset`` onto ``targets``; write RESULTS at ``out``.
 
     ``targets``: character names of the dataset, BVH files or folders (pipeline.targets).
@@ -282,7 +283,9 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     (palum.foot_lock: two-bone IK on the legs, the root untouched); the copy baseline never is.
     ``t_pose`` (palum only): rigs resting away from a T-pose (A-pose, CMU) are re-posed exactly
     onto one for the model and the output is put back on the target's own rest pose
-    (palum.rest_pose); Mixamo rigs are untouched either way.
+    (palum.rest_pose); Mixamo rigs are untouched either way. ``role_names`` (palum only): each
+    role joint is embedded under its Mixamo name (pipeline.roles.role_names: UE5 ``thigh_l`` and
+    Rigify ``DEF-thigh.L`` read as ``LeftUpLeg``); Mixamo rigs' names are unchanged either way.
     Returns a summary dict (counts, error rows, model loads per worker process, timings).
     """
     started = time.perf_counter()
@@ -292,7 +295,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
 
     # ---- the model, the targets and the plan
     setup = _prepare_model(dataset, checkpoint, device, in_process, encoder) if method == "palum" else _ModelSetup()
-    rigs, target_inputs = _resolve_target_inputs(targets, dataset, method, setup, encoder)
+    rigs, target_inputs = _resolve_target_inputs(targets, dataset, method, setup, encoder,
+                                                 use_role_names=role_names and method == "palum")
     rows, by_key = _select_rows(dataset, rigs, characters, clips_glob, pairs)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
@@ -300,7 +304,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                   checkpoint=str(setup.path) if setup.path else None, checkpoint_id=setup.id,
                   encoder_id=setup.encoder_id, device=device, targets=target_inputs, infer_batch=infer_batch,
                   torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"),
-                  t_pose=bool(t_pose and method == "palum"))
+                  t_pose=bool(t_pose and method == "palum"), role_names=bool(role_names and method == "palum"))
     tasks = _plan_tasks(rows, by_key, rigs, batch_clips, common)
     part_names = [t.part for t in tasks]
     run_id = _stable_hash(part_names)[:16]
@@ -320,6 +324,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
             "selection": {"characters": list(characters) if characters is not None else None,
                           "clips_glob": clips_glob, "pairs": pairs is not None},
             "batch_clips": batch_clips, "foot_lock": common["foot_lock"], "t_pose": common["t_pose"],
+            "role_names": common["role_names"],
             "parts": part_names,
             "versions": _versions(),
         }

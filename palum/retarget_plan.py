@@ -76,6 +76,7 @@ class RetargetTask:
     torch_threads: int | None = None
     foot_lock: bool = False  # palum only: planted feet held still (palum.foot_lock)
     t_pose: bool = False     # palum only: the model sees every rig in a T-pose (palum.rest_pose)
+    role_names: bool = False  # palum only: role joints embedded under their Mixamo names (pipeline.roles)
 
     @property
     def num_rows(self) -> int:
@@ -159,11 +160,15 @@ def _embed_source_names(dataset: Dataset, encoder_id: str, encoder_spec: str | N
 
 
 def target_name_embeddings(rigs: list[TargetRig], dataset: Dataset, encoder_id: str, dim: int,
-                           encoder_spec: str | None = None) -> dict[str, np.ndarray]:
+                           encoder_spec: str | None = None, use_role_names: bool = False) -> dict[str, np.ndarray]:
     """(J, dim) name embeddings per target: the dataset's cache where it has them, else computed
-    with the checkpoint's encoder (the dataset is not modified)."""
+    with the checkpoint's encoder (the dataset is not modified). ``use_role_names``: each role
+    joint under its Mixamo name (:func:`pipeline.roles.role_names`)."""
+    from pipeline.roles import role_names
+
     cache = NameEmbeddingCache(cache_path(dataset.root))
-    needed = list(dict.fromkeys(n for rig in rigs for n in rig.joint_names))
+    names_of = {rig.name: role_names(rig.skeleton) if use_role_names else list(rig.joint_names) for rig in rigs}
+    needed = list(dict.fromkeys(n for rig in rigs for n in names_of[rig.name]))
     missing = cache.missing(encoder_id, needed)
     have = [n for n in needed if n not in set(missing)]
     vectors = dict(zip(have, cache.get(encoder_id, have))) if have else {}
@@ -177,7 +182,7 @@ def target_name_embeddings(rigs: list[TargetRig], dataset: Dataset, encoder_id: 
         vectors.update(zip(missing, encoded))
     out = {}
     for rig in rigs:
-        emb = np.stack([vectors[n] for n in rig.joint_names]).astype(np.float32)
+        emb = np.stack([vectors[n] for n in names_of[rig.name]]).astype(np.float32)
         if emb.shape[1] != dim:
             raise RetargetError(f"target {rig.name!r}: name embeddings of {encoder_id!r} have dim {emb.shape[1]}, "
                                 f"the checkpoint expects {dim}")
@@ -242,7 +247,8 @@ def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetT
         hashed = [(i.character, i.clip, str(by_key[(i.character, i.clip)].source_sha256), t, identities[t])
                   for i in chunk for t in i.targets]
         method = (common["method"] + ("+foot-lock" if common.get("foot_lock") else "")
-                  + ("+t-pose" if common.get("t_pose") else ""))  # another output, another plan
+                  + ("+t-pose" if common.get("t_pose") else "")
+                  + ("+role-names" if common.get("role_names") else ""))  # another output, another plan
         tasks.append(RetargetTask(index=index, part=part_name(hashed, method, common["checkpoint_id"]),
                                   clips=chunk, **common))
     return tasks

@@ -138,7 +138,7 @@ def _clip_problem(clip) -> str | None:
 class _Source:
     """A source character as a task needs it."""
 
-    def __init__(self, dataset: Dataset, name: str, encoder_id: str | None):
+    def __init__(self, dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False):
         from .skeleton_batch import SkeletonInput
 
         info = dataset.character(name)
@@ -150,10 +150,30 @@ class _Source:
         self.input = None
         self.t_posed = None  # palum.rest_pose.TPosed, made on first use
         if encoder_id is not None:
-            embeddings = _name_cache(str(dataset.root)).get(encoder_id, self.names)
+            embeddings = _source_embeddings(_name_cache(str(dataset.root)), encoder_id, info.skeleton,
+                                            use_role_names)
             self.input = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
                                        name_emb=embeddings, groups=info.groups, root_height=info.root_height,
                                        height=info.height)
+
+
+def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use_role_names: bool) -> np.ndarray:
+    """(J, E) name embeddings of a source rig: its own names from the dataset's cache, or with
+    ``use_role_names`` each role joint under its Mixamo name (pipeline.roles.role_names), from the
+    cache or, for the built-in encoder, computed here; a T5 cache lacking those names gives the
+    rig's own names."""
+    names = list(skeleton.names)
+    if use_role_names:
+        from pipeline.names import BUILTIN_ID, BuiltinNameEncoder
+        from pipeline.roles import role_names
+
+        wanted = role_names(skeleton)
+        if wanted != names:
+            if not cache.missing(encoder_id, wanted):
+                return cache.get(encoder_id, wanted)
+            if encoder_id == BUILTIN_ID:
+                return np.asarray(BuiltinNameEncoder().encode(wanted), dtype=np.float32)
+    return cache.get(encoder_id, names)
 
 
 def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, cache: dict):
@@ -256,7 +276,8 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             if item.character not in sources:
                 try:
                     sources[item.character] = _Source(dataset, item.character,
-                                                      task.encoder_id if task.method == "palum" else None)
+                                                      task.encoder_id if task.method == "palum" else None,
+                                                      task.role_names)
                 except Exception as error:
                     sources[item.character] = f"source character {item.character!r}: {_reason(error)}"
             source = sources[item.character]

@@ -443,3 +443,38 @@ class RolePolicy:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "kind": "roles", "description": self.description}
+
+
+# ---------------------------------------------------------------------------------------------
+# Role names: one spelling per body role, for what reads names (a name encoder)
+
+#: The Mixamo name of each role whose joint is unambiguous in every convention. Spine joints are
+#: left out: a SAN-split rig numbers them differently (Spine1_split is its spine_3).
+MIXAMO_ROLE_NAMES: dict[str, str] = {
+    "hips": "Hips", "neck": "Neck", "head": "Head",
+    **{f"{side}_{role}": f"{side.capitalize()}{name}" for side in ("left", "right")
+       for role, name in (("clavicle", "Shoulder"), ("upper_arm", "Arm"), ("forearm", "ForeArm"),
+                          ("hand", "Hand"), ("thigh", "UpLeg"), ("shin", "Leg"), ("foot", "Foot"),
+                          ("toe", "ToeBase"))},
+}
+
+
+def role_names(skeleton: Skeleton) -> list[str]:
+    """``skeleton``'s joint names with each role joint of :data:`MIXAMO_ROLE_NAMES` spelled the
+    Mixamo way (UE5 ``thigh_l``, Rigify ``DEF-thigh.L``, CMU ``LeftHip`` -> ``LeftUpLeg``); a
+    joint whose namespace-stripped name is that already keeps its raw name (so a Mixamo rig's
+    names come back unchanged, namespaces and all), and so does every other joint. A rig whose
+    roles cannot be found keeps all its names."""
+    names = list(skeleton.names)
+    try:
+        roles = find_roles(skeleton).roles
+    except RoleError:
+        return names
+    stripped = skeleton.stripped_names
+    renamed = {joint: MIXAMO_ROLE_NAMES[role] for role, joint in roles.items()
+               if role in MIXAMO_ROLE_NAMES and stripped[joint] != MIXAMO_ROLE_NAMES[role]}
+    staying = {stripped[j] for j in range(len(names)) if j not in renamed}
+    for joint, wanted in renamed.items():
+        if wanted not in staying:  # never two joints of one name
+            names[joint] = wanted
+    return names

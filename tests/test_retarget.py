@@ -377,3 +377,21 @@ def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
     for clip, (t_positions, a_positions) in runs[True].items():
         np.testing.assert_allclose(a_positions, t_positions, atol=1e-3, err_msg=clip)  # BVH units (cm)
     assert any(np.abs(a - t).max() > 0.1 for t, a in runs[False].values())
+
+
+def test_role_names_bring_a_renamed_target_nearer_its_mixamo_original(fixture, tmp_path):
+    """With --role-names (the default) a UE5-named copy of a target is read under Mixamo names for
+    its role joints: its output is nearer the original's than with --raw-names."""
+    from pipeline.repose import repose_bvh_file
+
+    renamed = tmp_path / "rigs" / "MiniUe5.bvh"
+    renamed.parent.mkdir()
+    repose_bvh_file(fixture["tpose"], renamed, rename="ue5")
+    gaps = {}
+    for use in (True, False):
+        out = tmp_path / f"role-names-{use}"
+        retarget_library(fixture["dataset"], [fixture["tpose"], renamed], out, checkpoint=fixture["checkpoint"],
+                         characters=["Robo"], role_names=use, foot_lock=False)
+        rows = {(r["clip"], r["target"]): result_arrays(r)[2] for r in read_results(out)}
+        gaps[use] = max(np.abs(rows[(c, "MiniUe5")] - rows[(c, "Mini")]).max() for c, t in rows if t == "Mini")
+    assert gaps[True] < gaps[False]

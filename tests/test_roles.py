@@ -600,3 +600,23 @@ def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
     assert len(clips[0]) == len(clips[1]) == 9
     for x, y in zip(clips[0]["features"], clips[1]["features"]):
         assert np.array_equal(np.stack(x), np.stack(y))
+
+
+def test_role_names_spell_every_role_joint_the_mixamo_way():
+    from pipeline.roles import role_names
+
+    mixamo = mixamo_rig().skeleton()
+    assert role_names(mixamo) == list(mixamo.names)  # unchanged, namespaces and all
+    ue5 = mixamo_rig().rename(UE5_NAMES).skeleton()
+    names = role_names(ue5)
+    for old, new in zip(mixamo.names, names):
+        if old in ("Hips", "Neck", "Head") or any(old.endswith(p) for p in (
+                "Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot", "ToeBase")):
+            assert new == old
+    assert "spine_01" in names and "index_01_l" in names  # spine and other joints keep their names
+    # a CMU-like rig: its upper arm is called LeftShoulder and its clavicle LeftCollar
+    cmu = mixamo.copy()
+    cmu.names = [{"LeftShoulder": "LeftCollar", "LeftArm": "LeftShoulder", "RightShoulder": "RightCollar",
+                  "RightArm": "RightShoulder"}.get(n, n) for n in mixamo.names]
+    assert role_names(cmu) == list(mixamo.names)
+    assert len(set(role_names(cmu))) == len(cmu.names)
