@@ -473,7 +473,8 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
                                           "checkpoint": os.fspath(checkpoint) if checkpoint else None,
                                           "checkpoint_id": ckpt_id, "limit_pairs": limit,
                                           "palum_foot_lock": recorded.get("foot_lock"),
-                                          "palum_t_pose": recorded.get("t_pose")},
+                                          "palum_t_pose": recorded.get("t_pose"),
+                                          "palum_role_names": recorded.get("role_names")},
                         options=options, renders=renders, render_frames=render_frames, notes=notes)
 
 

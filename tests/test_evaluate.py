@@ -394,7 +394,7 @@ def test_evaluate_cli_both_with_a_real_checkpoint(world, tmp_path):
     with Image.open(out / "worst-1.gif") as im:                  # source, palum, copy, ground truth
         assert im.size[0] == 4 * 300
     assert metrics["inputs"]["palum_foot_lock"] is True and "palum foot lock: `True`" in (out / "report.md").read_text()
-    assert metrics["inputs"]["palum_t_pose"] is True
+    assert metrics["inputs"]["palum_t_pose"] is True and metrics["inputs"]["palum_role_names"] is True
     # --no-foot-lock: the network's raw output, recorded as such; copy's rows are the same either way
     raw = tmp_path / "raw"
     result = CliRunner().invoke(evaluate_command, [
