@@ -449,7 +449,8 @@ class RolePolicy:
 # Role names: one spelling per body role, for what reads names (a name encoder)
 
 #: The Mixamo name of each role whose joint is unambiguous in every convention. Spine joints are
-#: left out: a SAN-split rig numbers them differently (Spine1_split is its spine_3).
+#: numbered from the hips (Spine, Spine1, ...) by :func:`role_names`, leaving out SAN's split
+#: joints (``Spine1_split``), which keep their names.
 MIXAMO_ROLE_NAMES: dict[str, str] = {
     "hips": "Hips", "neck": "Neck", "head": "Head",
     **{f"{side}_{role}": f"{side.capitalize()}{name}" for side in ("left", "right")
@@ -471,8 +472,12 @@ def role_names(skeleton: Skeleton) -> list[str]:
     except RoleError:
         return names
     stripped = skeleton.stripped_names
-    renamed = {joint: MIXAMO_ROLE_NAMES[role] for role, joint in roles.items()
-               if role in MIXAMO_ROLE_NAMES and stripped[joint] != MIXAMO_ROLE_NAMES[role]}
+    wanted = dict(MIXAMO_ROLE_NAMES)
+    spine = [role for _, role in sorted((int(r.split("_")[1]), r) for r in roles if r.startswith("spine_"))
+             if not stripped[roles[role]].endswith("_split")]  # a SAN split joint keeps its name
+    wanted.update({role: "Spine" if k == 0 else f"Spine{k}" for k, role in enumerate(spine)})
+    renamed = {joint: wanted[role] for role, joint in roles.items()
+               if role in wanted and stripped[joint] != wanted[role]}
     staying = {stripped[j] for j in range(len(names)) if j not in renamed}
     for joint, wanted in renamed.items():
         if wanted not in staying:  # never two joints of one name

@@ -613,7 +613,13 @@ def test_role_names_spell_every_role_joint_the_mixamo_way():
         if old in ("Hips", "Neck", "Head") or any(old.endswith(p) for p in (
                 "Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot", "ToeBase")):
             assert new == old
-    assert "spine_01" in names and "index_01_l" in names  # spine and other joints keep their names
+    assert [n for n in names if n.startswith("Spine")] == ["Spine", "Spine1", "Spine2"]  # numbered from the hips
+    assert "index_01_l" in names  # joints without a role keep their names
+    # a SAN-split rig's split joint keeps its name, the spine around it is numbered without it
+    from pipeline.bone_split import split_bone
+
+    split, _ = split_bone(ue5, None, "spine_02")
+    assert [n for n in role_names(split) if "pine" in n] == ["Spine", "Spine1", "spine_02_split", "Spine2"]
     # a CMU-like rig: its upper arm is called LeftShoulder and its clavicle LeftCollar
     cmu = mixamo.copy()
     cmu.names = [{"LeftShoulder": "LeftCollar", "LeftArm": "LeftShoulder", "RightShoulder": "RightCollar",
