@@ -291,6 +291,9 @@ def main(argv=None):
     parser.add_argument("--extra-device", action="append", metavar="DEVICE",
                         help="rerun rows 2 and 3 on this torch device (default: cuda when torch.cuda.is_available())")
     parser.add_argument("--no-dask", action="store_true", help="skip the 2-worker rows (4a-4c)")
+    parser.add_argument("--foot-lock", action="store_true",
+                        help="retarget_library rows with the foot lock (palum's default; off here, so they time "
+                             "the same model path as rows 1-2 and agree with them)")
     parser.add_argument("--profile", action="store_true",
                         help="afterwards, cProfile one retarget_library workers=1 run (not timed)")
     parser.add_argument("--json-out", help="also write the results as JSON here")
@@ -450,7 +453,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
                                          checkpoint=checkpoint if method == "palum" else None,
                                          method=method, pairs=run_pairs or pairs, workers=workers, scheduler=scheduler,
                                          batch_clips=args.batch_clips, device=device, progress=progress,
-                                         infer_batch=args.infer_batch)
+                                         infer_batch=args.infer_batch, foot_lock=args.foot_lock)
             dt = time.perf_counter() - t0
             expected = len(run_pairs or pairs)
             if summary["rows"] != expected or summary["errors"]:
