@@ -313,37 +313,27 @@ def main(argv=None):
         return _run(args, argv, tmp, stack, started, load_before)
 
 
-def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, load_before: str) -> int:
-    busy = hasattr(os, "getloadavg") and os.getloadavg()[0] > 0.5
-    import numpy as np
-    import torch
-
-    from palum import retarget as R
-    from palum.data import CharacterBank
-    from palum.infer import RetargetJob, retarget_clips, window_starts
-    from palum.skeleton_batch import SkeletonInput
-    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
-    from pipeline.dataset import DatasetError, open_dataset
-    from pipeline.targets import TargetError, resolve_targets
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
-
-    # ---- checkpoint first: the cheapest thing to get wrong
+def _checkpoint_argument(args) -> Path | None:
+    """The --checkpoint to time (the shipped model by default), None with --untrained."""
     if args.checkpoint and args.untrained:
         raise BenchError("pass --checkpoint or --untrained, not both")
-    checkpoint = None
-    if not args.untrained:
-        checkpoint = Path(args.checkpoint).expanduser() if args.checkpoint else SHIPPED_CHECKPOINT
-        if not checkpoint.is_file():
-            what = "the shipped model" if not args.checkpoint else "--checkpoint"
-            raise BenchError(
-                f"no checkpoint at {checkpoint} ({what}).\n"
-                f"  Pass --checkpoint PATH, a checkpoint from `palum-batch train` (its OUT/checkpoint.pt),\n"
-                f"  or --untrained small to time a randomly initialised `small` model (same cost per window,\n"
-                f"  meaningless output).")
+    if args.untrained:
+        return None
+    checkpoint = Path(args.checkpoint).expanduser() if args.checkpoint else SHIPPED_CHECKPOINT
+    if not checkpoint.is_file():
+        what = "the shipped model" if not args.checkpoint else "--checkpoint"
+        raise BenchError(
+            f"no checkpoint at {checkpoint} ({what}).\n"
+            f"  Pass --checkpoint PATH, a checkpoint from `palum-batch train` (its OUT/checkpoint.pt),\n"
+            f"  or --untrained small to time a randomly initialised `small` model (same cost per window,\n"
+            f"  meaningless output).")
+    return checkpoint
 
-    # ---- data
+
+def _data_arguments(args, tmp: Path):
+    """(dataset, source characters or None, target specs, a description) from --dataset or the example."""
+    from pipeline.dataset import DatasetError, open_dataset
+
     if args.dataset:
         try:
             dataset = open_dataset(args.dataset)
@@ -354,14 +344,48 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
                                    None)]
         if targets[0] is None:
             raise BenchError(f"{dataset.root}: no character to retarget onto; pass --to")
-        where = str(dataset.root)
-    else:
-        print(f"no --dataset: generating the built-in example ({args.clips} clips of {EXAMPLE_SOURCE} and of "
-              f"{EXAMPLE_TARGET}, {args.example_frames} frames at 60 fps) ...", file=sys.stderr, flush=True)
-        dataset = open_dataset(example_dataset(tmp / "example", args.clips, args.example_frames))
-        sources = split_names(args.characters) or [EXAMPLE_SOURCE]
-        targets = args.to or [EXAMPLE_TARGET]
-        where = "built-in example (pipeline.synthetic)"
+        return dataset, sources, targets, str(dataset.root)
+    print(f"no --dataset: generating the built-in example ({args.clips} clips of {EXAMPLE_SOURCE} and of "
+          f"{EXAMPLE_TARGET}, {args.example_frames} frames at 60 fps) ...", file=sys.stderr, flush=True)
+    dataset = open_dataset(example_dataset(tmp / "example", args.clips, args.example_frames))
+    return (dataset, split_names(args.characters) or [EXAMPLE_SOURCE], args.to or [EXAMPLE_TARGET],
+            "built-in example (pipeline.synthetic)")
+
+
+def _speed_ratios(results: list[dict]) -> dict[str, float]:
+    """Each row's clips/s over the loop's, and the library rows over each other (best, median)."""
+    ratios = {}
+    for r in results:
+        if r["key"] != "loop" and r["best_clips_s"] is not None:
+            for stat in ("best", "median"):
+                ratios[f"{r['key']}_over_loop_{stat}"] = r[f"{stat}_clips_s"] / results[0][f"{stat}_clips_s"]
+    by_key = {r["key"]: r for r in results}
+    for a, b in (("library_w2", "library_w1"), ("library_w2_warm", "library_w1"), ("library_w1", "batched")):
+        if a in by_key and b in by_key:
+            for stat in ("best", "median"):
+                ratios[f"{a}_over_{b}_{stat}"] = by_key[a][f"{stat}_clips_s"] / by_key[b][f"{stat}_clips_s"]
+    return ratios
+
+
+def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, load_before: str) -> int:
+    busy = hasattr(os, "getloadavg") and os.getloadavg()[0] > 0.5
+    import numpy as np
+    import torch
+
+    from palum import retarget as R
+    from palum.data import CharacterBank
+    from palum.infer import RetargetJob, retarget_clips, window_starts
+    from palum.skeleton_batch import SkeletonInput
+    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
+    from pipeline.targets import TargetError, resolve_targets
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    checkpoint = _checkpoint_argument(args)  # first: the cheapest thing to get wrong
+
+    # ---- data
+    dataset, sources, targets, where = _data_arguments(args, tmp)
     if args.untrained:
         checkpoint = untrained_checkpoint(tmp / f"untrained-{args.untrained}.pt", args.untrained, dataset)
     checkpoint_given = checkpoint.resolve()
@@ -422,6 +446,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
         "palum_sha256": code_fingerprint("palum"), "git": git_state(), "load_before": load_before,
     }
     model_note = f"untrained {args.untrained}" if args.untrained else _rel(checkpoint_given)
+    meta_out["model_note"] = model_note
     print(f"{len(keys)} clips of {', '.join(meta_out['sources'])} -> {', '.join(target_names)} = {n_clips} results, "
           f"{frames} frames, {n_windows} windows of {window} frames; model {model_note} "
           f"({meta_out['parameters']:,} parameters); {args.repeats} rounds; {meta_out['cpu_model']}, "
@@ -578,30 +603,34 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
             r["task_seconds_sum"] = info["in_tasks"]
             r["library"] = info["summary"]
             r["seconds_outside_tasks_median"] = statistics.median(outside)
-    ratios = {}
-    for r in results:
-        if r["key"] != "loop" and r["best_clips_s"] is not None:
-            for stat in ("best", "median"):
-                ratios[f"{r['key']}_over_loop_{stat}"] = r[f"{stat}_clips_s"] / results[0][f"{stat}_clips_s"]
-    by_key = {r["key"]: r for r in results}
-    for a, b in (("library_w2", "library_w1"), ("library_w2_warm", "library_w1"), ("library_w1", "batched")):
-        if a in by_key and b in by_key:
-            for stat in ("best", "median"):
-                ratios[f"{a}_over_{b}_{stat}"] = by_key[a][f"{stat}_clips_s"] / by_key[b][f"{stat}_clips_s"]
+    ratios = _speed_ratios(results)
     meta_out.update(seconds=time.perf_counter() - started, load_after=machine_load(), agreement=agree,
                     main_peak_rss_mb=rss_mb(), main_rss_before_warmup_mb=rss_start_mb,
                     dask_workers=worker_info)
 
-    # ---- report
-    out = sys.stdout
+    _print_report(sys.stdout, meta_out, results, ratios, worker_info, agree, check_n, busy)
+
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps({"meta": meta_out, "results": results, "ratios": ratios},
+                                                  indent=1, default=str))
+        print(f"wrote {args.json_out}", file=sys.stderr)
+    if args.profile:
+        profile_library(lambda: library("profile"), sys.stdout)
+    return 0
+
+
+def _print_report(out, meta_out: dict, results: list[dict], ratios: dict, worker_info: dict, agree: dict,
+                  check_n: int, busy: bool) -> None:
+    """The benchmark's report: header, table, notes, speed ratios, memory, agreement, load."""
     print(f"\npalum-batch retarget benchmark, {meta_out['date']}", file=out)
-    print(f"{meta_out['dataset']}: {len(keys)} clips of {', '.join(meta_out['sources'])} -> "
-          f"{', '.join(target_names)} ({n_clips} results, {frames} frames, {n_windows} windows of {window} frames, "
-          f"overlap {overlap}); model {model_note}, {meta_out['parameters']:,} parameters, "
-          f"{model.config.attention} attention; repeats {args.repeats}", file=out)
+    print(f"{meta_out['dataset']}: {meta_out['clips']} clips of {', '.join(meta_out['sources'])} -> "
+          f"{', '.join(meta_out['targets'])} ({meta_out['results']} results, {meta_out['frames']} frames, "
+          f"{meta_out['windows']} windows of {meta_out['window']} frames, overlap {meta_out['overlap']}); model "
+          f"{meta_out['model_note']}, {meta_out['parameters']:,} parameters, {meta_out['config']['attention']} "
+          f"attention; repeats {meta_out['repeats']}", file=out)
     print(f"device cpu: {meta_out['cpu_model']}, {meta_out['cpu_count']} CPUs, torch {meta_out['torch_threads']} "
-          f"threads in this process; cuda: {cuda_name or 'not available'}"
-          + (f"; extra device rows: {', '.join(extra_devices)}" if extra_devices else "")
+          f"threads in this process; cuda: {meta_out['cuda'] or 'not available'}"
+          + (f"; extra device rows: {', '.join(meta_out['extra_devices'])}" if meta_out['extra_devices'] else "")
           + f"; python {meta_out['python']}, torch {meta_out['torch']}; palum code {meta_out['palum_sha256']}\n",
           file=out)
     print_table(results, "loop", out)
@@ -626,14 +655,14 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
                       ("3 library w1 / 2 batched (machinery cost)", "library_w1_over_batched"),
                       ("4a library w2 / 3 library w1, incl. start-up", "library_w2_over_library_w1"),
                       ("4c library w2 / 3 library w1, excl. start-up", "library_w2_warm_over_library_w1"),
-                      *((f"2-{d} batched {d} / 1 loop cpu", f"batched_{d}_over_loop") for d in extra_devices),
-                      *((f"3-{d} library w1 {d} / 1 loop cpu", f"library_w1_{d}_over_loop") for d in extra_devices)):
+                      *((f"2-{d} batched {d} / 1 loop cpu", f"batched_{d}_over_loop") for d in meta_out['extra_devices']),
+                      *((f"3-{d} library w1 {d} / 1 loop cpu", f"library_w1_{d}_over_loop") for d in meta_out['extra_devices'])):
         if f"{key}_best" in ratios:
             print(f"  {name:<48} {ratios[key + '_best']:6.2f}x  {ratios[key + '_median']:6.2f}x", file=out)
     print("\nmemory (peak RSS):", file=out)
     print(f"  this process: {meta_out['main_peak_rss_mb']:.0f} MB (per row, as it grew: the table's last column)",
           file=out)
-    print(f"  this process before the warm-up (imports, data, model, jobs of rows 1-2): {rss_start_mb:.0f} MB",
+    print(f"  this process before the warm-up (imports, data, model, jobs of rows 1-2): {meta_out['main_rss_before_warmup_mb']:.0f} MB",
           file=out)
     for w in worker_info.get("warm_end", []):
         print(f"  pre-started Dask worker pid {w['pid']}: {fmt(w['vm_hwm_mb'], '.0f')} MB (VmHWM; "
@@ -642,6 +671,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     if worker_info.get("warm_end"):
         print("  (a worker's ru_maxrss starts at this process's RSS when the Nanny spawned it: Linux keeps the\n"
               "   pre-exec high-water mark of a fork+exec'd child, so VmHWM is the worker's own peak)", file=out)
+    by_key = {r["key"]: r for r in results}
     lib2 = by_key.get("library_w2", {}).get("library")
     if lib2:
         print(f"  4a's last run: tasks per worker {lib2['tasks_per_worker']}, model loads {lib2['model_loads']}",
@@ -655,13 +685,6 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
               "the cores, torch's multi-threaded rows (1-3 use torch's default threads) slow down far more than the "
               "1-thread Dask workers; rerun on an idle machine (or compare at --threads 1)", file=out)
 
-    if args.json_out:
-        Path(args.json_out).write_text(json.dumps({"meta": meta_out, "results": results, "ratios": ratios},
-                                                  indent=1, default=str))
-        print(f"wrote {args.json_out}", file=sys.stderr)
-    if args.profile:
-        profile_library(lambda: library("profile"), out)
-    return 0
 
 
 def profile_library(run: Callable[[], float], out=sys.stdout, top=25) -> None:
