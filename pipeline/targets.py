@@ -84,8 +84,16 @@ def target_from_row(row: dict, origin: str = "dataset") -> TargetRig:
     )
 
 
-def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None) -> TargetRig:
-    """A target from a BVH file's hierarchy (the motion is read and ignored)."""
+def _target_error(path: Path, error: Exception) -> str:
+    message = str(error)
+    return message if message.startswith(str(path)) else f"{path}: {message}"
+
+
+def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None,
+                    fallback: JointPolicy | None = None) -> TargetRig:
+    """A target from a BVH file's hierarchy (the motion is read and ignored), read once. A rig
+    ``policy`` cannot read is read with ``fallback`` when given; only when both fail is it an error,
+    with both reasons."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -94,35 +102,36 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
     source = str(path.resolve())
     try:
         skeleton, _ = parse_bvh_bytes(data, str(path))
-        kept, _, kept_index = apply_policy(skeleton, None, policy)
-        groups = body_part_groups(kept)
-        row = skeleton_row(name or path.stem, "", "", source, sha256_bytes(data), kept, kept_index, skeleton, groups)
-    except (BvhError, PolicyError, GroupingError, ValueError) as error:
-        message = str(error)
-        if not message.startswith(str(path)):
-            message = f"{path}: {message}"
-        raise TargetError(f"target {message}") from None
+    except (BvhError, ValueError) as error:
+        raise TargetError(f"target {_target_error(path, error)}") from None
+
+    def row_with(chosen: JointPolicy) -> dict:
+        kept, _, kept_index = apply_policy(skeleton, None, chosen)
+        return skeleton_row(name or path.stem, "", "", source, sha256_bytes(data), kept, kept_index, skeleton,
+                            body_part_groups(kept))
+
+    try:
+        row = row_with(policy)
+    except (PolicyError, GroupingError, ValueError) as first:
+        if fallback is None:
+            raise TargetError(f"target {_target_error(path, first)}") from None
+        try:
+            row = row_with(fallback)
+        except (PolicyError, GroupingError, ValueError) as second:
+            raise TargetError(f"target {_target_error(path, first)}; the automatic role policy cannot read it "
+                              f"either: {_target_error(path, second)}") from None
     return target_from_row(row, origin=source)
 
 
 def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> TargetRig:
-    """:func:`target_from_bvh` with ``policy`` (the dataset's); a rig that policy cannot read (another
-    naming convention: UE5, Rigify, CMU, SMPL ... onto a Mixamo library, or the other way round)
-    is read with the automatic role policy (pipeline.roles), as ingest does with no policy given.
-    Only when both fail is it an error, with both reasons."""
+    """:func:`target_from_bvh` with ``policy`` (the dataset's), falling back to the automatic role
+    policy (pipeline.roles) for a rig that policy cannot read (another naming convention: UE5,
+    Rigify, CMU, SMPL ... onto a Mixamo library, or the other way round), as ingest does with no
+    policy given."""
     from .policy import load_policy
     from .roles import RolePolicy
 
-    try:
-        return target_from_bvh(path, policy)
-    except TargetError as first:
-        if isinstance(policy, RolePolicy):
-            raise
-        try:
-            return target_from_bvh(path, load_policy("auto"))
-        except TargetError as second:
-            raise TargetError(f"{first}; the automatic role policy cannot read it either: "
-                              f"{str(second).removeprefix('target ')}") from None
+    return target_from_bvh(path, policy, fallback=None if isinstance(policy, RolePolicy) else load_policy("auto"))
 
 
 def _bvh_files(folder: Path) -> list[Path]:
