@@ -176,10 +176,18 @@ def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use
     return cache.get(encoder_id, names)
 
 
-def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, cache: dict):
-    """(source, target) as :class:`palum.rest_pose.TPosed`: on a T-pose with ``task.t_pose``, else as
-    they rest."""
+def _target_skeleton(target: TargetInput, cache: dict):
+    """The target as a :class:`pipeline.skeleton.Skeleton`, built once per task (``cache``: name -> it)."""
     from .baselines import skeleton_from_arrays
+
+    if target.name not in cache:
+        cache[target.name] = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
+    return cache[target.name]
+
+
+def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, skeletons: dict, cache: dict):
+    """(source, target) as :class:`palum.rest_pose.TPosed`: on a T-pose with ``task.t_pose``, else as
+    they rest (``cache``: target name -> its TPosed)."""
     from .rest_pose import TPosed, t_posed
 
     if not task.t_pose:
@@ -187,8 +195,7 @@ def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, cach
     if source.t_posed is None:
         source.t_posed = t_posed(source.skeleton, source.input)
     if target.name not in cache:
-        rig = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
-        cache[target.name] = t_posed(rig, _target_input(target))
+        cache[target.name] = t_posed(_target_skeleton(target, skeletons), _target_input(target))
     return source.t_posed, cache[target.name]
 
 
@@ -219,45 +226,38 @@ def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
 
 def target_positions(target: TargetInput, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
     """(F, J, 3) global FK positions on the target's kept skeleton (non-root joints at their rest offsets)."""
-    return _positions(target.parents, target.offsets, root_position, rotation_6d)
-
-
-def _positions(parents: np.ndarray, offsets: np.ndarray, root_position: np.ndarray,
-               rotation_6d: np.ndarray) -> np.ndarray:
     frames = root_position.shape[0]
     rotations = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
-    translations = np.broadcast_to(offsets, (frames, len(parents), 3)).copy()
+    translations = np.broadcast_to(target.offsets, (frames, len(target.parents), 3)).copy()
     translations[:, 0] = root_position
-    return forward_kinematics(parents, rotations, translations)[0]
+    return forward_kinematics(target.parents, rotations, translations)[0]
 
 
-def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
+def _lock_feet(outputs: dict, keys: list, contexts: list, skeletons: dict) -> None:
     """Hold the retargeted feet still where the source's are planted (palum.foot_lock), in place in
     ``outputs``; a row the lock fails on becomes an error row saying so."""
-    from .baselines import skeleton_from_arrays
     from .foot_lock import lock_retargeted_feet
+    from .metrics import fk_positions
 
-    rigs, source_positions = {}, {}
+    source_positions = {}
     for key, (source, clip, target, _) in zip(keys, contexts):
         out = outputs.get(key)
         if isinstance(out, str):
             continue
         try:
-            if target.name not in rigs:
-                rigs[target.name] = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
             if key[:2] not in source_positions:
-                source_positions[key[:2]] = _positions(source.skeleton.parents, source.skeleton.offsets,
-                                                       clip.root_position, clip.rotation_6d)
+                source_positions[key[:2]] = fk_positions(source.skeleton, clip.root_position, clip.rotation_6d)
             outputs[key] = (out[0], lock_retargeted_feet(source.skeleton, source.groups, source.height,
-                                                         source_positions[key[:2]], clip.fps, rigs[target.name],
-                                                         target.groups, out[0], out[1]))
+                                                         source_positions[key[:2]], clip.fps,
+                                                         _target_skeleton(target, skeletons), target.groups,
+                                                         out[0], out[1]))
         except Exception as error:
             outputs[key] = f"foot lock failed: {_reason(error)}"
 
 
 def compute_rows(task: RetargetTask) -> list[dict]:
     """The task's result rows, in plan order (clip by clip, targets in order)."""
-    from .baselines import copy_rotation_plan, copy_rotation_retarget, skeleton_from_arrays
+    from .baselines import copy_rotation_plan, copy_rotation_retarget
     from .infer import RetargetJob
 
     dataset = _dataset(task.dataset)
@@ -266,6 +266,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
     copy_plans: dict[tuple[str, str], tuple] = {}  # (character, target) -> (target skeleton, plan)
     jobs, job_keys, job_contexts = [], [], []
+    target_skeletons: dict = {}  # target name -> pipeline.skeleton.Skeleton
     t_posed_targets: dict = {}  # target name -> palum.rest_pose.TPosed
     for item in task.clips:
         key = (item.character, item.clip)
@@ -293,14 +294,15 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             try:
                 if task.method == "copy":
                     if (item.character, target_name) not in copy_plans:
-                        rig = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
+                        rig = _target_skeleton(target, target_skeletons)
                         copy_plans[(item.character, target_name)] = (rig, copy_rotation_plan(source.skeleton, rig))
                     rig, plan = copy_plans[(item.character, target_name)]
                     outputs[row_key] = copy_rotation_retarget(
                         source.skeleton, rig, clip.root_position, clip.rotation_6d,
                         source.root_height, target.root_height, plan=plan)
                 else:
-                    source_pose, target_pose = _model_rigs(source, target, task, t_posed_targets)
+                    source_pose, target_pose = _model_rigs(source, target, task, target_skeletons,
+                                                             t_posed_targets)
                     jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
                                             source_pose.to_model(clip.rotation_6d)))
                     job_keys.append(row_key)
@@ -314,7 +316,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             if not isinstance(outputs[key], str):
                 outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
         if task.foot_lock:
-            _lock_feet(outputs, job_keys, job_contexts)
+            _lock_feet(outputs, job_keys, job_contexts, target_skeletons)
 
     rows = []
     for item in task.clips:
