@@ -47,6 +47,7 @@ def variant_rigs(dataset, manifest, bank, name: str, use_role_names: bool = Fals
     ``use_role_names``, as `retarget --role-names`), its rest root height scaled as its legs' drop."""
     from dataclasses import replace
 
+    from palum.rest_pose import with_rest_offsets
     from pipeline.names import BUILTIN_ID, load_encoder
     from pipeline.roles import role_names
     from pipeline.variants import apply_variant, load_variant_spec
@@ -63,10 +64,7 @@ def variant_rigs(dataset, manifest, bank, name: str, use_role_names: bool = Fals
         rig, _ = apply_variant(info.skeleton, None, variants[name])
         original = bank.inputs[character]
         names = role_names(rig) if use_role_names else rig.names
-        moved = replace(original, offsets=rig.offsets, name_emb=encoder.encode(names))
-        legs = sorted({j for g in (1, 2) for j in original.groups[g]})
-        drop = -moved.rest_positions()[legs, 1].min() / -original.rest_positions()[legs, 1].min()
-        out[character] = (replace(moved, root_height=original.root_height * float(drop)), rig)
+        out[character] = (with_rest_offsets(replace(original, name_emb=encoder.encode(names)), rig.offsets), rig)
     return out
 
 
