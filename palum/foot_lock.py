@@ -98,7 +98,7 @@ def lock_targets(positions: np.ndarray, contact: np.ndarray, blend: int, min_run
     return weight, goal
 
 
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+def _axis_angle_matrices(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """(F, 3, 3) rotations by ``angle`` (F,) radians about unit ``axis`` (F, 3), right-handed (Rodrigues)."""
     k = np.zeros(axis.shape[:-1] + (3, 3))
     k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
@@ -118,7 +118,7 @@ def rotation_towards(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> np.nda
     sin = np.linalg.norm(axis, axis=-1)
     cos = np.clip(np.sum(ua * ub, axis=-1), -1.0, 1.0)
     angle = np.arctan2(sin, cos) * np.where(ok & (sin > 1e-12), weight, 0.0)
-    return axis_angle_matrix(axis / np.where(sin > 1e-12, sin, 1.0)[:, None], angle)
+    return _axis_angle_matrices(axis / np.where(sin > 1e-12, sin, 1.0)[:, None], angle)
 
 
 def _turn_joint(local: np.ndarray, rotations: np.ndarray, parents: np.ndarray, joint: int, turn: np.ndarray) -> None:
@@ -149,7 +149,7 @@ def _two_bone(parents: np.ndarray, local: np.ndarray, translations: np.ndarray, 
     hinge = in_thigh.sum(axis=0) if bent.any() else np.array([1.0, 0.0, 0.0])
     hinge = hinge / max(np.linalg.norm(hinge), 1e-12)
     axis = np.where(bent[:, None], axis / np.where(bent, sin, 1.0)[:, None], frame @ hinge)
-    _turn_joint(local, rotations, parents, knee, axis_angle_matrix(axis, now - want))  # turns c towards a
+    _turn_joint(local, rotations, parents, knee, _axis_angle_matrices(axis, now - want))  # turns c towards a
     positions, rotations = forward_kinematics(parents, local, translations)
     _turn_joint(local, rotations, parents, hip,
                 rotation_towards(positions[:, joint] - positions[:, hip], goal - positions[:, hip],
