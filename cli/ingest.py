@@ -17,19 +17,14 @@ EXIT_STRICT_STOP = 4  # --strict stopped at the first rejected file
 
 def _default_policy(out: str):
     """The policy OUT was ingested with (so re-running extends it), else the automatic role policy."""
-    import json
     from pathlib import Path
 
-    from pipeline.policy import PolicyError, load_policy, policy_from_dict
+    from pipeline.dataset import open_dataset
+    from pipeline.policy import load_policy
+    from pipeline.targets import policy_from_manifest
 
-    manifest = Path(out) / "manifest.json"
-    if manifest.is_file():
-        try:
-            recorded = json.loads(manifest.read_text()).get("options", {}).get("policy")
-        except (OSError, ValueError) as error:
-            raise PolicyError(f"{manifest}: cannot read the dataset's joint policy: {error}") from None
-        if isinstance(recorded, dict):
-            return policy_from_dict(recorded)
+    if (Path(out) / "manifest.json").is_file():
+        return policy_from_manifest(open_dataset(out))
     return load_policy("auto")
 
 
@@ -80,7 +75,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
 
     try:
         joint_policy = load_policy(policy) if policy is not None else _default_policy(out)
-    except PolicyError as error:
+    except (PolicyError, DatasetError) as error:
         raise click.ClickException(str(error)) from None
 
     bar = None
