@@ -88,6 +88,9 @@ def main() -> None:
                         help="give the model every rig in a T-pose (palum.rest_pose), as `evaluate` does by default")
     parser.add_argument("--foot-lock", action="store_true",
                         help="score the model's output with palum.foot_lock applied, as `evaluate` does by default")
+    parser.add_argument("--foot-lock-blend", type=int, default=None, metavar="FRAMES",
+                        help="with --foot-lock: fade frames of the lock (palum.foot_lock.FootLockOptions.blend; "
+                             "default: the shipped setting)")
     args = parser.parse_args()
 
     if args.checkpoint:
@@ -107,7 +110,12 @@ def main() -> None:
             bank = CharacterBank.from_dataset(dataset, payload["meta"]["name_encoder_id"],
                                               manifest.characters_train)
             rigs = variant_rigs(dataset, manifest, bank, args.variant, args.role_names) if args.variant else None
-            validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=args.foot_lock,
+            lock = args.foot_lock
+            if lock and args.foot_lock_blend is not None:
+                from palum.foot_lock import FootLockOptions
+
+                lock = FootLockOptions(blend=args.foot_lock_blend)
+            validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=lock,
                                   target_rigs=rigs, t_pose=args.t_pose)
             if args.overrides:
                 payload = {**payload, "config": {**payload["config"], **dict(

@@ -62,7 +62,7 @@ class Validator:
     """Scores a model on (a fixed subset of) the validation pairs; holds their data in memory."""
 
     def __init__(self, dataset_dir: str | Path, manifest: SplitManifest | Mapping, bank: CharacterBank,
-                 max_pairs: int | None = 48, batch_size: int = 64, foot_lock: bool = False,
+                 max_pairs: int | None = 48, batch_size: int = 64, foot_lock=False,
                  target_rigs: Mapping[str, tuple] | None = None, t_pose: bool = False):
         manifest = SplitManifest.of(manifest)  # validated: its validation pairs use training characters only
         candidates = manifest.validation_pairs
@@ -73,7 +73,9 @@ class Validator:
                       for p in select_pairs(candidates, max_pairs)]
         self.bank = bank
         self.batch_size = batch_size
-        self.foot_lock = foot_lock  # the model's output gets palum.foot_lock, as `evaluate` does by default
+        # the model's output gets palum.foot_lock, as `evaluate` does by default: True (its default
+        # palum.foot_lock.FootLockOptions) or the FootLockOptions to use
+        self.foot_lock = foot_lock
         # character -> (SkeletonInput, Skeleton) it is retargeted onto instead of its own rig: the same
         # character renamed / re-posed exactly (pipeline.repose), so its clips stay the ground truth
         self.target_rigs = dict(target_rigs or {})
@@ -128,13 +130,14 @@ class Validator:
                 model.train(was_training)
             outputs = [(r.root_position, pose.from_model(r.rotation_6d)) for r, pose in zip(results, target_poses)]
             if self.foot_lock:
-                from .foot_lock import lock_retargeted_feet
+                from .foot_lock import FootLockOptions, lock_retargeted_feet
 
+                options = self.foot_lock if isinstance(self.foot_lock, FootLockOptions) else FootLockOptions()
                 for n, (p, (root, rot), (_, rig, _)) in enumerate(zip(self.pairs, outputs, targets)):
                     source, clip = self.info[p.source], self.clips[(p.source, p.clip)]
                     outputs[n] = (root, lock_retargeted_feet(source.skeleton, source.groups, source.height,
                                                              clip.positions, clip.fps, rig,
-                                                             self.info[p.target].groups, root, rot))
+                                                             self.info[p.target].groups, root, rot, options))
         return [fk_positions(rig, root, rot) for (root, rot), (_, rig, _) in zip(outputs, targets)]
 
     def clip_errors(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[float]:
