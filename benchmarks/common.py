@@ -60,9 +60,9 @@ def code_fingerprint(package: str) -> str:
 
 def new_cluster():
     """The local cluster palum-batch starts for workers=2 (pipeline.distributed.map_in_order)."""
-    from dask.distributed import LocalCluster
+    from pipeline.distributed import local_cluster
 
-    return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40)
+    return local_cluster(2)
 
 
 def time_cluster_start(closes: list[float]) -> float:

@@ -9,12 +9,48 @@ starts a local cluster of that many single-threaded processes; with
 in flight, so results never pile up in worker memory. ``stop()``, when given, is asked
 before each new item is handed out: once it is true no more are, and the items already
 handed out are still yielded (so a consumer can clean up after each of them).
+
+How the local cluster's worker processes start (:func:`worker_start_method`): on Linux,
+from a driver that has not loaded torch (``ingest`` never does), they are forked, so they
+start with the driver's imports in place (a 2-worker cluster is ready in ~0.2 s instead of
+~0.7 s, and closes in 0.03 s instead of 0.2 s, on the 2-core machine of
+benchmarks/RESULTS-ingest.md); otherwise they are spawned, Dask's default, because a fork
+of a process whose OpenMP runtime (torch's) has started threads can hang in the child.
+A method set in Dask's config (``distributed.worker.multiprocessing-method``, other than
+the default ``spawn``) is always used as it is.
 """
 
 from __future__ import annotations
 
 import collections
+import sys
 from typing import Callable, Iterable, Iterator
+
+
+def worker_start_method() -> str:
+    """The multiprocessing start method for a local cluster's workers: Dask's configured one
+    when it is not the default ``spawn``; else ``fork`` on Linux when this process has not
+    imported torch; else ``spawn``."""
+    import dask
+    import distributed  # noqa: F401  (loads distributed's config defaults)
+
+    configured = dask.config.get("distributed.worker.multiprocessing-method", "spawn")
+    if configured != "spawn":
+        return configured
+    if sys.platform.startswith("linux") and "torch" not in sys.modules:
+        return "fork"
+    return "spawn"
+
+
+def local_cluster(workers: int):
+    """A LocalCluster of ``workers`` single-threaded processes, started by
+    :func:`worker_start_method`, without a dashboard or log noise (the caller closes it)."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": worker_start_method()}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0", silence_logs=40)
 
 
 def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, scheduler: str | None = None,
@@ -25,13 +61,12 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
                 return
             yield fn(item, *args)
         return
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     window = window or max(4, 2 * max(workers, 1))
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=40)
+        cluster = local_cluster(workers)
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -245,6 +245,7 @@ class FolderLock:
     """
 
     _held: dict[tuple[int, int], int] = {}
+    _fds: dict[tuple[int, int], int] = {}  # the descriptor that holds each lock
     _guard = threading.Lock()
 
     def __init__(self, folder: str | os.PathLike, command: str = "palum-batch"):
@@ -277,6 +278,7 @@ class FolderLock:
                 os.ftruncate(fd, 0)
                 os.pwrite(fd, f"{os.getpid()} {self.command}\n".encode(), 0)
                 self._held[key] = 1
+                self._fds[key] = fd
                 self._key, self._fd = key, fd
                 return self
         except BaseException:
@@ -291,6 +293,7 @@ class FolderLock:
             self._held[self._key] -= 1
             if self._held[self._key] == 0:
                 del self._held[self._key]
+                self._fds.pop(self._key, None)
                 if self._fd is not None:
                     os.close(self._fd)  # drops the flock
             self._fd, self._key = None, None
@@ -300,6 +303,25 @@ class FolderLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+    @classmethod
+    def _forget_in_child(cls) -> None:
+        """After a fork (e.g. a local Dask worker, pipeline.distributed): the child closes its
+        copies of the lock descriptors, so a worker that outlives a killed driver cannot keep
+        the folder locked, and the child holds no lock it did not take. Closing a copy leaves
+        the parent's flock in place (it goes only with the last descriptor or LOCK_UN)."""
+        for fd in cls._fds.values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        cls._fds.clear()
+        cls._held.clear()
+        cls._guard = threading.Lock()  # a lock another thread held at the fork stays held in the child
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=FolderLock._forget_in_child)
 
 
 DATASET_FILES = ("manifest.json", "skeletons.parquet", "clips", "rejects")  # what `ingest` writes

@@ -1,0 +1,108 @@
+"""How local Dask workers start (pipeline.distributed.worker_start_method): forked from a driver
+without torch, spawned otherwise, and a forked worker never holds the folder lock of its driver."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.distributed import worker_start_method
+from pipeline.shards import FolderBusy, FolderLock
+
+REPO = Path(__file__).resolve().parents[1]
+LINUX = sys.platform.startswith("linux")
+
+
+def _python(code: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code), *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_workers_are_spawned_from_a_driver_that_has_loaded_torch():
+    import torch  # noqa: F401  (the retarget driver has)
+
+    assert worker_start_method() == "spawn"
+
+
+def test_a_start_method_set_in_dasks_config_is_used_as_it_is():
+    import dask
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        assert worker_start_method() == "forkserver"
+
+
+@pytest.mark.skipif(not LINUX, reason="workers are forked on Linux only")
+def test_an_ingest_driver_forks_its_workers_and_gets_the_serial_dataset(tmp_path):
+    done = _python("""
+        import sys
+        from pipeline.dataset import open_dataset
+        from pipeline.distributed import worker_start_method
+        from pipeline.ingest import ingest
+        from pipeline.policy import load_policy
+        from pipeline.synthetic import write_example_library
+
+        library = write_example_library(sys.argv[1] + "/library", frames=40)
+        policy = load_policy("mixamo")
+        assert "torch" not in sys.modules, "ingest imported torch"
+        print("method", worker_start_method())
+        serial = open_dataset(ingest([library], sys.argv[1] + "/a", policy, split="san").dataset)
+        forked = open_dataset(ingest([library], sys.argv[1] + "/b", policy, split="san", workers=2).dataset)
+        assert serial.dataset_id == forked.dataset_id
+        keys = lambda ds: sorted(zip(ds.clip_table()["character"], ds.clip_table()["clip"]))
+        assert keys(serial) == keys(forked) and len(keys(serial)) == 12
+        assert serial.skeleton_rows().keys() == forked.skeleton_rows().keys()
+        for character, clip in keys(serial):
+            a, b = serial.load_clip(character, clip), forked.load_clip(character, clip)
+            assert (a.features == b.features).all() and (a.positions == b.positions).all()
+        print("ok")
+    """, str(tmp_path))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "method fork" in done.stdout and "ok" in done.stdout
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no os.fork here")
+def test_a_forked_child_does_not_keep_its_parents_folder_lock(tmp_path):
+    """A child forked while the folder is locked (a local Dask worker of ingest) closes its copy
+    of the lock: once the parent dies, even by SIGKILL, the folder is free at once, while the
+    child still runs."""
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+        import os, sys, time
+        from pipeline.shards import FolderLock
+        FolderLock(sys.argv[1], "ingest").acquire()
+        child = os.fork()
+        if child == 0:
+            time.sleep(60)
+            os._exit(0)
+        print(child, flush=True)
+        time.sleep(60)
+    """), str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    child = int(holder.stdout.readline())
+    try:
+        with pytest.raises(FolderBusy, match=f"pid {holder.pid}, ingest"):
+            FolderLock(tmp_path).acquire()  # the parent holds it
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=30)
+        os.kill(child, 0)  # the child is still alive ...
+        with FolderLock(tmp_path, "after"):  # ... and does not hold the lock
+            pass
+    finally:
+        for pid in (holder.pid, child):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        holder.stdout.close()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # reap nothing: the child is the holder's; just let it go
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
