@@ -53,10 +53,11 @@ import numpy as np
 import pandas as pd
 
 from pipeline import results as results_folder
-from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset
+from pipeline.dataset import Dataset, DatasetError, open_dataset
 from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, write_result_rows: also palum.evaluate.*)
     RESULT_SCHEMA, ResultsError, index_results, load_rows, recorded_method, write_result_rows,
 )
+from pipeline.rig import Rig
 from pipeline.splits import KINDS, SCENARIOS, SplitError, SplitManifest, read_manifest
 
 from .checkpoint import checkpoint_id
@@ -197,7 +198,7 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
                                   columns=("positions",)):
             if (clip.character, clip.clip) in needed:
                 gt[(clip.character, clip.clip)] = clip
-    infos: dict[str, CharacterInfo | str] = {}
+    infos: dict[str, Rig | str] = {}
 
     def info_of(name: str):
         if name not in infos:

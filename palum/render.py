@@ -30,9 +30,10 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from pipeline.dataset import CharacterInfo, Dataset, DatasetError, open_dataset, skeleton_from_row
+from pipeline.dataset import Dataset, DatasetError, open_dataset
 from pipeline.groups import GROUP_NAMES
 from pipeline.results import is_results_folder, read_result_rows, read_targets, recorded_dataset
+from pipeline.rig import Rig
 
 from .metrics import fk_positions
 
@@ -104,8 +105,8 @@ def joint_group_ids(groups: Sequence[Sequence[int]], num_joints: int) -> np.ndar
     return ids
 
 
-def character_panel(title: str, positions: np.ndarray, info: CharacterInfo) -> Panel:
-    return Panel(title, positions, info.skeleton.parents, joint_group_ids(info.groups, info.skeleton.num_joints))
+def character_panel(title: str, positions: np.ndarray, rig: Rig) -> Panel:
+    return Panel(title, positions, rig.skeleton.parents, joint_group_ids(rig.groups, rig.skeleton.num_joints))
 
 
 # ----------------------------------------------------------------------------
@@ -330,13 +331,11 @@ def parse_address(text: str) -> Address:
 
 def _target_rig(root: Path, target: str, dataset) -> tuple[np.ndarray, np.ndarray, object]:
     """(parents, joint_groups, skeleton) of a results target: RESULTS/targets.parquet, else the dataset."""
-    for row in read_targets(root) or []:
-        if row.get("character") == target:
-            skel = skeleton_from_row(row)
-            return skel.parents, joint_group_ids(row["groups"], skel.num_joints), skel
-    if dataset is not None:
-        info = dataset.character(target)
-        return info.skeleton.parents, joint_group_ids(info.groups, info.skeleton.num_joints), info.skeleton
+    rig = next((Rig.from_row(row) for row in read_targets(root) or [] if row.get("character") == target), None)
+    if rig is None and dataset is not None:
+        rig = dataset.character(target)
+    if rig is not None:
+        return rig.skeleton.parents, joint_group_ids(rig.groups, rig.skeleton.num_joints), rig.skeleton
     raise RenderError(f"{root}: no targets.parquet row for {target!r} and no dataset to look it up in")
 
 

@@ -59,7 +59,8 @@ from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, read_results, resu
 )
 from pipeline.results import read_manifest as results_manifest  # noqa: F401  (the old name)
 from pipeline.shards import FolderBusy, FolderLock, remove_stale_temporaries
-from pipeline.targets import TargetError, TargetRig, resolve_targets
+from pipeline.rig import Rig
+from pipeline.targets import TargetError, resolve_targets
 
 from . import retarget_worker as _worker
 from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.checkpoint_id)
@@ -193,7 +194,7 @@ def _prepare_model(dataset: Dataset, checkpoint: str | Path | None, device: str,
 
 def _resolve_target_inputs(targets: Iterable[str | Path], dataset: Dataset, method: str, setup: _ModelSetup,
                            encoder: str | None, use_role_names: bool = False
-                           ) -> tuple[list[TargetRig], dict[str, TargetInput]]:
+                           ) -> tuple[list[Rig], dict[str, TargetInput]]:
     """The target rigs, and what a task needs of each (with its name embeddings for palum)."""
     try:
         rigs = resolve_targets(list(targets), dataset)
@@ -252,7 +253,7 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
     return state, model_loads, tasks_per_worker
 
 
-def _plan_counts(results: Path, part_names: list[str], rows: list[tuple], rigs: list[TargetRig]):
+def _plan_counts(results: Path, part_names: list[str], rows: list[tuple], rigs: list[Rig]):
     """(counts, error rows) over every part of the plan (this run's and earlier runs')."""
     status = read_results(results, columns=["source_character", "clip", "target", "status", "error"]) \
         if part_names else []
@@ -314,7 +315,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     try:
         _check_same_plan(results, run_id, part_names)
         remove_stale_temporaries(results, RESULTS_FILES)
-        write_targets(results, [r.row for r in rigs])
+        write_targets(results, [r.row() for r in rigs])
         manifest = {
             "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
             "checkpoint": {"path": str(setup.path) if setup.path else None, "id": setup.id},

@@ -21,7 +21,7 @@ from pipeline.names import (
     load_encoder,
 )
 from pipeline.results import part_file_name
-from pipeline.targets import TargetRig
+from pipeline.rig import Rig
 
 METHODS = ("palum", "copy")
 
@@ -46,7 +46,7 @@ class TargetInput:
     height: float = 0.0  # SAN height, BVH units
 
     @classmethod
-    def from_rig(cls, rig: TargetRig, name_emb: np.ndarray | None = None) -> "TargetInput":
+    def from_rig(cls, rig: Rig, name_emb: np.ndarray | None = None) -> "TargetInput":
         return cls(rig.name, list(rig.skeleton.names), rig.skeleton.parents.copy(), rig.skeleton.offsets.copy(),
                    [list(g) for g in rig.groups], float(rig.root_height), name_emb, float(rig.height))
 
@@ -159,7 +159,7 @@ def _embed_source_names(dataset: Dataset, encoder_id: str, encoder_spec: str | N
                             f"{error.strerror or error}") from None
 
 
-def target_name_embeddings(rigs: list[TargetRig], dataset: Dataset, encoder_id: str, dim: int,
+def target_name_embeddings(rigs: list[Rig], dataset: Dataset, encoder_id: str, dim: int,
                            encoder_spec: str | None = None, use_role_names: bool = False) -> dict[str, np.ndarray]:
     """(J, dim) name embeddings per target: the dataset's cache where it has them, else computed
     with the checkpoint's encoder (the dataset is not modified). ``use_role_names``: each role
@@ -190,7 +190,7 @@ def target_name_embeddings(rigs: list[TargetRig], dataset: Dataset, encoder_id: 
     return out
 
 
-def _select_rows(dataset: Dataset, rigs: list[TargetRig], characters, clips_glob, pairs):
+def _select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs):
     """Ordered plan rows [(character, clip, target)] and the clip table indexed by (character, clip)."""
     table = dataset.clip_table()
     by_key = {(r.character, r.clip): r for r in table.itertuples(index=False)}
@@ -233,7 +233,7 @@ def _select_rows(dataset: Dataset, rigs: list[TargetRig], characters, clips_glob
 
 
 def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTask]:
-    identities = {r.name: target_identity(r.row) for r in rigs}
+    identities = {r.name: target_identity(r.row()) for r in rigs}
     items: "collections.OrderedDict[tuple, ClipItem]" = collections.OrderedDict()
     for character, clip, target in rows:
         key = (character, clip)

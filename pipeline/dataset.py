@@ -3,7 +3,7 @@ evaluation use).
 
     ds = open_dataset("data/mixamo")
     ds.characters                       # ["Aj", "Aj_m", ...]
-    info = ds.character("Aj")           # CharacterInfo: kept skeleton, groups, heights, original rig
+    rig = ds.character("Aj")            # pipeline.rig.Rig: kept skeleton, groups, heights, original rig
     ds.clip_table()                     # pandas DataFrame, one row per clip, no arrays
     for clip in ds.iter_clips(characters=["Aj"]):   # one shard in memory at a time
         clip.rotation_6d                # (F, J, 6) float32
@@ -26,65 +26,14 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from .rig import Rig
 from .shards import shard_paths
-from .skeleton import Skeleton
 
 _ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions", "features")
 
 
 class DatasetError(ValueError):
     """A dataset directory that is missing or incomplete."""
-
-
-def _split_channels(joined: list[str]) -> list[tuple[str, ...]]:
-    return [tuple(c.split()) for c in joined]
-
-
-def skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
-    """The kept (``prefix=""``) or original (``prefix="original_"``) Skeleton of a skeletons.parquet row."""
-    names = row[f"{prefix}names" if prefix else "joint_names"]
-    end_j = row[f"{prefix}end_site_joints"]
-    end_off = np.array(row[f"{prefix}end_site_offsets"], dtype=np.float64).reshape(-1, 3)
-    return Skeleton(
-        names=list(names),
-        parents=np.array(row[f"{prefix}parents"]),
-        offsets=np.array(row[f"{prefix}offsets"], dtype=np.float64).reshape(-1, 3),
-        channels=_split_channels(row[f"{prefix}channels"]),
-        end_sites={int(j): end_off[k] for k, j in enumerate(end_j)},
-    )
-
-
-_skeleton_from_row = skeleton_from_row  # the former private name
-
-
-@dataclass
-class CharacterInfo:
-    """A character's rig as ingested.
-
-    skeleton:    the kept joints (after the joint policy / split)
-    original:    the full rig of the source file, for BVH export
-    kept_index:  (J,) kept joint -> index in ``original``
-    groups:      six lists of kept joint indices (pipeline.groups.GROUP_NAMES order)
-    tpose:       (J, 3) rest positions relative to the root, BVH units
-    height:      SAN height; root_height: rest root height (both BVH units)
-    """
-
-    name: str
-    variant: str
-    base_character: str
-    skeleton: Skeleton
-    original: Skeleton
-    kept_index: np.ndarray
-    groups: list[list[int]]
-    tpose: np.ndarray
-    height: float
-    root_height: float
-    topology: str
-    source_path: str
-
-    @property
-    def joint_names(self) -> list[str]:
-        return self.skeleton.names
 
 
 @dataclass
@@ -126,8 +75,6 @@ def clip_from_row(row: dict) -> Clip:
     )
 
 
-_clip_from_row = clip_from_row  # the former private name
-
 
 class Dataset:
     """An ingested dataset directory (see README, "Dataset schema")."""
@@ -157,21 +104,14 @@ class Dataset:
         """Character -> its ``skeletons.parquet`` row (SKELETON_SCHEMA, as stored; a copy of each)."""
         return {name: dict(row) for name, row in self._skeleton_rows.items()}
 
-    def character(self, name: str) -> CharacterInfo:
+    def character(self, name: str) -> Rig:
+        """The character's rig (its ``skeletons.parquet`` row)."""
         try:
             row = self._skeleton_rows[name]
         except KeyError:
             raise DatasetError(
                 f"{self.root}: no character {name!r} (have: {', '.join(self.characters) or 'none'})") from None
-        return CharacterInfo(
-            name=name, variant=row["variant"], base_character=row["base_character"],
-            skeleton=skeleton_from_row(row), original=skeleton_from_row(row, "original_"),
-            kept_index=np.array(row["kept_index"], dtype=np.int64),
-            groups=[list(g) for g in row["groups"]],
-            tpose=np.array(row["tpose"], dtype=np.float64).reshape(-1, 3),
-            height=float(row["height"]), root_height=float(row["root_height"]),
-            topology=row["topology"], source_path=row["source_path"],
-        )
+        return Rig.from_row(row)
 
     def clip_table(self) -> pd.DataFrame:
         """One row per clip: character, clip, variant, frames, joints, fps, source, shard."""

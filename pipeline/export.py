@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from .bvh import write_bvh
-from .dataset import skeleton_from_row
 from .results import result_parts  # noqa: F401  (also pipeline.export.result_parts)
 from .results import TARGETS_FILE, iter_results, read_targets
+from .rig import Rig
 from .rotations import identity, rotation_6d_to_matrix
 from .skeleton import Motion, Skeleton
 
@@ -68,13 +68,12 @@ def export_file_name(target: str, source_character: str, clip: str, taken: set[s
     return Path(path)
 
 
-def result_to_bvh(row: dict, target_row: dict) -> tuple[Skeleton, Motion]:
+def result_to_bvh(row: dict, target: Rig) -> tuple[Skeleton, Motion]:
     """(the target's full original Skeleton, the Motion on it) for an ok result row."""
     if row.get("status") != "ok":
         raise ExportError(f"{row.get('source_character')}/{row.get('clip')} -> {row.get('target')}: "
                           f"an error row has no motion ({row.get('error')})")
-    original = skeleton_from_row(target_row, "original_")
-    kept_index = np.asarray(target_row["kept_index"], dtype=np.int64)
+    original, kept_index = target.original, target.kept_index
     frames, joints = int(row["frames"]), int(row["joints"])
     if joints != len(kept_index):
         raise ExportError(f"result row for target {row['target']!r} has {joints} joints, the target's kept "
@@ -103,7 +102,7 @@ def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list |
     if target_rows is None:
         raise ExportError(f"{results}: not a retargeting results folder (no targets.parquet); "
                           "run `palum-batch retarget` first")
-    targets = {row["character"]: row for row in target_rows}
+    targets = {row["character"]: Rig.from_row(row) for row in target_rows}
     out = Path(out_dir)
     written: list[Path] = []
     taken: set[str] = set()
@@ -113,12 +112,12 @@ def export_results(results_dir: str | Path, out_dir: str | Path, skipped: list |
             if skipped is not None:
                 skipped.append({**key, "reason": row["error"]})
             continue
-        target_row = targets.get(row["target"])
-        if target_row is None:
+        target = targets.get(row["target"])
+        if target is None:
             if skipped is not None:
                 skipped.append({**key, "reason": f"target {row['target']!r} is not in {targets_path}"})
             continue
-        skeleton, motion = result_to_bvh(row, target_row)
+        skeleton, motion = result_to_bvh(row, target)
         path = out / export_file_name(row["target"], row["source_character"], row["clip"], taken)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bvh(path, skeleton, motion)

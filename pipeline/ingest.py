@@ -46,8 +46,6 @@ from .features import (
     motion_features,
     resample,
     resample_index,
-    root_rest_height,
-    skeleton_height,
 )
 from .groups import GroupingError, body_part_groups
 from .policy import (
@@ -59,6 +57,7 @@ from .policy import (
     select_joints,
     with_ancestors,
 )
+from .rig import Rig
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA,
@@ -106,30 +105,11 @@ class FileResult:
 # ---------------------------------------------------------------- one file
 
 def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                  groups) -> dict:
-    """One skeletons.parquet row: the kept skeleton, the original one and the groups."""
-    end_j = sorted(kept_skel.end_sites)
-    orig_end = sorted(original.end_sites)
-    return {
-        "character": character, "variant": variant, "base_character": base,
-        "source_path": source_path, "source_sha256": sha,
-        "joint_names": list(kept_skel.names), "parents": kept_skel.parents.astype(np.int32).tolist(),
-        "offsets": kept_skel.offsets.reshape(-1).tolist(),
-        "channels": [" ".join(c) for c in kept_skel.channels],
-        "end_site_joints": end_j, "end_site_offsets": [float(v) for j in end_j for v in kept_skel.end_sites[j]],
-        "tpose": kept_skel.rest_positions().reshape(-1).tolist(),
-        "height": skeleton_height(kept_skel, groups), "root_height": root_rest_height(kept_skel),
-        "groups": groups, "topology": kept_skel.topology_signature(),
-        "kept_index": [int(j) for j in kept_index],
-        "original_names": list(original.names), "original_parents": original.parents.astype(np.int32).tolist(),
-        "original_offsets": original.offsets.reshape(-1).tolist(),
-        "original_channels": [" ".join(c) for c in original.channels],
-        "original_end_site_joints": orig_end,
-        "original_end_site_offsets": [float(v) for j in orig_end for v in original.end_sites[j]],
-    }
-
-
-_skeleton_row = skeleton_row  # the former private name
+                 groups) -> dict:
+    """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
+    skeleton, its ``kept_index`` into the original one, the groups, where it was read from)."""
+    return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
+                              base_character=base, source_path=source_path, source_sha256=sha).row()
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,

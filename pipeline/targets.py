@@ -12,58 +12,26 @@ dataset's joint policy (``manifest.json`` options.policy) via
 :func:`pipeline.policy.apply_policy`, or, for a rig that policy cannot read (a
 UE5 or Rigify rig onto a Mixamo library), the automatic role policy
 (:func:`target_from_any_bvh`); then body-part groups, SAN height and rest
-root height, and becomes a skeleton row of ``skeletons.parquet``'s schema
-(:func:`pipeline.ingest.skeleton_row`), so results and exports treat both
-kinds alike.
+root height, and becomes a :class:`pipeline.rig.Rig` as a dataset character
+is (:meth:`pipeline.rig.Rig.row` gives its ``skeletons.parquet`` row), so
+results and exports treat both kinds alike.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-import numpy as np
-
 from .bvh import BvhError, parse_bvh_bytes
-from .dataset import Dataset, DatasetError, open_dataset, skeleton_from_row
+from .dataset import Dataset, DatasetError, open_dataset
 from .groups import GroupingError, body_part_groups
-from .ingest import skeleton_row
 from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict
+from .rig import Rig
 from .shards import sha256_bytes
-from .skeleton import Skeleton
 
 
 class TargetError(ValueError):
     """A target spec that names no character and no readable BVH file or folder."""
-
-
-@dataclass
-class TargetRig:
-    """One target skeleton, as the model and the BVH export need it.
-
-    skeleton:     the kept joints (after the joint policy)
-    original:     the full rig (every joint of the file), for BVH export
-    kept_index:   (J,) kept joint -> index in ``original``
-    groups:       six lists of kept joint indices (pipeline.groups.GROUP_NAMES order)
-    height:       SAN height; root_height: rest root height (both BVH units)
-    row:          the skeleton row (SKELETON_SCHEMA) for RESULTS/targets.parquet
-    origin:       "dataset" or the BVH file's path
-    """
-
-    name: str
-    skeleton: Skeleton
-    original: Skeleton
-    kept_index: np.ndarray
-    groups: list[list[int]]
-    height: float
-    root_height: float
-    row: dict
-    origin: str
-
-    @property
-    def joint_names(self) -> list[str]:
-        return self.skeleton.names
 
 
 def policy_from_manifest(dataset: Dataset) -> JointPolicy:
@@ -75,22 +43,13 @@ def policy_from_manifest(dataset: Dataset) -> JointPolicy:
     return policy_from_dict(policy)
 
 
-def target_from_row(row: dict, origin: str = "dataset") -> TargetRig:
-    """A TargetRig from a skeleton row (DATASET/skeletons.parquet or RESULTS/targets.parquet)."""
-    return TargetRig(
-        name=row["character"], skeleton=skeleton_from_row(row), original=skeleton_from_row(row, "original_"),
-        kept_index=np.array(row["kept_index"], dtype=np.int64), groups=[list(g) for g in row["groups"]],
-        height=float(row["height"]), root_height=float(row["root_height"]), row=row, origin=origin,
-    )
-
-
 def _target_error(path: Path, error: Exception) -> str:
     message = str(error)
     return message if message.startswith(str(path)) else f"{path}: {message}"
 
 
 def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None,
-                    fallback: JointPolicy | None = None) -> TargetRig:
+                    fallback: JointPolicy | None = None) -> Rig:
     """A target from a BVH file's hierarchy (the motion is read and ignored), read once. A rig
     ``policy`` cannot read is read with ``fallback`` when given; only when both fail is it an error,
     with both reasons."""
@@ -105,25 +64,24 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
     except (BvhError, ValueError) as error:
         raise TargetError(f"target {_target_error(path, error)}") from None
 
-    def row_with(chosen: JointPolicy) -> dict:
+    def rig_with(chosen: JointPolicy) -> Rig:
         kept, _, kept_index = apply_policy(skeleton, None, chosen)
-        return skeleton_row(name or path.stem, "", "", source, sha256_bytes(data), kept, kept_index, skeleton,
-                            body_part_groups(kept))
+        return Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
+                                  source_path=source, source_sha256=sha256_bytes(data), origin=source)
 
     try:
-        row = row_with(policy)
+        return rig_with(policy)
     except (PolicyError, GroupingError, ValueError) as first:
         if fallback is None:
             raise TargetError(f"target {_target_error(path, first)}") from None
         try:
-            row = row_with(fallback)
+            return rig_with(fallback)
         except (PolicyError, GroupingError, ValueError) as second:
             raise TargetError(f"target {_target_error(path, first)}; the automatic role policy cannot read it "
                               f"either: {_target_error(path, second)}") from None
-    return target_from_row(row, origin=source)
 
 
-def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> TargetRig:
+def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> Rig:
     """:func:`target_from_bvh` with ``policy`` (the dataset's), falling back to the automatic role
     policy (pipeline.roles) for a rig that policy cannot read (another naming convention: UE5,
     Rigify, CMU, SMPL ... onto a Mixamo library, or the other way round), as ingest does with no
@@ -139,7 +97,7 @@ def _bvh_files(folder: Path) -> list[Path]:
 
 
 def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path | None = None,
-                    policy: JointPolicy | None = None) -> list[TargetRig]:
+                    policy: JointPolicy | None = None) -> list[Rig]:
     """Targets for ``specs`` (character names of ``dataset``, BVH files, folders of BVH files), in order.
 
     ``policy`` defaults to the dataset's; a BVH file it cannot read is read with the automatic role
@@ -153,12 +111,11 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
             raise TargetError("resolve_targets needs a dataset or a joint policy")
         policy = policy_from_manifest(dataset)
     characters = dataset.characters if dataset is not None else []
-    rows = dataset.skeleton_rows() if dataset is not None else {}
-    out: list[TargetRig] = []
+    out: list[Rig] = []
     for spec in specs:
         text = str(spec)
-        if text in rows:
-            out.append(target_from_row(dict(rows[text])))
+        if text in characters:
+            out.append(dataset.character(text))
             continue
         path = Path(text).expanduser()
         if path.is_dir():

@@ -13,6 +13,8 @@ from pipeline.dataset import DatasetError, open_dataset
 from pipeline.features import motion_features, resample, root_rest_height, skeleton_height
 from pipeline.groups import GROUP_NAMES, GroupingError, body_part_groups, joint_side
 from pipeline.ingest import ingest
+from pipeline.rig import Rig
+from pipeline.shards import SKELETON_SCHEMA
 from pipeline.policy import (JointPolicy, PolicyError, apply_policy, load_policy, removal_fk_error,
                              select_joints)
 from pipeline.rotations import euler_to_matrix, matrix_to_rotation_6d
@@ -220,6 +222,24 @@ def test_ingest_and_reading_api(library, tmp_path):
     assert len(clips) == 3 and clips[0].root_position.shape == (20, 3) and clips[0].rotation_6d.size == 0
     with pytest.raises(DatasetError, match="no character 'Nobody'"):
         ds.character("Nobody")
+
+
+def test_a_rig_is_its_skeleton_row(library, tmp_path):
+    # pipeline.rig.Rig is what a skeletons.parquet row describes: read back, it gives the row again
+    # exactly (RESULTS/targets.parquet and the targets' identities are made from it).
+    ds = open_dataset(ingest([library], tmp_path / "ds", MIXAMO, split="san").dataset)
+    rows = ds.skeleton_rows()
+    for name in ds.characters:
+        rig = ds.character(name)
+        assert isinstance(rig, Rig) and rig.origin == "dataset" and rig.name == name
+        assert rig.row() == rows[name]
+        assert list(rig.row()) == SKELETON_SCHEMA.names
+    stretch = ds.character("Stretch_m")
+    assert stretch.variant == "san_split" and stretch.base_character == "Stretch"
+    made = Rig.from_skeletons("Stretch_m", stretch.skeleton, stretch.kept_index, stretch.original, stretch.groups,
+                              variant="san_split", base_character="Stretch", source_path=stretch.source_path,
+                              source_sha256=stretch.source_sha256)
+    assert made.row() == rows["Stretch_m"]
 
 
 def test_same_motion_on_two_characters_matches_in_rotations(library, tmp_path):

@@ -1,0 +1,125 @@
+"""A rig: one character's or target's skeleton, as ingest, retargeting, evaluation and export use it.
+
+    rig = dataset.character("Aj")              # a character of an ingested dataset
+    rig = Rig.from_row(row)                    # a skeletons.parquet / RESULTS/targets.parquet row
+    rig = Rig.from_skeletons(name, kept, kept_index, original, groups, source_path=path, source_sha256=sha)
+    row = rig.row()                            # the row again (SKELETON_SCHEMA)
+
+A :class:`Rig` is what a row of :data:`pipeline.shards.SKELETON_SCHEMA` describes, plus where it
+was read from (``origin``); ``Rig.from_row(row).row() == row``. Arrays are in BVH units; the
+kept skeleton's joints are J, the original's J_original.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .features import root_rest_height, skeleton_height
+from .skeleton import Skeleton
+
+
+def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
+    """The kept (``prefix=""``) or original (``prefix="original_"``) Skeleton of a skeleton row."""
+    names = row[f"{prefix}names" if prefix else "joint_names"]
+    end_j = row[f"{prefix}end_site_joints"]
+    end_off = np.array(row[f"{prefix}end_site_offsets"], dtype=np.float64).reshape(-1, 3)
+    return Skeleton(
+        names=list(names),
+        parents=np.array(row[f"{prefix}parents"]),
+        offsets=np.array(row[f"{prefix}offsets"], dtype=np.float64).reshape(-1, 3),
+        channels=[tuple(c.split()) for c in row[f"{prefix}channels"]],
+        end_sites={int(j): end_off[k] for k, j in enumerate(end_j)},
+    )
+
+
+def _skeleton_columns(skeleton: Skeleton, prefix: str = "") -> dict:
+    """The columns of a skeleton row that describe ``skeleton`` (the kept one, or ``original_``)."""
+    end_j = sorted(skeleton.end_sites)
+    return {
+        f"{prefix}names" if prefix else "joint_names": list(skeleton.names),
+        f"{prefix}parents": skeleton.parents.astype(np.int32).tolist(),
+        f"{prefix}offsets": skeleton.offsets.reshape(-1).tolist(),
+        f"{prefix}channels": [" ".join(c) for c in skeleton.channels],
+        f"{prefix}end_site_joints": end_j,
+        f"{prefix}end_site_offsets": [float(v) for j in end_j for v in skeleton.end_sites[j]],
+    }
+
+
+@dataclass
+class Rig:
+    """One rig: a character of an ingested dataset, or a retargeting target read from a BVH file.
+
+    name:            the character (or target) name
+    skeleton:        the kept joints (after the joint policy / SAN split), J joints
+    original:        the full rig of the source file (every joint), for BVH export
+    kept_index:      (J,) int64, kept joint -> index in ``original``
+    groups:          six lists of kept joint indices (pipeline.groups.GROUP_NAMES order)
+    tpose:           (J, 3) float64 rest positions of the kept joints relative to the root
+    height:          SAN height (pipeline.features.skeleton_height), BVH units
+    root_height:     rest height of the root above the lowest joint or End Site, BVH units
+    topology:        the kept skeleton's topology signature (Skeleton.topology_signature)
+    variant:         "" for a file's own rig, "san_split" for a derived ``_m`` rig
+    base_character:  the character a variant was derived from ("" otherwise)
+    source_path:     the file whose hierarchy defined the rig
+    source_sha256:   that file's content hash
+    origin:          where this rig was read from: "dataset" (a dataset row) or the BVH file's path
+    """
+
+    name: str
+    skeleton: Skeleton
+    original: Skeleton
+    kept_index: np.ndarray
+    groups: list[list[int]]
+    tpose: np.ndarray
+    height: float
+    root_height: float
+    topology: str
+    variant: str = ""
+    base_character: str = ""
+    source_path: str = ""
+    source_sha256: str = ""
+    origin: str = "dataset"
+
+    @property
+    def joint_names(self) -> list[str]:
+        return self.skeleton.names
+
+    @classmethod
+    def from_skeletons(cls, name: str, skeleton: Skeleton, kept_index, original: Skeleton, groups, *,
+                       variant: str = "", base_character: str = "", source_path: str = "", source_sha256: str = "",
+                       origin: str = "dataset") -> "Rig":
+        """A rig from its kept and original skeletons and groups; the T-pose, heights and topology
+        are computed here (as ingest records them)."""
+        return cls(name=name, skeleton=skeleton, original=original,
+                   kept_index=np.array([int(j) for j in kept_index], dtype=np.int64),
+                   groups=[[int(j) for j in g] for g in groups], tpose=skeleton.rest_positions(),
+                   height=skeleton_height(skeleton, groups), root_height=root_rest_height(skeleton),
+                   topology=skeleton.topology_signature(), variant=variant, base_character=base_character,
+                   source_path=source_path, source_sha256=source_sha256, origin=origin)
+
+    @classmethod
+    def from_row(cls, row: dict, origin: str = "dataset") -> "Rig":
+        """The rig of a skeleton row (DATASET/skeletons.parquet or RESULTS/targets.parquet)."""
+        return cls(name=row["character"], skeleton=_skeleton_from_row(row),
+                   original=_skeleton_from_row(row, "original_"),
+                   kept_index=np.array(row["kept_index"], dtype=np.int64), groups=[list(g) for g in row["groups"]],
+                   tpose=np.array(row["tpose"], dtype=np.float64).reshape(-1, 3),
+                   height=float(row["height"]), root_height=float(row["root_height"]), topology=row["topology"],
+                   variant=row["variant"], base_character=row["base_character"], source_path=row["source_path"],
+                   source_sha256=row["source_sha256"], origin=origin)
+
+    def row(self) -> dict:
+        """The rig as one skeleton row (:data:`pipeline.shards.SKELETON_SCHEMA`), e.g. for
+        skeletons.parquet or RESULTS/targets.parquet (``origin`` is not a column)."""
+        return {
+            "character": self.name, "variant": self.variant, "base_character": self.base_character,
+            "source_path": self.source_path, "source_sha256": self.source_sha256,
+            **_skeleton_columns(self.skeleton),
+            "tpose": np.asarray(self.tpose, dtype=np.float64).reshape(-1).tolist(),
+            "height": self.height, "root_height": self.root_height,
+            "groups": [list(g) for g in self.groups], "topology": self.topology,
+            "kept_index": [int(j) for j in self.kept_index],
+            **_skeleton_columns(self.original, "original_"),
+        }
