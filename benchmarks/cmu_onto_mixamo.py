@@ -74,12 +74,12 @@ def main() -> None:
     from palum.foot_lock import source_contacts
     from palum.render import render_addresses
     from palum.retarget import retarget_library
-    from palum.baselines import skeleton_from_arrays
     from pipeline.dataset import open_dataset
     from pipeline.ingest import ingest
     from pipeline.names import embed_dataset_names
     from pipeline.policy import load_policy
     from pipeline.results import read_results, result_arrays
+    from pipeline.rig import Rig
     from pipeline.skeleton import forward_kinematics
     from pipeline.rotations import rotation_6d_to_matrix
     import pyarrow.parquet as pq
@@ -108,7 +108,7 @@ def main() -> None:
     source = dataset.character(source_name)
     clips = {c.clip: c for c in dataset.iter_clips([source_name], None, columns=["root_position", "rotation_6d",
                                                                                   "positions"])}
-    rigs = {r["character"]: r for r in pq.read_table(folders["copy"] / "targets.parquet").to_pylist()}
+    rigs = {r["character"]: Rig.from_row(r) for r in pq.read_table(folders["copy"] / "targets.parquet").to_pylist()}
     rows_out, source_rows = [], {}
     for label, folder in folders.items():
         for row in read_results(folder):
@@ -116,9 +116,7 @@ def main() -> None:
                 rows_out.append({"method": label, "clip": row["clip"], "target": row["target"], "error": row["error"]})
                 continue
             rig = rigs[row["target"]]
-            skeleton = skeleton_from_arrays(rig["joint_names"], np.asarray(rig["parents"]),
-                                            np.asarray(rig["offsets"]).reshape(-1, 3))
-            groups = [list(g) for g in rig["groups"]]
+            skeleton, groups = rig.skeleton, rig.groups
             clip = clips[row["clip"]]
             root, _, positions = result_arrays(row)
             contacts = source_contacts(source.skeleton, source.groups, clip.positions, source.height, clip.fps,
@@ -132,8 +130,8 @@ def main() -> None:
                                             "bones": bone_length_change(clip.positions, source.skeleton.parents)}
             travel = np.linalg.norm(np.diff(root[:, [0, 2]], axis=0), axis=-1).sum()
             rows_out.append({"method": label, "clip": row["clip"], "target": row["target"],
-                             "sliding": sliding_on(positions, contacts, clip.fps, float(rig["height"])),
-                             "travel": float(travel / float(rig["height"])),
+                             "sliding": sliding_on(positions, contacts, clip.fps, rig.height),
+                             "travel": float(travel / rig.height),
                              "bones": bone_length_change(positions.astype(np.float64), skeleton.parents)})
 
     def mean(label, key):

@@ -114,13 +114,6 @@ def _check_skeleton(skeleton, what: str) -> Skeleton:
     return skeleton
 
 
-def skeleton_from_arrays(names, parents, offsets) -> Skeleton:
-    """A :class:`Skeleton` from names, parents and offsets alone (rotation channels XYZ), for rigs
-    that come as arrays (a retarget task's targets)."""
-    names = list(names)
-    return Skeleton(names, np.asarray(parents), np.asarray(offsets), [("Xrotation", "Yrotation", "Zrotation")] * len(names))
-
-
 def _roles_or_warn(skeleton: Skeleton, what: str) -> RoleMap | None:
     try:
         return find_roles(skeleton)

@@ -42,8 +42,9 @@ def ensure_name_embeddings(dataset_dir: str | Path, encoder_spec: str = "builtin
 
 @dataclass
 class CharacterBank:
-    """The model's view of each character: a SkeletonInput (parents, offsets,
-    name embeddings, groups, root height), built once per run."""
+    """The model's view of each character: character name -> its SkeletonInput
+    (:meth:`SkeletonInput.from_rig` of the dataset's rig and its cached name embeddings),
+    built once per run."""
 
     inputs: dict[str, SkeletonInput]
     encoder_id: str
@@ -55,12 +56,10 @@ class CharacterBank:
         cache = NameEmbeddingCache(cache_path(dataset.root))
         inputs, dim = {}, None
         for name in (characters if characters is not None else dataset.characters):
-            info = dataset.character(name)
-            embeddings = cache.get(encoder_id, info.skeleton.names)
+            rig = dataset.character(name)
+            embeddings = cache.get(encoder_id, rig.joint_names)
             dim = embeddings.shape[1]
-            inputs[name] = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
-                                         name_emb=embeddings, groups=info.groups, root_height=info.root_height,
-                                         height=info.height)
+            inputs[name] = SkeletonInput.from_rig(rig, embeddings)
         if dim is None:
             raise ValueError(f"{dataset.root}: no characters to build a character bank from")
         return cls(inputs, encoder_id, int(dim))

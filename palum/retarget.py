@@ -71,8 +71,8 @@ from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.che
     model_from_checkpoint,
 )
 from .retarget_plan import (  # noqa: F401  (the task types and planning helpers: also palum.retarget.*)
-    METHODS, ClipItem, RetargetError, RetargetTask, TargetInput, TaskReport, _embed_source_names, _plan_tasks,
-    _select_rows, _stable_hash, part_name, target_identity, target_name_embeddings,
+    METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, _embed_source_names, _plan_tasks, _select_rows,
+    _stable_hash, part_name, target_identity, target_name_embeddings,
 )
 from .retarget_worker import (  # noqa: F401  (also palum.retarget.*)
     cached_model, clear_model_cache, compute_rows, target_positions,
@@ -192,17 +192,17 @@ def _prepare_model(dataset: Dataset, checkpoint: str | Path | None, device: str,
     return _ModelSetup(encoder_id, name_dim, checkpoint_path, checkpoint_id(checkpoint_path), names_embedded)
 
 
-def _resolve_target_inputs(targets: Iterable[str | Path], dataset: Dataset, method: str, setup: _ModelSetup,
-                           encoder: str | None, use_role_names: bool = False
-                           ) -> tuple[list[Rig], dict[str, TargetInput]]:
-    """The target rigs, and what a task needs of each (with its name embeddings for palum)."""
+def _targets_and_embeddings(targets: Iterable[str | Path], dataset: Dataset, method: str, setup: _ModelSetup,
+                            encoder: str | None, use_role_names: bool = False
+                            ) -> tuple[list[Rig], dict[str, np.ndarray]]:
+    """The target rigs, and each one's (J, E) name embeddings (palum; none for the copy baseline)."""
     try:
         rigs = resolve_targets(list(targets), dataset)
     except TargetError as error:
         raise RetargetError(str(error)) from None
     embeddings = (target_name_embeddings(rigs, dataset, setup.encoder_id, setup.name_dim, encoder, use_role_names)
                   if method == "palum" else {})
-    return rigs, {r.name: TargetInput.from_rig(r, embeddings.get(r.name)) for r in rigs}
+    return rigs, embeddings
 
 
 def _claim_results(results: Path) -> FolderLock:
@@ -296,14 +296,15 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
 
     # ---- the model, the targets and the plan
     setup = _prepare_model(dataset, checkpoint, device, in_process, encoder) if method == "palum" else _ModelSetup()
-    rigs, target_inputs = _resolve_target_inputs(targets, dataset, method, setup, encoder,
-                                                 use_role_names=role_names and method == "palum")
+    rigs, target_name_emb = _targets_and_embeddings(targets, dataset, method, setup, encoder,
+                                                    use_role_names=role_names and method == "palum")
     rows, by_key = _select_rows(dataset, rigs, characters, clips_glob, pairs)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
     common = dict(results=str(results.resolve()), dataset=str(dataset.root.resolve()), method=method,
                   checkpoint=str(setup.path) if setup.path else None, checkpoint_id=setup.id,
-                  encoder_id=setup.encoder_id, device=device, targets=target_inputs, infer_batch=infer_batch,
+                  encoder_id=setup.encoder_id, device=device, targets={r.name: r for r in rigs},
+                  target_name_emb=target_name_emb, infer_batch=infer_batch,
                   torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"),
                   t_pose=bool(t_pose and method == "palum"), role_names=bool(role_names and method == "palum"))
     tasks = _plan_tasks(rows, by_key, rigs, batch_clips, common)

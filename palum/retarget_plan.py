@@ -33,25 +33,6 @@ class RetargetError(RuntimeError):
 # ---------------------------------------------------------------- tasks
 
 @dataclass
-class TargetInput:
-    """What a worker needs of a target (small, sent with every task)."""
-
-    name: str
-    joint_names: list[str]
-    parents: np.ndarray
-    offsets: np.ndarray
-    groups: list[list[int]]
-    root_height: float
-    name_emb: np.ndarray | None = None  # (J, E), palum only
-    height: float = 0.0  # SAN height, BVH units
-
-    @classmethod
-    def from_rig(cls, rig: Rig, name_emb: np.ndarray | None = None) -> "TargetInput":
-        return cls(rig.name, list(rig.skeleton.names), rig.skeleton.parents.copy(), rig.skeleton.offsets.copy(),
-                   [list(g) for g in rig.groups], float(rig.root_height), name_emb, float(rig.height))
-
-
-@dataclass
 class ClipItem:
     character: str
     clip: str
@@ -71,7 +52,8 @@ class RetargetTask:
     encoder_id: str | None
     device: str
     clips: list[ClipItem]
-    targets: dict[str, TargetInput]
+    targets: dict[str, Rig]               # target name -> its rig
+    target_name_emb: dict[str, np.ndarray]  # target name -> (J, E) joint-name embeddings; palum only ({} for copy)
     infer_batch: int = 32
     torch_threads: int | None = None
     foot_lock: bool = False  # palum only: planted feet held still (palum.foot_lock)
@@ -106,6 +88,7 @@ def _plain(value):
 
 
 def _stable_hash(obj) -> str:
+    """sha256 (hex) of ``obj`` as canonical JSON (sorted keys; numpy values as lists)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_plain).encode()).hexdigest()
 
 
@@ -233,6 +216,9 @@ def _select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pair
 
 
 def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTask]:
+    """The plan ``rows`` (:func:`_select_rows`) cut into tasks of ``batch_clips`` clips x their
+    targets, each named by a hash of its rows (:func:`part_name`); ``common``: the other
+    RetargetTask fields."""
     identities = {r.name: target_identity(r.row()) for r in rigs}
     items: "collections.OrderedDict[tuple, ClipItem]" = collections.OrderedDict()
     for character, clip, target in rows:

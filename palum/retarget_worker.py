@@ -9,18 +9,25 @@ from __future__ import annotations
 
 import collections
 import threading
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow.parquet as pq
 
 from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
 from pipeline.names import NameEmbeddingCache, NameEmbeddingError, cache_path
+from pipeline.rig import Rig
 from pipeline.rotations import rotation_6d_to_matrix
-from pipeline.skeleton import forward_kinematics
+from pipeline.skeleton import Skeleton, forward_kinematics
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
-from .retarget_plan import ClipItem, RetargetTask, TargetInput
+from .retarget_plan import ClipItem, RetargetTask
+
+if TYPE_CHECKING:
+    from .rest_pose import TPosed
+    from .skeleton_batch import SkeletonInput
 
 _CLIP_COLUMNS = ["character", "clip", "frames", "joints", "fps", "frame_time", "source_path",
                  "root_position", "rotation_6d"]
@@ -135,26 +142,25 @@ def _clip_problem(clip) -> str | None:
     return None
 
 
+@dataclass
 class _Source:
-    """A source character as a task needs it."""
+    """A source character as a task needs it: its rig, and for palum its model input (and that
+    input on a T-pose, :class:`palum.rest_pose.TPosed`, made on first use)."""
 
-    def __init__(self, dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False):
-        from .skeleton_batch import SkeletonInput
+    rig: Rig
+    input: SkeletonInput | None = None
+    t_posed: TPosed | None = None
 
-        info = dataset.character(name)
-        self.names = list(info.skeleton.names)
-        self.skeleton = info.skeleton
-        self.groups = info.groups
-        self.root_height = float(info.root_height)
-        self.height = float(info.height)
-        self.input = None
-        self.t_posed = None  # palum.rest_pose.TPosed, made on first use
-        if encoder_id is not None:
-            embeddings = _source_embeddings(_name_cache(str(dataset.root)), encoder_id, info.skeleton,
-                                            use_role_names)
-            self.input = SkeletonInput(parents=info.skeleton.parents, offsets=info.skeleton.offsets,
-                                       name_emb=embeddings, groups=info.groups, root_height=info.root_height,
-                                       height=info.height)
+
+def _source(dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False) -> _Source:
+    """The source character ``name``; with ``encoder_id`` (palum) its model input too."""
+    from .skeleton_batch import SkeletonInput
+
+    rig = dataset.character(name)
+    if encoder_id is None:
+        return _Source(rig)
+    embeddings = _source_embeddings(_name_cache(str(dataset.root)), encoder_id, rig.skeleton, use_role_names)
+    return _Source(rig, SkeletonInput.from_rig(rig, embeddings))
 
 
 def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use_role_names: bool) -> np.ndarray:
@@ -176,34 +182,25 @@ def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use
     return cache.get(encoder_id, names)
 
 
-def _target_skeleton(target: TargetInput, cache: dict):
-    """The target as a :class:`pipeline.skeleton.Skeleton`, built once per task (``cache``: name -> it)."""
-    from .baselines import skeleton_from_arrays
+def _target_input(task: RetargetTask, target: Rig):
+    """The target's model input (palum: the task carries its name embeddings)."""
+    from .skeleton_batch import SkeletonInput
 
-    if target.name not in cache:
-        cache[target.name] = skeleton_from_arrays(target.joint_names, target.parents, target.offsets)
-    return cache[target.name]
+    return SkeletonInput.from_rig(target, task.target_name_emb[target.name])
 
 
-def _model_rigs(source: "_Source", target: TargetInput, task: RetargetTask, skeletons: dict, cache: dict):
+def _model_rigs(source: _Source, target: Rig, task: RetargetTask, cache: dict):
     """(source, target) as :class:`palum.rest_pose.TPosed`: on a T-pose with ``task.t_pose``, else as
     they rest (``cache``: target name -> its TPosed)."""
     from .rest_pose import TPosed, t_posed
 
     if not task.t_pose:
-        return TPosed(source.input), TPosed(_target_input(target))
+        return TPosed(source.input), TPosed(_target_input(task, target))
     if source.t_posed is None:
-        source.t_posed = t_posed(source.skeleton, source.input)
+        source.t_posed = t_posed(source.rig.skeleton, source.input)
     if target.name not in cache:
-        cache[target.name] = t_posed(_target_skeleton(target, skeletons), _target_input(target))
+        cache[target.name] = t_posed(target.skeleton, _target_input(task, target))
     return source.t_posed, cache[target.name]
-
-
-def _target_input(target: TargetInput):
-    from .skeleton_batch import SkeletonInput
-
-    return SkeletonInput(parents=target.parents, offsets=target.offsets, name_emb=target.name_emb,
-                         groups=target.groups, root_height=target.root_height, height=target.height)
 
 
 def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
@@ -224,16 +221,17 @@ def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
         return out
 
 
-def target_positions(target: TargetInput, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
-    """(F, J, 3) global FK positions on the target's kept skeleton (non-root joints at their rest offsets)."""
+def target_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
+    """(F, J, 3) global FK positions on ``skeleton`` (a target's kept joints; non-root joints at
+    their rest offsets) of ``root_position`` (F, 3) and ``rotation_6d`` (F, J, 6)."""
     frames = root_position.shape[0]
     rotations = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
-    translations = np.broadcast_to(target.offsets, (frames, len(target.parents), 3)).copy()
+    translations = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
     translations[:, 0] = root_position
-    return forward_kinematics(target.parents, rotations, translations)[0]
+    return forward_kinematics(skeleton.parents, rotations, translations)[0]
 
 
-def _lock_feet(outputs: dict, keys: list, contexts: list, skeletons: dict) -> None:
+def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
     """Hold the retargeted feet still where the source's are planted (palum.foot_lock), in place in
     ``outputs``; a row the lock fails on becomes an error row saying so."""
     from .foot_lock import lock_retargeted_feet
@@ -246,11 +244,10 @@ def _lock_feet(outputs: dict, keys: list, contexts: list, skeletons: dict) -> No
             continue
         try:
             if key[:2] not in source_positions:
-                source_positions[key[:2]] = fk_positions(source.skeleton, clip.root_position, clip.rotation_6d)
-            outputs[key] = (out[0], lock_retargeted_feet(source.skeleton, source.groups, source.height,
+                source_positions[key[:2]] = fk_positions(source.rig.skeleton, clip.root_position, clip.rotation_6d)
+            outputs[key] = (out[0], lock_retargeted_feet(source.rig.skeleton, source.rig.groups, source.rig.height,
                                                          source_positions[key[:2]], clip.fps,
-                                                         _target_skeleton(target, skeletons), target.groups,
-                                                         out[0], out[1]))
+                                                         target.skeleton, target.groups, out[0], out[1]))
         except Exception as error:
             outputs[key] = f"foot lock failed: {_reason(error)}"
 
@@ -264,9 +261,8 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     clips, problems = _load_clips(dataset, task.clips)
     sources: dict[str, _Source | str] = {}
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
-    copy_plans: dict[tuple[str, str], tuple] = {}  # (character, target) -> (target skeleton, plan)
+    copy_plans: dict[tuple[str, str], object] = {}  # (character, target) -> palum.baselines.CopyPlan
     jobs, job_keys, job_contexts = [], [], []
-    target_skeletons: dict = {}  # target name -> pipeline.skeleton.Skeleton
     t_posed_targets: dict = {}  # target name -> palum.rest_pose.TPosed
     for item in task.clips:
         key = (item.character, item.clip)
@@ -276,7 +272,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
         if reason is None:
             if item.character not in sources:
                 try:
-                    sources[item.character] = _Source(dataset, item.character,
+                    sources[item.character] = _source(dataset, item.character,
                                                       task.encoder_id if task.method == "palum" else None,
                                                       task.role_names)
                 except Exception as error:
@@ -294,15 +290,13 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             try:
                 if task.method == "copy":
                     if (item.character, target_name) not in copy_plans:
-                        rig = _target_skeleton(target, target_skeletons)
-                        copy_plans[(item.character, target_name)] = (rig, copy_rotation_plan(source.skeleton, rig))
-                    rig, plan = copy_plans[(item.character, target_name)]
+                        copy_plans[(item.character, target_name)] = copy_rotation_plan(source.rig.skeleton,
+                                                                                       target.skeleton)
                     outputs[row_key] = copy_rotation_retarget(
-                        source.skeleton, rig, clip.root_position, clip.rotation_6d,
-                        source.root_height, target.root_height, plan=plan)
+                        source.rig.skeleton, target.skeleton, clip.root_position, clip.rotation_6d,
+                        source.rig.root_height, target.root_height, plan=copy_plans[(item.character, target_name)])
                 else:
-                    source_pose, target_pose = _model_rigs(source, target, task, target_skeletons,
-                                                             t_posed_targets)
+                    source_pose, target_pose = _model_rigs(source, target, task, t_posed_targets)
                     jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
                                             source_pose.to_model(clip.rotation_6d)))
                     job_keys.append(row_key)
@@ -316,7 +310,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
             if not isinstance(outputs[key], str):
                 outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
         if task.foot_lock:
-            _lock_feet(outputs, job_keys, job_contexts, target_skeletons)
+            _lock_feet(outputs, job_keys, job_contexts)
 
     rows = []
     for item in task.clips:
@@ -328,10 +322,10 @@ def compute_rows(task: RetargetTask) -> list[dict]:
                 try:
                     root = np.ascontiguousarray(out[0], dtype=np.float32).reshape(-1, 3)
                     rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
-                    if rot.shape[1] != len(target.parents):
-                        raise ValueError(f"output has {rot.shape[1]} joints, target has {len(target.parents)}")
+                    if rot.shape[1] != target.skeleton.num_joints:
+                        raise ValueError(f"output has {rot.shape[1]} joints, target has {target.skeleton.num_joints}")
                     # FK from the stored (float32) values, so the row agrees with itself exactly.
-                    positions = target_positions(target, root.astype(np.float64), rot).astype(np.float32)
+                    positions = target_positions(target.skeleton, root.astype(np.float64), rot).astype(np.float32)
                     if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
                         raise ValueError("the retargeted motion contains NaN or infinite values")
                     out = (root, rot, positions)
@@ -344,13 +338,13 @@ def compute_rows(task: RetargetTask) -> list[dict]:
 _EMPTY = np.zeros(0, dtype=np.float32)
 
 
-def _row(task: RetargetTask, item: ClipItem, target: TargetInput, clip, out) -> dict:
+def _row(task: RetargetTask, item: ClipItem, target: Rig, clip, out) -> dict:
     ok = not isinstance(out, str)
     return {
         "source_character": item.character, "clip": item.clip, "target": target.name,
         "method": task.method, "checkpoint_id": task.checkpoint_id,
         "status": "ok" if ok else "error", "error": "" if ok else out,
-        "frames": int(out[0].shape[0]) if ok else 0, "joints": len(target.parents),
+        "frames": int(out[0].shape[0]) if ok else 0, "joints": target.skeleton.num_joints,
         "fps": float(clip.fps) if clip is not None else 0.0,
         "frame_time": float(clip.frame_time) if clip is not None else 0.0,
         "root_position": out[0].reshape(-1) if ok else _EMPTY,

@@ -18,13 +18,15 @@ import torch
 # Body-part groups, always in this order (docs/CONVENTIONS.md); defined in pipeline.groups.
 from pipeline.features import chain_height
 from pipeline.groups import GROUP_NAMES
+from pipeline.rig import Rig
 
 NUM_GROUPS = len(GROUP_NAMES)
 
 
 @dataclass
 class SkeletonInput:
-    """One skeleton as the data pipeline describes it.
+    """One skeleton as the model takes it: a rig's arrays and its joint-name embeddings
+    (:meth:`from_rig`; the batcher pads these, :class:`SkeletonBatch`).
 
     Attributes:
         parents: (J,) int parent indices, parents before children, ``parents[0] == -1``.
@@ -71,6 +73,13 @@ class SkeletonInput:
             raise ValueError(f"joints {ungrouped} belong to no group")
         if not self.root_height > 0:
             raise ValueError(f"root_height must be positive, got {self.root_height}")
+
+    @classmethod
+    def from_rig(cls, rig: Rig, name_emb: np.ndarray) -> "SkeletonInput":
+        """The model's input for ``rig`` (its kept skeleton, groups and heights; the arrays copied)
+        with ``name_emb`` (J, E), the embeddings of its joint names."""
+        return cls(parents=rig.skeleton.parents.copy(), offsets=rig.skeleton.offsets.copy(), name_emb=name_emb,
+                   groups=[list(g) for g in rig.groups], root_height=float(rig.root_height), height=float(rig.height))
 
     @property
     def num_joints(self) -> int:
