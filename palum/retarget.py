@@ -71,8 +71,8 @@ from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.che
     model_from_checkpoint,
 )
 from .retarget_plan import (  # noqa: F401  (the task types and planning helpers: also palum.retarget.*)
-    METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, _embed_source_names, _plan_tasks, _select_rows,
-    _stable_hash, part_name, target_identity, target_name_embeddings,
+    METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, embed_source_names, part_name, plan_tasks,
+    select_rows, stable_hash, target_identity, target_name_embeddings,
 )
 from .retarget_worker import (  # noqa: F401  (also palum.retarget.*)
     cached_model, clear_model_cache, compute_rows, target_positions,
@@ -180,7 +180,7 @@ def _prepare_model(dataset: Dataset, checkpoint: str | Path | None, device: str,
     except (RuntimeError, ValueError, KeyError, TypeError) as error:
         raise RetargetError(f"{checkpoint_path}: cannot build the model from the checkpoint "
                             f"({type(error).__name__}: {error})") from None
-    names_embedded = _embed_source_names(dataset, encoder_id, encoder)
+    names_embedded = embed_source_names(dataset, encoder_id, encoder)
     cached = NameEmbeddingCache(cache_path(dataset.root))
     cached_dim = cached.dim(encoder_id)
     if cached_dim is None:
@@ -298,7 +298,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     setup = _prepare_model(dataset, checkpoint, device, in_process, encoder) if method == "palum" else _ModelSetup()
     rigs, target_name_emb = _targets_and_embeddings(targets, dataset, method, setup, encoder,
                                                     use_role_names=role_names and method == "palum")
-    rows, by_key = _select_rows(dataset, rigs, characters, clips_glob, pairs)
+    rows, by_key = select_rows(dataset, rigs, characters, clips_glob, pairs)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
     common = dict(results=str(results.resolve()), dataset=str(dataset.root.resolve()), method=method,
@@ -307,9 +307,9 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                   target_name_emb=target_name_emb, infer_batch=infer_batch,
                   torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"),
                   t_pose=bool(t_pose and method == "palum"), role_names=bool(role_names and method == "palum"))
-    tasks = _plan_tasks(rows, by_key, rigs, batch_clips, common)
+    tasks = plan_tasks(rows, by_key, rigs, batch_clips, common)
     part_names = [t.part for t in tasks]
-    run_id = _stable_hash(part_names)[:16]
+    run_id = stable_hash(part_names)[:16]
 
     # ---- the results folder: one plan per folder, one writer at a time
     lock = _claim_results(results)

@@ -87,20 +87,20 @@ def _plain(value):
     return value.tolist() if hasattr(value, "tolist") else str(value)
 
 
-def _stable_hash(obj) -> str:
+def stable_hash(obj) -> str:
     """sha256 (hex) of ``obj`` as canonical JSON (sorted keys; numpy values as lists)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_plain).encode()).hexdigest()
 
 
 def target_identity(row: dict) -> str:
     """A hash of a target's skeleton row (everything but where it was read from)."""
-    return _stable_hash({k: v for k, v in row.items() if k != "source_path"})[:16]
+    return stable_hash({k: v for k, v in row.items() if k != "source_path"})[:16]
 
 
 def part_name(rows: Sequence[tuple], method: str, checkpoint: str) -> str:
     """``part-<hash>.parquet`` for a task's rows ((character, clip, clip sha, target, target identity))."""
-    return part_file_name(_stable_hash({"rows": [list(r) for r in rows], "method": method,
-                                        "checkpoint": checkpoint})[:16])
+    return part_file_name(stable_hash({"rows": [list(r) for r in rows], "method": method,
+                                       "checkpoint": checkpoint})[:16])
 
 
 # ---------------------------------------------------------------- planning
@@ -121,7 +121,7 @@ def _encoder_for(encoder_id: str, spec: str | None):
         f"(encoder='t5:/path/to/dir', --encoder t5:/path/to/dir) to embed target joint names")
 
 
-def _embed_source_names(dataset: Dataset, encoder_id: str, encoder_spec: str | None) -> int:
+def embed_source_names(dataset: Dataset, encoder_id: str, encoder_spec: str | None) -> int:
     """Embed the dataset's joint names the cache lacks for ``encoder_id``, when that needs no
     weights to find (the built-in encoder) or ``encoder_spec`` names the encoder; the cache is
     filled as `embed-names` would. Returns how many names were embedded (0 when none were
@@ -173,7 +173,7 @@ def target_name_embeddings(rigs: list[Rig], dataset: Dataset, encoder_id: str, d
     return out
 
 
-def _select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs):
+def select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs):
     """Ordered plan rows [(character, clip, target)] and the clip table indexed by (character, clip)."""
     table = dataset.clip_table()
     by_key = {(r.character, r.clip): r for r in table.itertuples(index=False)}
@@ -215,8 +215,8 @@ def _select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pair
     return rows, by_key
 
 
-def _plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTask]:
-    """The plan ``rows`` (:func:`_select_rows`) cut into tasks of ``batch_clips`` clips x their
+def plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTask]:
+    """The plan ``rows`` (:func:`select_rows`) cut into tasks of ``batch_clips`` clips x their
     targets, each named by a hash of its rows (:func:`part_name`); ``common``: the other
     RetargetTask fields."""
     identities = {r.name: target_identity(r.row()) for r in rigs}

@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 from . import __version__
 from .bone_split import can_san_split, san_split
 from .bvh import BvhError, motion_of_joints, read_bvh_values
-from .discover import FileTask, IngestError, _bvh_files, discover, recorded_name  # noqa: F401  (re-exported)
+from .discover import FileTask, IngestError, discover, recorded_name  # noqa: F401  (re-exported)
 from .distributed import map_in_order
 from .features import (
     motion_features,

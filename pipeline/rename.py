@@ -24,7 +24,7 @@ class ReposeError(ValueError):
 
 
 
-def _joint_index(skeleton: Skeleton, key) -> int | None:
+def joint_index(skeleton: Skeleton, key) -> int | None:
     """Index of the joint ``key`` names (raw name, namespace-stripped name or index), else None."""
     if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
         return int(key) if 0 <= key < skeleton.num_joints else None
@@ -98,7 +98,7 @@ def rename_joints(skeleton: Skeleton, mapping: Mapping[str, str], strict: bool =
     renamed: dict[int, str] = {}
     unknown = []
     for key, new_name in mapping.items():
-        j = _joint_index(skeleton, key) if isinstance(key, str) else None
+        j = joint_index(skeleton, key) if isinstance(key, str) else None
         if j is None:
             unknown.append(key)
             continue
@@ -146,7 +146,7 @@ class RenameSpec:
 
     def apply(self, skeleton: Skeleton) -> Skeleton:
         """:func:`rename_joints` with this spec; raises :class:`ReposeError`."""
-        missing = [name for name in self.required if _joint_index(skeleton, name) is None]
+        missing = [name for name in self.required if joint_index(skeleton, name) is None]
         if missing:
             raise ReposeError(f"the {self.label} table renames Mixamo rigs, and this skeleton has no "
                               f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''} (for a rig in "

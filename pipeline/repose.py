@@ -68,7 +68,7 @@ from .rename import (  # noqa: F401  (renaming lives in pipeline.rename; these n
     UE5_NAMES,
     RenameSpec,
     ReposeError,
-    _joint_index,
+    joint_index,
     load_rename_mapping,
     rename_joints,
 )
@@ -96,7 +96,7 @@ def _resolve_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.n
     local = rotations.identity((skeleton.num_joints,))
     seen: dict[int, object] = {}
     for key, matrix in rest_rotations.items():
-        j = _joint_index(skeleton, key)
+        j = joint_index(skeleton, key)
         if j is None:
             raise ReposeError(f"rest rotation for unknown joint {key!r} (the skeleton has "
                               f"{skeleton.num_joints} joints: {', '.join(skeleton.stripped_names[:6])}, ...)")

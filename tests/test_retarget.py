@@ -217,7 +217,7 @@ def test_broken_clips_become_error_rows(fixture, tmp_path, monkeypatch):
     broken = _broken_copy(fixture, tmp_path)
     # Names the run cannot embed on the way (an encoder not at hand, e.g. a local T5 without
     # --encoder) become error rows; the built-in encoder's are embedded (tests/test_defects.py).
-    monkeypatch.setattr(retarget_module, "_embed_source_names", lambda *args: 0)
+    monkeypatch.setattr(retarget_module, "embed_source_names", lambda *args: 0)
     summary = retarget_library(broken, ["Robo"], tmp_path / "out", checkpoint=fixture["checkpoint"])
     rows = {(r["source_character"], r["clip"]): r for r in read_results(tmp_path / "out")}
     assert len(rows) == 5 and summary["errors"] == 3 and summary["ok"] == 2
