@@ -51,8 +51,10 @@ class CharacterBank:
     name_dim: int
 
     @classmethod
-    def from_dataset(cls, dataset: Dataset, encoder_id: str, characters: Iterable[str] | None = None,
-                     extra: dict | None = None) -> "CharacterBank":
+    def from_dataset(cls, dataset: Dataset, encoder_id: str,
+                     characters: Iterable[str] | None = None) -> "CharacterBank":
+        """The bank of ``characters`` (default: every character of the dataset), their joint names
+        embedded with ``encoder_id`` from the dataset's name cache."""
         cache = NameEmbeddingCache(cache_path(dataset.root))
         inputs, dim = {}, None
         for name in (characters if characters is not None else dataset.characters):
