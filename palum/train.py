@@ -2,13 +2,16 @@
 
 One loop serves every device: CPU, one CUDA GPU (bf16 autocast) and many GPUs
 (or CPU processes) under torchrun with DistributedDataParallel (nccl on GPUs,
-gloo on CPU). The loop reads top to bottom:
+gloo on CPU). :func:`train` reads top to bottom, one phase a function:
 
-    setup      -> data (windows from shards), characters, model, optimiser
-    resume     -> model, optimiser, step, RNG states from the checkpoint
-    loop       -> batch, forward (training_step), backward, step, log
+    setup      -> processes, device, the training data, the run's meta (_open_data, _run_meta)
+    resume     -> the checkpoint to continue, or the weights to fine-tune from (_resume_payload,
+                  _resume_step, _fine_tuning_weights)
+    model      -> model, optimiser and their resumed states, RNG included (_model_and_optimizer)
+    batches    -> the batch stream and the validator (_batch_stream, _validator)
+    loop       -> lr, batch, train_step, log, validate (_TrainingLoop; losses.csv: palum.train_log)
     checkpoint -> every ``checkpoint_every`` steps and at the end
-    report     -> losses.csv, loss curve PNG
+    report     -> run.json, loss curve PNG (_finish)
 
 A checkpoint carries the config, the name encoder id and dimension, the
 dataset id, the split manifest's hash, the step, the optimiser and RNG states, so
@@ -18,7 +21,6 @@ plain data (palum.checkpoint: tensors and JSON, read with ``weights_only=True``)
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -26,7 +28,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,6 +58,15 @@ from .paired import (
     paired_batches,
 )
 from .skeleton_batch import TrainingBatch
+from .train_log import (  # noqa: F401  (the loss log's names stay importable from palum.train)
+    CSV_HEADER,
+    LOSS_TERMS,
+    VALIDATION_COLUMNS,
+    best_validation,
+    log_row,
+    plot_losses,
+    truncate_losses,
+)
 
 
 class TrainingError(RuntimeError):
@@ -124,11 +135,6 @@ def lr_at(step: int, base_lr: float, warmup: int = 200, schedule: str = "constan
         return base_lr
     progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
     return float(base_lr * (min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))))
-
-
-LOSS_TERMS = ("total", "rec", "cyc", "root", "pos", "rot", "vel", "contact")
-VALIDATION_COLUMNS = ("val_intra", "val_cross", "val_mean")
-CSV_HEADER = "step," + ",".join(LOSS_TERMS) + ",lr,samples_per_s," + ",".join(VALIDATION_COLUMNS) + "\n"
 
 
 def setup_distributed(device: str) -> DistributedContext:
@@ -243,79 +249,6 @@ def _initial_weights(path: str | Path, meta: Mapping) -> tuple[dict, int]:
     return payload["model"], int(payload.get("step") or 0)
 
 
-def _log_row(csv_path: Path, step: int, losses: Mapping[str, float], lr: float, rate: float | None,
-             scores: Mapping[str, float]) -> None:
-    """Appends one losses.csv row (CSV_HEADER's columns); missing terms and scores stay empty."""
-    terms = ",".join(f"{losses[k]:.6g}" if k in losses else "" for k in LOSS_TERMS)
-    validation = ",".join(f"{scores[k]:.6g}" if k in scores else "" for k in VALIDATION_COLUMNS)
-    with open(csv_path, "a") as handle:
-        handle.write(f"{step},{terms},{lr:.3g},{'' if rate is None else f'{rate:.1f}'},{validation}\n")
-
-
-def _truncate_losses(csv_path: Path, step: int) -> None:
-    """Keep the header and the rows up to ``step``: rows a stopped run logged after its last
-    checkpoint are logged again by the resumed run."""
-    lines = csv_path.read_text().splitlines(keepends=True)
-    def wanted(line: str) -> bool:
-        first = line.split(",", 1)[0].strip()
-        return first.isdigit() and int(first) <= step
-
-    kept = lines[:1] + [line for line in lines[1:] if wanted(line)]
-    if kept != lines:
-        csv_path.write_text("".join(kept))
-
-
-def _best_validation(csv_path: Path) -> float:
-    """The lowest val_mean a (resumed) run has logged so far, inf when none."""
-    if not csv_path.exists():
-        return float("inf")
-    values = [float(r["val_mean"]) for r in csv.DictReader(open(csv_path)) if r.get("val_mean")]
-    values = [v for v in values if np.isfinite(v)]
-    return min(values) if values else float("inf")
-
-
-def plot_losses(csv_path: Path, png_path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = list(csv.DictReader(open(csv_path)))
-    if not rows:
-        return
-
-    def series(key):
-        points = [(int(r["step"]), float(r[key])) for r in rows if r.get(key) not in (None, "")]
-        return [p for p in points if np.isfinite(p[1]) and p[1] > 0]
-
-    has_validation = any(series(k) for k in VALIDATION_COLUMNS)
-    fig, axes = plt.subplots(1, 2 if has_validation else 1, figsize=(12 if has_validation else 7, 4), squeeze=False)
-    ax = axes[0][0]
-    for key in LOSS_TERMS:
-        points = series(key)
-        if points:
-            ax.plot(*zip(*points), label=key)
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax.set_title("PALUM training losses")
-    ax.legend()
-    if has_validation:
-        ax = axes[0][1]
-        for key in VALIDATION_COLUMNS:
-            points = series(key)
-            if points:
-                ax.plot(*zip(*points), marker="o", markersize=3, label=key)
-        ax.set_yscale("log")
-        ax.set_xlabel("step")
-        ax.set_ylabel("evaluation error (SAN height units, squared)")
-        ax.set_title("validation pairs (held-out seen motions, training characters)")
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
-
-
 def train_step(objective: nn.Module, model: PalumModel, optimizer: torch.optim.Optimizer, batch: TrainingBatch,
                cyc_scale: float = 1.0, autocast=None) -> dict[str, float]:
     """One optimiser step of the training loop: the objective's losses (``objective`` is a
@@ -337,34 +270,93 @@ def train_step(objective: nn.Module, model: PalumModel, optimizer: torch.optim.O
 def train(options: TrainOptions, config: PalumConfig) -> dict:
     """Train (or resume) and return a summary dict. Writes OUT/checkpoint.pt,
     OUT/losses.csv, OUT/losses.png, OUT/run.json."""
-    # ---- setup
+    # ---- setup: processes, device, the training data and what the run records (meta)
     context = setup_distributed(options.device if options.device != "auto" else
                                 ("cuda" if torch.cuda.is_available() else "cpu"))
     device = resolve_device(options.device, context)
     if options.threads:
         torch.set_num_threads(options.threads)
     out = Path(options.out)
-    checkpoint_path = out / "checkpoint.pt"
+    data = _open_data(options, context)
+    config = dataclasses.replace(config, name_emb_dim=data.name_dim)
+    meta = _run_meta(options, data, context, device)
+
+    # ---- resume: the checkpoint to continue (its config and step), or the weights to start from
+    payload = _resume_payload(out / "checkpoint.pt", options, meta)
+    start_step = 0
+    if payload is not None:
+        config = PalumConfig.from_dict(payload["config"])
+        start_step = _resume_step(out / "checkpoint.pt", payload, options)
+    initial_weights = _fine_tuning_weights(options, meta) if payload is None else None
+
+    # ---- model, optimiser (and their resumed states, RNG included)
+    model, optimizer, objective = _model_and_optimizer(config, options, context, device, initial_weights,
+                                                       payload, start_step)
+    del payload  # the optimiser state now lives in the optimiser
+
+    # ---- batches and the validator
+    bank = CharacterBank.from_dataset(data.dataset, data.encoder_id, data.characters)
+    batches = _batch_stream(config, options, data, bank, context)
+    validator = _validator(options, data.manifest, bank, context)
+    # Exact resume: the stream is deterministic, so fast-forward past the batches already used.
+    for _ in range(start_step):
+        next(batches)
+
+    # ---- loop (checkpoints every ``checkpoint_every`` steps and at the end)
+    loop = _TrainingLoop(options, config, context, device, model, optimizer, objective, batches, validator,
+                         meta, out)
+    loop.open_log(start_step)
+    if validator is not None and initial_weights is not None and start_step == 0:
+        loop.score_starting_weights()
+    last = loop.run(start_step)
+
+    # ---- report
+    return _finish(loop, start_step, last)
+
+
+@dataclass
+class _TrainingData:
+    """The split manifest's training clips and characters, and the dataset they are read from."""
+
+    manifest: SplitManifest
+    clips: list[tuple[str, str]]
+    characters: list[str]
+    dataset: object  # palum.data's dataset (open_training_data)
+    encoder_id: str
+    name_dim: int
+
+
+def _open_data(options: TrainOptions, context: DistributedContext) -> _TrainingData:
+    """Read the split manifest and open the dataset with its name embeddings; rank 0 warns when
+    the manifest was built from another dataset id."""
     manifest = read_manifest(options.splits)
     clips, characters = training_characters(manifest)
     dataset, encoder_id, name_dim = open_training_data(options.dataset, options.encoder, options.allow_download)
-    config = dataclasses.replace(config, name_emb_dim=name_dim)
     splits_dataset_id = manifest.dataset_id
     if context.is_main and splits_dataset_id and dataset.dataset_id and splits_dataset_id != dataset.dataset_id:
         print(f"warning: {options.splits} was built from dataset id {splits_dataset_id}, {options.dataset} has id "
               f"{dataset.dataset_id} (re-ingested?); its training clips are taken by name", file=sys.stderr)
-    meta = {
-        "name_encoder_id": encoder_id, "name_encoder_dim": name_dim,
-        "dataset": str(Path(options.dataset).resolve()), "dataset_id": dataset.dataset_id,
+    return _TrainingData(manifest, clips, characters, dataset, encoder_id, name_dim)
+
+
+def _run_meta(options: TrainOptions, data: _TrainingData, context: DistributedContext,
+              device: torch.device) -> dict:
+    """The checkpoint's ``meta``: how the run was made (encoder, dataset and split ids, world, seed)."""
+    return {
+        "name_encoder_id": data.encoder_id, "name_encoder_dim": data.name_dim,
+        "dataset": str(Path(options.dataset).resolve()), "dataset_id": data.dataset.dataset_id,
         "splits": str(options.splits), "splits_sha256": _sha256_file(options.splits),
-        "splits_dataset_id": splits_dataset_id,
-        "training_characters": characters, "training_clips": len(clips),
+        "splits_dataset_id": data.manifest.dataset_id,
+        "training_characters": data.characters, "training_clips": len(data.clips),
         "world_size": context.world_size, "device": str(device),
         "seed": options.seed, "command": " ".join(sys.argv),
     }
 
-    # ---- resume
-    start_step, payload = 0, None
+
+def _resume_payload(checkpoint_path: Path, options: TrainOptions, meta: Mapping) -> dict | None:
+    """The checkpoint ``--resume`` continues (None when there is none to continue). Refuses an
+    inference checkpoint, one of another encoder, dataset, manifest or seed, and an existing
+    checkpoint without ``--resume``."""
     if options.resume and checkpoint_path.exists():
         try:
             payload = load_checkpoint(checkpoint_path)
@@ -378,19 +370,38 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
             if old.get(key) != meta[key]:
                 raise TrainingError(f"{checkpoint_path}: cannot resume: {key} was {old.get(key)!r}, "
                                     f"this run has {meta[key]!r}")
-        config = PalumConfig.from_dict(payload["config"])
-        start_step = int(payload["step"])
-        if start_step > options.steps:
-            raise TrainingError(f"{checkpoint_path}: cannot resume: the checkpoint is at step {start_step}, "
-                                f"past --steps {options.steps}")
-    elif checkpoint_path.exists() and not options.resume:
+        return payload
+    if checkpoint_path.exists() and not options.resume:
         raise TrainingError(f"{checkpoint_path} exists: pass --resume to continue it, or choose another --out")
-    initial_weights = None
-    if options.init_from and payload is None:
-        initial_weights = _initial_weights(options.init_from, meta)
-        meta["init_from"] = {"path": str(options.init_from), "checkpoint_id": checkpoint_id(options.init_from),
-                             "step": initial_weights[1]}
+    return None
 
+
+def _resume_step(checkpoint_path: Path, payload: Mapping, options: TrainOptions) -> int:
+    """The step a resumed run continues from; it must not be past ``--steps``."""
+    start_step = int(payload["step"])
+    if start_step > options.steps:
+        raise TrainingError(f"{checkpoint_path}: cannot resume: the checkpoint is at step {start_step}, "
+                            f"past --steps {options.steps}")
+    return start_step
+
+
+def _fine_tuning_weights(options: TrainOptions, meta: dict) -> tuple[dict, int] | None:
+    """(state dict, step) of ``--init-from`` (None without it); records where they came from in
+    ``meta["init_from"]``."""
+    if not options.init_from:
+        return None
+    initial_weights = _initial_weights(options.init_from, meta)
+    meta["init_from"] = {"path": str(options.init_from), "checkpoint_id": checkpoint_id(options.init_from),
+                         "step": initial_weights[1]}
+    return initial_weights
+
+
+def _model_and_optimizer(config: PalumConfig, options: TrainOptions, context: DistributedContext,
+                         device: torch.device, initial_weights: tuple[dict, int] | None, payload: Mapping | None,
+                         start_step: int) -> tuple[PalumModel, torch.optim.Optimizer, nn.Module]:
+    """(model, AdamW, objective): the model seeded by ``seed + rank``, then the fine-tuning
+    weights or the resumed checkpoint's model, optimiser and RNG states; the objective is the
+    model's training step, wrapped in DistributedDataParallel under DDP."""
     torch.manual_seed(options.seed + context.rank)
     model = PalumModel(config).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, betas=config.betas,
@@ -405,112 +416,171 @@ def train(options: TrainOptions, config: PalumConfig) -> dict:
         model.load_state_dict(payload["model"])
         optimizer.load_state_dict(payload["optimizer"])
         _restore_rng(payload["rng"], device, context, options.seed, start_step)
-        del payload  # the optimiser state now lives in the optimiser
     objective: nn.Module = TrainingObjective(model)
     if context.world_size > 1:
         objective = nn.parallel.DistributedDataParallel(
             objective, device_ids=[device.index] if device.type == "cuda" else None)
+    return model, optimizer, objective
 
-    bank = CharacterBank.from_dataset(dataset, encoder_id, characters)
+
+def _batch_stream(config: PalumConfig, options: TrainOptions, data: _TrainingData, bank: CharacterBank,
+                  context: DistributedContext) -> Iterator[TrainingBatch]:
+    """This rank's endless stream of training batches: paired windows (with the proportion and
+    rig augmentations the config asks for) or the paper's unpaired windows."""
     if config.paired:
         # Paired supervision reads the training clips only (both characters and the clip).
-        paired_stream = PairedWindowStream(load_training_clips(options.dataset, clips), window=config.window,
+        paired_stream = PairedWindowStream(load_training_clips(options.dataset, data.clips), window=config.window,
                                            seed=options.seed, self_prob=config.paired_self_prob,
                                            rank=context.rank, world_size=context.world_size)
         augment = (ProportionAugment(config.augment_proportions, config.augment_prob,
                                      config.root_scale_height_weight, seed=options.seed + 1000 * context.rank)
                    if config.augment_proportions > 0 else None)
-        batches = paired_batches(paired_stream, bank, config.batch_size, augment,
-                                 _rig_augment(config, options, dataset, characters, encoder_id, context))
-    else:
-        stream = WindowStream(options.dataset, clips, window=config.window, seed=options.seed,
-                              rank=context.rank, world_size=context.world_size)
-        batches = training_batches(stream, bank, config.batch_size, characters, seed=options.seed)
-    validator = None
-    if options.validate_every and context.is_main:
-        from .validation import Validator
+        return paired_batches(paired_stream, bank, config.batch_size, augment,
+                              _rig_augment(config, options, data.dataset, data.characters, data.encoder_id, context))
+    stream = WindowStream(options.dataset, data.clips, window=config.window, seed=options.seed,
+                          rank=context.rank, world_size=context.world_size)
+    return training_batches(stream, bank, config.batch_size, data.characters, seed=options.seed)
 
-        if manifest.validation_pairs:
-            validator = Validator(options.dataset, manifest, bank, max_pairs=options.validation_pairs)
-        else:
-            print(f"warning: {options.splits} has no validation pairs: training runs without the validation "
-                  "metric (add [validation_motions] to the split spec)", file=sys.stderr)
-    # Exact resume: the stream is deterministic, so fast-forward past the batches already used.
-    for _ in range(start_step):
-        next(batches)
 
-    # ---- loop
-    out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "losses.csv"
-    if context.is_main:
-        if start_step > 0 and csv_path.exists():
-            _truncate_losses(csv_path, start_step)
-        else:
-            csv_path.write_text(CSV_HEADER)
-    best_path = out / "best.pt"
-    best_val = _best_validation(csv_path) if start_step > 0 else float("inf")
+def _validator(options: TrainOptions, manifest: SplitManifest, bank: CharacterBank, context: DistributedContext):
+    """Rank 0's :class:`palum.validation.Validator` of the manifest's validation pairs; None with
+    ``validate_every`` 0, on other ranks, and (with a warning) when the manifest has none."""
+    if not (options.validate_every and context.is_main):
+        return None
+    from .validation import Validator
 
-    def lr_of(step: int) -> float:
-        return lr_at(step, config.lr, config.warmup_steps, config.lr_schedule, options.steps, config.min_lr_ratio)
+    if manifest.validation_pairs:
+        return Validator(options.dataset, manifest, bank, max_pairs=options.validation_pairs)
+    print(f"warning: {options.splits} has no validation pairs: training runs without the validation "
+          "metric (add [validation_motions] to the split spec)", file=sys.stderr)
+    return None
 
-    if validator is not None and initial_weights is not None and start_step == 0:
-        # A fine-tuning run scores its starting weights first: best.pt is never worse than them.
-        scores = validator.score(model, device)
-        best_val = scores["val_mean"]
-        save_checkpoint(best_path, model, None, 0, {**meta, "selected_by": "val_mean", **scores}, None)
-        _log_row(csv_path, 0, {}, lr_of(0), None, scores)
 
-    bar = None
-    if context.is_main and options.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=options.steps, initial=start_step, unit="step", desc="train", file=sys.stderr,
-                   dynamic_ncols=True)
-    autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda"
-                else torch.autocast("cpu", enabled=False))
-    model.train()
-    tick, last, logged = time.perf_counter(), {}, start_step
-    for step in range(start_step, options.steps):
-        for group in optimizer.param_groups:
-            group["lr"] = lr_of(step)
-        batch = next(batches).to(device)
+@dataclass
+class _TrainingLoop:
+    """The loop and what it writes: rank 0 logs losses.csv rows, keeps the best-scoring weights in
+    best.pt and shows the progress bar; every rank takes part in the checkpoints' RNG gather."""
+
+    options: TrainOptions
+    config: PalumConfig
+    context: DistributedContext
+    device: torch.device
+    model: PalumModel
+    optimizer: torch.optim.Optimizer
+    objective: nn.Module
+    batches: Iterator[TrainingBatch]
+    validator: object | None
+    meta: dict
+    out: Path
+    best_val: float = float("inf")  # the lowest val_mean so far
+    bar: object = None              # rank 0's tqdm bar, with --progress
+    tick: float = 0.0               # perf_counter at the last losses.csv row (samples/s)
+    logged: int = 0                 # the step of that row
+
+    @property
+    def csv_path(self) -> Path:
+        return self.out / "losses.csv"
+
+    def lr_of(self, step: int) -> float:
+        config = self.config
+        return lr_at(step, config.lr, config.warmup_steps, config.lr_schedule, self.options.steps,
+                     config.min_lr_ratio)
+
+    def open_log(self, start_step: int) -> None:
+        """Create OUT; losses.csv gets its header (a resumed run keeps its rows up to ``start_step``)
+        and a resumed run its best validation score so far."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.context.is_main:
+            if start_step > 0 and self.csv_path.exists():
+                truncate_losses(self.csv_path, start_step)
+            else:
+                self.csv_path.write_text(CSV_HEADER)
+        self.best_val = best_validation(self.csv_path) if start_step > 0 else float("inf")
+
+    def score_starting_weights(self) -> None:
+        """A fine-tuning run scores its starting weights first: best.pt is never worse than them."""
+        scores = self.validator.score(self.model, self.device)
+        self.best_val = scores["val_mean"]
+        save_checkpoint(self.out / "best.pt", self.model, None, 0, {**self.meta, "selected_by": "val_mean", **scores},
+                        None)
+        log_row(self.csv_path, 0, {}, self.lr_of(0), None, scores)
+
+    def run(self, start_step: int) -> dict[str, float]:
+        """Steps ``start_step`` .. ``--steps``: lr, batch, :func:`train_step`, log, checkpoint.
+        Returns the last step's losses."""
+        options, context = self.options, self.context
+        if context.is_main and options.progress:
+            from tqdm import tqdm
+            self.bar = tqdm(total=options.steps, initial=start_step, unit="step", desc="train", file=sys.stderr,
+                            dynamic_ncols=True)
+        autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda"
+                    else torch.autocast("cpu", enabled=False))
+        self.model.train()
+        self.tick, last, self.logged = time.perf_counter(), {}, start_step
+        for step in range(start_step, options.steps):
+            last = self._step(step, autocast)
+            done = step + 1
+            self._record(step, last)
+            # ---- checkpoint
+            if done % options.checkpoint_every == 0 or done == options.steps:
+                rng_state = _checkpoint_rng(self.device, context)  # every rank takes part in the gather
+                if context.is_main:
+                    save_checkpoint(self.out / "checkpoint.pt", self.model, self.optimizer, done, self.meta,
+                                    rng_state)
+        if self.bar is not None:
+            self.bar.close()
+        return last
+
+    def _step(self, step: int, autocast) -> dict[str, float]:
+        """One optimiser step at the schedule's lr (the cycle loss ramped in over
+        ``cyc_warmup_steps``); a loss that is not finite stops the run."""
+        config = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr_of(step)
+        batch = next(self.batches).to(self.device)
         cyc_scale = min(1.0, step / config.cyc_warmup_steps) if config.cyc_warmup_steps else 1.0
-        last = train_step(objective, model, optimizer, batch, cyc_scale, autocast)
-        if not np.isfinite(last["total"]):
-            raise TrainingError(f"step {step}: the loss is not finite ({last}); lower the lr or check the data")
-        done = step + 1
-        validate_now = validator is not None and (done % options.validate_every == 0 or done == options.steps)
-        if context.is_main and (done % options.log_every == 0 or done == options.steps or validate_now):
-            elapsed = time.perf_counter() - tick
-            rate = (done - logged) * config.batch_size * context.world_size / max(elapsed, 1e-9)
+        losses = train_step(self.objective, self.model, self.optimizer, batch, cyc_scale, autocast)
+        if not np.isfinite(losses["total"]):
+            raise TrainingError(f"step {step}: the loss is not finite ({losses}); lower the lr or check the data")
+        return losses
+
+    def _record(self, step: int, losses: dict[str, float]) -> None:
+        """Rank 0, every ``log_every`` steps, at the end and when it validates: a losses.csv row
+        with the samples/s since the last row and, every ``validate_every`` steps, the validation
+        scores (new best weights to best.pt); then the progress bar."""
+        options, done = self.options, step + 1
+        validate_now = self.validator is not None and (done % options.validate_every == 0 or done == options.steps)
+        if self.context.is_main and (done % options.log_every == 0 or done == options.steps or validate_now):
+            elapsed = time.perf_counter() - self.tick
+            rate = (done - self.logged) * self.config.batch_size * self.context.world_size / max(elapsed, 1e-9)
             scores = {}
             if validate_now:
-                scores = validator.score(model, device)
-                if scores["val_mean"] < best_val:
-                    best_val = scores["val_mean"]
-                    save_checkpoint(best_path, model, None, done, {**meta, "selected_by": "val_mean",
-                                                                  **scores}, None)
-            tick, logged = time.perf_counter(), done
-            _log_row(csv_path, done, last, lr_of(step), rate, scores)
-            if validate_now and bar is not None:
-                bar.write(f"step {done}: validation intra {scores['val_intra']:.5f} cross {scores['val_cross']:.5f} "
-                          f"mean {scores['val_mean']:.5f} (best {best_val:.5f})")
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{last['total']:.4g}")
-        # ---- checkpoint
-        if done % options.checkpoint_every == 0 or done == options.steps:
-            rng_state = _checkpoint_rng(device, context)  # every rank takes part in the gather
-            if context.is_main:
-                save_checkpoint(checkpoint_path, model, optimizer, done, meta, rng_state)
-    if bar is not None:
-        bar.close()
+                scores = self.validator.score(self.model, self.device)
+                if scores["val_mean"] < self.best_val:
+                    self.best_val = scores["val_mean"]
+                    save_checkpoint(self.out / "best.pt", self.model, None, done,
+                                    {**self.meta, "selected_by": "val_mean", **scores}, None)
+            self.tick, self.logged = time.perf_counter(), done
+            log_row(self.csv_path, done, losses, self.lr_of(step), rate, scores)
+            if validate_now and self.bar is not None:
+                self.bar.write(f"step {done}: validation intra {scores['val_intra']:.5f} cross "
+                               f"{scores['val_cross']:.5f} mean {scores['val_mean']:.5f} (best {self.best_val:.5f})")
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{losses['total']:.4g}")
 
-    # ---- report
-    summary = {"steps": options.steps, "start_step": start_step, "final_losses": last, "config": config.to_dict(),
-               "meta": meta, "parameters": sum(p.numel() for p in model.parameters()),
+
+def _finish(loop: _TrainingLoop, start_step: int, last: dict[str, float]) -> dict:
+    """The run's summary; rank 0 writes losses.png and run.json. Ends the process group train()
+    started (after a barrier under DDP)."""
+    options, context, out = loop.options, loop.context, loop.out
+    best_val = loop.best_val
+    summary = {"steps": options.steps, "start_step": start_step, "final_losses": last,
+               "config": loop.config.to_dict(), "meta": loop.meta,
+               "parameters": sum(p.numel() for p in loop.model.parameters()),
                "best_val_mean": best_val if np.isfinite(best_val) else None}
     if context.is_main:
-        plot_losses(csv_path, out / "losses.png")
+        plot_losses(loop.csv_path, out / "losses.png")
         (out / "run.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     if context.world_size > 1:
         dist.barrier()
