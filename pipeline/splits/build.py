@@ -4,7 +4,8 @@ the excluded pairs with their reasons."""
 
 from __future__ import annotations
 
-from typing import Mapping
+from dataclasses import dataclass
+from typing import Callable, Mapping
 
 import pandas as pd
 
@@ -52,9 +53,68 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
     character the spec does not name), :class:`SplitDatasetError` on a bad
     clip table or a character without topology.
     """
+    # ---- the clip table: frames per character and clip
     frames_of = _clip_frames(clips)
-    present = set(frames_of)
+    # ---- characters: training, test, absent optional and unlisted ones
+    characters = _split_characters(frames_of, topology, spec)
+    # ---- motions: the clips of the split's characters, held out as unseen or validation motions
+    motions = _split_motions(frames_of, characters.used, spec)
+    # ---- training clips, validation pairs, evaluation pairs and excluded pairs
+    training_clips = [{"character": c, "clip": m} for c in characters.train for m in motions.seen
+                      if m in frames_of[c]]
+    base_character = _base_character_of(spec, set(frames_of))
+    validation_pairs = _validation_pairs(motions, set(characters.train), topology, base_character)
+    scenarios, excluded = _evaluation_pairs(motions, set(characters.train), topology, base_character, spec)
+    # ---- the manifest, counted and checked
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "header": {
+            "spec_path": spec.path,
+            "spec_sha256": spec.sha256,
+            "dataset_id": dataset_id,
+            "counts": {},
+        },
+        "characters": {
+            "train": characters.train,
+            "test": characters.test,
+            "absent_optional": characters.absent_optional,
+            "ignored": characters.unlisted,
+        },
+        "topology": {c: topology[c] for c in characters.used},
+        "motions": {
+            "seen": motions.seen,
+            "unseen": sorted(motions.unseen),
+            "validation": sorted(motions.validation),
+            "excluded": sorted(motions.excluded_clips & motions.all_names),
+        },
+        "frames": motions.frames,
+        "training_clips": training_clips,
+        "scenarios": scenarios,
+        "validation": validation_pairs,
+        "excluded": excluded,
+        "missing_clips": _missing_clips(characters.used, motions),
+    }
+    manifest["header"]["counts"] = _counts(manifest)
+    validate_manifest(manifest)
+    return manifest
 
+
+@dataclass(frozen=True)
+class _SplitCharacters:
+    """The characters of a split (sorted lists): ``used`` = ``train`` + ``test``."""
+
+    train: list[str]
+    test: list[str]
+    used: list[str]
+    absent_optional: list[str]
+    unlisted: list[str]  # in the dataset, named by the spec neither way (manifest: "ignored")
+
+
+def _split_characters(frames_of: Mapping[str, Mapping[str, int]], topology: Mapping[str, str],
+                      spec: SplitSpec) -> _SplitCharacters:
+    """The spec's characters that the dataset has. Raises when a required one is absent, when
+    ``unlisted_characters = "error"`` meets an unlisted one, and when a used one has no topology."""
+    present = set(frames_of)
     for key, names in (("train_characters", spec.train_characters), ("test_characters", spec.test_characters)):
         absent = sorted(n for n in names if n not in present and n not in spec.optional_characters)
         if absent:
@@ -72,11 +132,30 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
     train = sorted(c for c in spec.train_characters if c in present)
     test = sorted(c for c in spec.test_characters if c in present)
     used = sorted(train + test)
-    absent_optional = sorted(listed - present)
     no_topology = [c for c in used if not isinstance(topology.get(c), str)]
     if no_topology:
         raise SplitDatasetError(f"no topology signature (string) for character(s) {', '.join(no_topology)}")
+    return _SplitCharacters(train, test, used, sorted(listed - present), unlisted)
 
+
+@dataclass(frozen=True)
+class _SplitMotions:
+    """The split's motions: ``frames`` (clip -> character -> frames, the used characters' clips
+    but the excluded ones), ``motions`` (its clips, sorted), and how they divide."""
+
+    frames: dict[str, dict[str, int]]
+    motions: list[str]
+    unseen: set[str]
+    validation: set[str]
+    seen: list[str]
+    excluded_clips: set[str]  # the spec's exclude_clips
+    all_names: set[str]       # every clip name of the used characters, excluded ones included
+
+
+def _split_motions(frames_of: Mapping[str, Mapping[str, int]], used: list[str], spec: SplitSpec) -> _SplitMotions:
+    """The used characters' clips (less ``exclude_clips``) divided into unseen, validation and
+    seen motions by the spec's rules. Raises when the spec names a clip no character has, or a
+    validation motion that is an unseen one."""
     excluded_clips = set(spec.exclude_clips)
     frames: dict[str, dict[str, int]] = {}  # clip -> character -> frames (used characters only)
     all_names: set[str] = set()
@@ -99,11 +178,14 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
     if clash:
         raise _spec_error(spec.path, "validation_motions.clips",
                           f"names unseen motion(s) {', '.join(clash)}: a validation motion is a held-out seen one")
-    validation_motions = choose_unseen_motions([m for m in motions if m not in unseen], spec.validation_motions)
-    seen = [m for m in motions if m not in unseen and m not in validation_motions]
-    train_set = set(train)
+    validation = choose_unseen_motions([m for m in motions if m not in unseen], spec.validation_motions)
+    seen = [m for m in motions if m not in unseen and m not in validation]
+    return _SplitMotions(frames, motions, unseen, validation, seen, excluded_clips, all_names)
 
-    training_clips = [{"character": c, "clip": m} for c in train for m in seen if m in frames_of[c]]
+
+def _base_character_of(spec: SplitSpec, present: set[str]) -> Callable[[str], str]:
+    """``name`` -> the character it is a split variant of (``name`` less one of the spec's
+    ``variant_suffixes``, when the dataset has that character), else ``name`` itself."""
 
     def base_character(name: str) -> str:
         for suffix in spec.variant_suffixes:
@@ -111,12 +193,16 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
                 return name[: -len(suffix)]
         return name
 
-    scenarios: dict[str, list[dict]] = {s: [] for s in SCENARIOS}
-    excluded: list[dict] = []
+    return base_character
+
+
+def _validation_pairs(motions: _SplitMotions, train_set: set[str], topology: Mapping[str, str],
+                      base_character: Callable[[str], str]) -> list[dict]:
+    """Model selection: pairs of training characters only, on the held-out seen (validation)
+    motions, for two different characters (not one and its split variant) of equal frame counts."""
     validation_pairs: list[dict] = []
-    for clip in sorted(validation_motions):
-        # Model selection: training characters only, on held-out seen motions.
-        per = {c: n for c, n in frames[clip].items() if c in train_set}
+    for clip in sorted(motions.validation):
+        per = {c: n for c, n in motions.frames[clip].items() if c in train_set}
         for target in sorted(per):
             for source in sorted(per):
                 if source == target or base_character(source) == base_character(target) or per[source] != per[target]:
@@ -125,14 +211,24 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
                 validation_pairs.append({"source_character": source, "source_clip": clip,
                                          "target_character": target, "kind": kind})
     validation_pairs.sort(key=_pair_sort_key)
-    for clip in motions:
-        if clip in validation_motions:
+    return validation_pairs
+
+
+def _evaluation_pairs(motions: _SplitMotions, train_set: set[str], topology: Mapping[str, str],
+                      base_character: Callable[[str], str],
+                      spec: SplitSpec) -> tuple[dict[str, list[dict]], list[dict]]:
+    """(scenario -> evaluation pairs, excluded pairs): every source -> target pair of two
+    characters with the clip, on every motion but the validation ones, each pair sorted into the
+    scenario of its target and clip, or excluded with its reason (:func:`_exclusion_reason`)."""
+    scenarios: dict[str, list[dict]] = {s: [] for s in SCENARIOS}
+    excluded: list[dict] = []
+    for clip in motions.motions:
+        if clip in motions.validation:
             continue
-        per = frames[clip]
+        per = motions.frames[clip]
         counts = sorted(set(per.values()))
-        clip_mismatch = spec.frame_mismatch == "clip" and len(counts) > 1
         for target in sorted(per):
-            scenario = _scenario(target in train_set, clip not in unseen)
+            scenario = _scenario(target in train_set, clip not in motions.unseen)
             for source in sorted(per):
                 if source == target:
                     continue
@@ -140,19 +236,8 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
                 pair = {"source_character": source, "source_clip": clip,
                         "target_character": target, "kind": kind}
                 fs, ft = per[source], per[target]
-                if base_character(source) == base_character(target):
-                    # A split variant carries its base character's exact motion (the split
-                    # only adds identity-rotation joints): a trivial pair for any method.
-                    reason = (f"same character: {source} and {target} are one character and its "
-                              f"split variant ({', '.join(spec.variant_suffixes)})")
-                elif fs != ft:
-                    reason = (f"frame counts differ: source {source} has {fs} frames, "
-                              f"target {target} has {ft} frames")
-                elif clip_mismatch:
-                    reason = (f"clip has different frame counts across characters "
-                              f"({', '.join(map(str, counts))}) and frame_mismatch = \"clip\"; "
-                              f"source {source} and target {target} both have {fs} frames")
-                else:
+                reason = _exclusion_reason(source, target, fs, ft, counts, base_character, spec)
+                if reason is None:
                     scenarios[scenario].append(pair)
                     continue
                 excluded.append({**pair, "scenario": scenario, "source_frames": fs,
@@ -160,41 +245,33 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
     for pairs in scenarios.values():
         pairs.sort(key=_pair_sort_key)
     excluded.sort(key=_pair_sort_key)
+    return scenarios, excluded
 
+
+def _exclusion_reason(source: str, target: str, fs: int, ft: int, counts: list[int],
+                      base_character: Callable[[str], str], spec: SplitSpec) -> str | None:
+    """Why the pair ``source`` -> ``target`` (``fs`` and ``ft`` frames; ``counts``: the clip's
+    frame counts across the split) is no evaluation pair, or None when it is one."""
+    if base_character(source) == base_character(target):
+        # A split variant carries its base character's exact motion (the split
+        # only adds identity-rotation joints): a trivial pair for any method.
+        return (f"same character: {source} and {target} are one character and its "
+                f"split variant ({', '.join(spec.variant_suffixes)})")
+    if fs != ft:
+        return (f"frame counts differ: source {source} has {fs} frames, "
+                f"target {target} has {ft} frames")
+    if spec.frame_mismatch == "clip" and len(counts) > 1:
+        return (f"clip has different frame counts across characters "
+                f"({', '.join(map(str, counts))}) and frame_mismatch = \"clip\"; "
+                f"source {source} and target {target} both have {fs} frames")
+    return None
+
+
+def _missing_clips(used: list[str], motions: _SplitMotions) -> dict[str, list[str]]:
+    """Per used character that lacks some of the split's motions: those motions."""
     missing_clips = {}
     for c in used:
-        lacking = [m for m in motions if c not in frames[m]]
+        lacking = [m for m in motions.motions if c not in motions.frames[m]]
         if lacking:
             missing_clips[c] = lacking
-
-    manifest = {
-        "format": MANIFEST_FORMAT,
-        "header": {
-            "spec_path": spec.path,
-            "spec_sha256": spec.sha256,
-            "dataset_id": dataset_id,
-            "counts": {},
-        },
-        "characters": {
-            "train": train,
-            "test": test,
-            "absent_optional": absent_optional,
-            "ignored": unlisted,
-        },
-        "topology": {c: topology[c] for c in used},
-        "motions": {
-            "seen": seen,
-            "unseen": sorted(unseen),
-            "validation": sorted(validation_motions),
-            "excluded": sorted(excluded_clips & all_names),
-        },
-        "frames": frames,
-        "training_clips": training_clips,
-        "scenarios": scenarios,
-        "validation": validation_pairs,
-        "excluded": excluded,
-        "missing_clips": missing_clips,
-    }
-    manifest["header"]["counts"] = _counts(manifest)
-    validate_manifest(manifest)
-    return manifest
+    return missing_clips
