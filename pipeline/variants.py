@@ -234,20 +234,14 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
     dataset relative to its height (``max_position_error``). Raises :class:`VariantError`
     (a bad spec, no test pairs, a clip whose ground truth moved by more than
     :data:`GROUND_TRUTH_TOLERANCE` of the height)."""
-    from .bvh_write import write_bvh
-    from .dataset import DatasetError, open_dataset
+    from .dataset import open_dataset
     from .ingest import ingest
     from .policy import load_policy
-    from .repose import ReposeError
-    from .splits import SplitError, read_manifest, write_manifest
 
     say = progress or (lambda message: None)
+    # ---- inputs: the variants, the manifest's pairs onto the test characters, a fresh OUT
     variants = load_variant_spec(spec)
-    try:
-        manifest = read_manifest(splits)
-        source = open_dataset(dataset)
-    except (SplitError, DatasetError) as error:
-        raise VariantError(str(error)) from None
+    manifest, source = _open_inputs(splits, dataset)
     pairs = target_test_pairs(manifest, limit)
     if not pairs:
         raise VariantError(f"{os.fspath(splits)}: no evaluation pairs onto the test characters "
@@ -258,11 +252,54 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
         if folder.exists():
             raise VariantError(f"{folder}: already exists; give a new or empty --out (the variant library "
                                "and dataset are built whole)")
+    # ---- library: the pairs' clips, each target's also on every variant, as BVH
+    needed = _clips_needed(pairs)
+    targets = sorted({p["target_character"] for _, p in pairs})
+    origin, written = _write_library(source, needed, targets, variants, library, spec, say)
+    # ---- dataset: the library ingested, its ground truth checked against the stored clips
+    say(f"ingesting {written} clips into {built} (auto policy, native frame rate)")
+    ingest([library], built, load_policy("auto"), fps=0, workers=workers)
+    rebuilt = open_dataset(built)
+    errors = _checked_ground_truth(source, rebuilt, origin, built, say)
+    # ---- manifests: unmodified.json and one per variant; the summary
+    manifests = _write_manifests(manifest, pairs, targets, variants, rebuilt, built, out, splits, spec)
+    summary = {"dataset": str(built), "source_dataset": os.fspath(dataset), "splits": os.fspath(splits),
+               "spec": os.fspath(spec), "variants": [asdict(v) for v in variants], "pairs": len(pairs),
+               "limit": limit, "clips_written": written, "manifests": manifests,
+               "max_position_error": errors}
+    (out / "variants.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return summary
+
+
+def _open_inputs(splits: str | os.PathLike, dataset: str | os.PathLike):
+    """(split manifest, source dataset); their errors as :class:`VariantError`."""
+    from .dataset import DatasetError, open_dataset
+    from .splits import SplitError, read_manifest
+
+    try:
+        return read_manifest(splits), open_dataset(dataset)
+    except (SplitError, DatasetError) as error:
+        raise VariantError(str(error)) from None
+
+
+def _clips_needed(pairs: list[tuple[str, dict]]) -> dict[str, set[str]]:
+    """Character -> the clips the pairs need of it (as a source or a target)."""
     needed: dict[str, set[str]] = {}
     for _, p in pairs:
         needed.setdefault(p["source_character"], set()).add(p["source_clip"])
         needed.setdefault(p["target_character"], set()).add(p["source_clip"])
-    targets = sorted({p["target_character"] for _, p in pairs})
+    return needed
+
+
+def _write_library(source, needed: dict[str, set[str]], targets: list[str], variants: list[Variant],
+                   library: Path, spec: str | os.PathLike,
+                   say: Callable[[str], None]) -> tuple[dict[str, tuple[str, str]], int]:
+    """Write ``library/<character>/<clip>.bvh`` for every needed clip, rebuilt from the stored
+    skeleton and motion, and each target's also on every variant (``<target>@<variant>``).
+    Returns (written character -> (stored character, variant name or ""), clips written)."""
+    from .bvh_write import write_bvh
+    from .dataset import DatasetError
+    from .repose import ReposeError
 
     origin: dict[str, tuple[str, str]] = {}  # written character -> (stored character, variant or "")
     written = 0
@@ -288,10 +325,13 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
                 origin[name] = (character, variant.name if variant else "")
                 written += 1
         say(f"{character}: {len(needed[character])} clips x {len(outputs)} rigs written")
-    say(f"ingesting {written} clips into {built} (auto policy, native frame rate)")
-    ingest([library], built, load_policy("auto"), fps=0, workers=workers)
-    rebuilt = open_dataset(built)
+    return origin, written
 
+
+def _checked_ground_truth(source, rebuilt, origin: dict[str, tuple[str, str]], built: Path,
+                          say: Callable[[str], None]) -> dict[str, float]:
+    """:func:`ground_truth_errors`; raises :class:`VariantError` when a character's clips moved
+    by more than :data:`GROUND_TRUTH_TOLERANCE` of its height."""
     errors = ground_truth_errors(source, rebuilt, origin)
     worst = max(errors.values())
     if worst > GROUND_TRUTH_TOLERANCE:
@@ -299,6 +339,15 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
         raise VariantError(f"{built}: the rebuilt clips of {bad} moved by {errors[bad]:.2g} of its height "
                            f"(more than {GROUND_TRUTH_TOLERANCE:g}); the ground truth would not be exact")
     say(f"ground truth: largest global-position change {worst:.2g} of the height")
+    return errors
+
+
+def _write_manifests(manifest, pairs: list[tuple[str, dict]], targets: list[str], variants: list[Variant],
+                     rebuilt, built: Path, out: Path, splits: str | os.PathLike,
+                     spec: str | os.PathLike) -> dict[str, str]:
+    """Write ``unmodified.json`` and ``<variant>.json`` (:func:`variant_manifest` on the rebuilt
+    dataset ``rebuilt``, at ``built``) into ``out``; returns name -> path."""
+    from .splits import write_manifest
 
     manifests = {}
     for variant in [None] + variants:
@@ -310,12 +359,7 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
         path = out / f"{name}.json"
         write_manifest(raw, path)
         manifests[name] = str(path)
-    summary = {"dataset": str(built), "source_dataset": os.fspath(dataset), "splits": os.fspath(splits),
-               "spec": os.fspath(spec), "variants": [asdict(v) for v in variants], "pairs": len(pairs),
-               "limit": limit, "clips_written": written, "manifests": manifests,
-               "max_position_error": errors}
-    (out / "variants.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    return summary
+    return manifests
 
 
 def ground_truth_errors(source, rebuilt, origin: dict[str, tuple[str, str]]) -> dict[str, float]:
