@@ -368,23 +368,151 @@ def _speed_ratios(results: list[dict]) -> dict[str, float]:
 
 
 def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, load_before: str) -> int:
+    """The benchmark after argument parsing: inputs, warm-up and agreement check, the measures'
+    rounds, the report (stdout), the JSON and the profile."""
     busy = hasattr(os, "getloadavg") and os.getloadavg()[0] > 0.5
-    import numpy as np
     import torch
-
-    from palum import retarget as R
-    from palum.data import CharacterBank
-    from palum.infer import RetargetJob, retarget_clips, window_starts
-    from palum.skeleton_batch import SkeletonInput
-    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
-    from pipeline.targets import TargetError, resolve_targets
 
     if args.threads:
         torch.set_num_threads(args.threads)
 
     checkpoint = _checkpoint_argument(args)  # first: the cheapest thing to get wrong
 
-    # ---- data
+    # ---- data, the model and the jobs of rows 1-2 (everything in memory before any timing)
+    bench = _prepare(args, tmp, checkpoint)
+    extra_devices = args.extra_device if args.extra_device is not None else (
+        ["cuda"] if torch.cuda.is_available() else [])
+    meta_out = _run_meta(args, argv, bench, extra_devices, load_before)
+    _announce(meta_out)
+
+    # ---- warm-up (not timed) and a check that every path computes the same thing
+    rss_start_mb = rss_mb()
+    check_n = min(4, len(bench.keys)) * len(bench.target_names)
+    agree, extra_models = _warm_up_and_check(bench, check_n, extra_devices)
+
+    # ---- the measures: rows 1-3, the 2-worker rows 4a-4c, row 5, the extra devices' rows
+    measures, balance = _process_measures(bench, meta_out)
+    worker_info: dict = {}
+    warm_client = None
+    if not args.no_dask:
+        warm_client, dask_measures = _dask_measures(bench, stack, worker_info, check_n, balance)
+        measures += dask_measures
+    measures += _copy_and_device_measures(bench, extra_devices, extra_models)
+
+    # ---- the rounds
+    def record_rss(m: Measure) -> None:
+        if m.rss_mb is None:
+            m.rss_mb = rss_mb()
+
+    run_rounds(measures, args.repeats, after_each=record_rss, label_width=50)
+    if warm_client is not None:
+        worker_info["warm_end"] = list(warm_client.run(_worker_memory).values())
+
+    # ---- results and the report
+    results = _results(measures, bench.extras)
+    ratios = _speed_ratios(results)
+    meta_out.update(seconds=time.perf_counter() - started, load_after=machine_load(), agreement=agree,
+                    main_peak_rss_mb=rss_mb(), main_rss_before_warmup_mb=rss_start_mb,
+                    dask_workers=worker_info)
+
+    _print_report(sys.stdout, meta_out, results, ratios, worker_info, agree, check_n, busy)
+
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps({"meta": meta_out, "results": results, "ratios": ratios},
+                                                  indent=1, default=str))
+        print(f"wrote {args.json_out}", file=sys.stderr)
+    if args.profile:
+        profile_library(lambda: bench.library("profile"), sys.stdout)
+    return 0
+
+
+@dataclass
+class _Bench:
+    """What every measure runs on, in memory before any timing: the dataset, the targets, the
+    (private copy of the) checkpoint and its model, the clip keys, the (character, clip, target)
+    pairs and the jobs of rows 1-2. Its methods are the measured paths (rows 1, 2 and 3-5);
+    ``extras`` collects, per library measure, its task seconds and last summary."""
+
+    args: argparse.Namespace
+    tmp: Path
+    dataset: object
+    targets: list[str]        # as given (--to, or the default target)
+    where: str                # the dataset's description in the report
+    checkpoint: Path          # the private copy
+    checkpoint_given: Path
+    model: object
+    window: int
+    overlap: int
+    keys: list[tuple[str, str]]
+    pairs: list[tuple[str, str, str]]
+    target_names: list[str]
+    jobs: list
+    frames: int
+    n_windows: int
+    extras: dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def n_clips(self) -> int:
+        return len(self.jobs)
+
+    def loop(self, device="cpu", mdl=None):
+        """Row 1: one ``retarget_clips([job])`` per clip x target."""
+        from palum.infer import retarget_clips
+
+        mdl = self.model if mdl is None else mdl
+        for job in self.jobs:
+            retarget_clips(mdl, [job], device=device)
+
+    def batched(self, device="cpu", mdl=None, subset=None):
+        """Row 2: one ``retarget_clips`` call on all jobs (or the first ``subset``)."""
+        from palum.infer import retarget_clips
+
+        mdl = self.model if mdl is None else mdl
+        return retarget_clips(mdl, self.jobs if subset is None else self.jobs[:subset],
+                              batch_size=self.args.infer_batch, device=device)
+
+    def library(self, key, *, workers=1, scheduler=None, method="palum", device="cpu", keep=False, run_pairs=None):
+        """Rows 3-5: ``retarget_library`` into a fresh temp dir (removed after); its wall time (and
+        the rows it wrote with ``keep``). Records the run's task seconds in ``extras[key]``."""
+        from palum import retarget as R
+
+        args, pairs = self.args, self.pairs
+        out = Path(tempfile.mkdtemp(prefix="run-", dir=self.tmp)) / "results"
+        task_seconds = []
+
+        def progress(report, state):
+            if report is not None:
+                task_seconds.append(report.seconds)
+        try:
+            t0 = time.perf_counter()
+            summary = R.retarget_library(self.dataset.root, self.targets, out,
+                                         checkpoint=self.checkpoint if method == "palum" else None,
+                                         method=method, pairs=run_pairs or pairs, workers=workers, scheduler=scheduler,
+                                         batch_clips=args.batch_clips, device=device, progress=progress,
+                                         infer_batch=args.infer_batch, foot_lock=args.foot_lock)
+            dt = time.perf_counter() - t0
+            expected = len(run_pairs or pairs)
+            if summary["rows"] != expected or summary["errors"]:
+                first = summary["error_rows"][0] if summary["error_rows"] else None
+                raise RuntimeError(f"{key}: retarget_library wrote {summary['rows']} rows ({summary['errors']} errors) "
+                                   f"of {expected}; first error: {first}")
+            rows = R.read_results(out) if keep else None
+        finally:
+            shutil.rmtree(out.parent, ignore_errors=True)
+        info = self.extras.setdefault(key, {"wall": [], "in_tasks": [], "summary": None})
+        info["wall"].append(dt)
+        info["in_tasks"].append(sum(task_seconds))
+        info["summary"] = {k: summary[k] for k in ("parts", "model_loads", "tasks_per_worker", "seconds")}
+        return (dt, rows) if keep else dt
+
+
+def _prepare(args, tmp: Path, checkpoint: Path | None) -> _Bench:
+    """The data (--dataset or the example), a private copy of the checkpoint (or an untrained
+    one), its model as row 3's in-process cache holds it, the resolved targets and the jobs."""
+    from palum import retarget as R
+    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
+    from palum.infer import window_starts
+
     dataset, sources, targets, where = _data_arguments(args, tmp)
     if args.untrained:
         checkpoint = untrained_checkpoint(tmp / f"untrained-{args.untrained}.pt", args.untrained, dataset)
@@ -403,6 +531,22 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     model, _ = R.cached_model(checkpoint, "cpu")  # the very object row 3 uses (the in-process cache)
     window = model.config.window
     overlap = min(16, window // 2)  # retarget_clips' default
+    target_inputs, target_names = _target_inputs(dataset, targets, encoder_id, encoder_dim)
+    pairs = [(c, k, t) for c, k in keys for t in target_names]  # targets by their resolved names
+    jobs = _jobs(dataset, encoder_id, keys, pairs, target_inputs)
+    n_windows = sum(len(window_starts(j.root_position.shape[0], window, overlap)) for j in jobs)
+    frames = sum(j.root_position.shape[0] for j in jobs)
+    return _Bench(args, tmp, dataset, targets, where, checkpoint, checkpoint_given, model, window, overlap, keys,
+                  pairs, target_names, jobs, frames, n_windows)
+
+
+def _target_inputs(dataset, targets: list[str], encoder_id: str, encoder_dim: int) -> tuple[dict, list[str]]:
+    """(resolved target name -> its ``SkeletonInput``, names embedded with the checkpoint's
+    encoder; the resolved names, in the order of the targets)."""
+    from palum import retarget as R
+    from palum.skeleton_batch import SkeletonInput
+    from pipeline.targets import TargetError, resolve_targets
+
     try:
         rigs = resolve_targets(targets, dataset)
         target_emb = R.target_name_embeddings(rigs, dataset, encoder_id, encoder_dim)
@@ -411,8 +555,15 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     target_inputs = {r.name: SkeletonInput(parents=r.skeleton.parents, offsets=r.skeleton.offsets,
                                            name_emb=target_emb[r.name], groups=r.groups,
                                            root_height=r.root_height, height=r.height) for r in rigs}
-    target_names = [r.name for r in rigs]
-    pairs = [(c, k, t) for c, k in keys for t in target_names]  # targets by their resolved names
+    return target_inputs, [r.name for r in rigs]
+
+
+def _jobs(dataset, encoder_id: str, keys: list[tuple[str, str]], pairs: list[tuple[str, str, str]],
+          target_inputs: dict) -> list:
+    """One ``RetargetJob`` per pair, its source clip read into memory."""
+    from palum.data import CharacterBank
+    from palum.infer import RetargetJob
+
     bank = CharacterBank.from_dataset(dataset, encoder_id, sorted({c for c, _ in keys}))
     wanted = set(keys)
     clips = {}
@@ -420,21 +571,23 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
                                    columns=("root_position", "rotation_6d")):
         if (clip.character, clip.clip) in wanted:
             clips[(clip.character, clip.clip)] = clip
-    jobs = [RetargetJob(bank.inputs[c], target_inputs[t], clips[(c, k)].root_position, clips[(c, k)].rotation_6d)
+    return [RetargetJob(bank.inputs[c], target_inputs[t], clips[(c, k)].root_position, clips[(c, k)].rotation_6d)
             for c, k, t in pairs]
-    n_clips = len(jobs)
-    n_windows = sum(len(window_starts(j.root_position.shape[0], window, overlap)) for j in jobs)
-    frames = sum(j.root_position.shape[0] for j in jobs)
 
-    extra_devices = args.extra_device if args.extra_device is not None else (
-        ["cuda"] if torch.cuda.is_available() else [])
+
+def _run_meta(args, argv, bench: _Bench, extra_devices: list[str], load_before: str) -> dict:
+    """The run's description (JSON ``meta``): the command, data, model, machine and code."""
+    import numpy as np
+    import torch
+
     cuda_name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    keys, model = bench.keys, bench.model
     meta_out = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
-        "dataset": where, "sources": sorted({c for c, _ in keys}), "targets": target_names,
-        "clips": len(keys), "results": n_clips, "windows": n_windows, "frames": frames,
-        "window": window, "overlap": overlap, "checkpoint": str(checkpoint_given),
+        "dataset": bench.where, "sources": sorted({c for c, _ in keys}), "targets": bench.target_names,
+        "clips": len(keys), "results": bench.n_clips, "windows": bench.n_windows, "frames": bench.frames,
+        "window": bench.window, "overlap": bench.overlap, "checkpoint": str(bench.checkpoint_given),
         "untrained": args.untrained, "config": model.config.to_dict(),
         "parameters": sum(p.numel() for p in model.parameters()),
         "repeats": args.repeats, "batch_clips": args.batch_clips, "infer_batch": args.infer_batch,
@@ -445,84 +598,65 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
         "torch_threads": torch.get_num_threads(), "cuda": cuda_name, "extra_devices": extra_devices,
         "palum_sha256": code_fingerprint("palum"), "git": git_state(), "load_before": load_before,
     }
-    model_note = f"untrained {args.untrained}" if args.untrained else _rel(checkpoint_given)
-    meta_out["model_note"] = model_note
-    print(f"{len(keys)} clips of {', '.join(meta_out['sources'])} -> {', '.join(target_names)} = {n_clips} results, "
-          f"{frames} frames, {n_windows} windows of {window} frames; model {model_note} "
-          f"({meta_out['parameters']:,} parameters); {args.repeats} rounds; {meta_out['cpu_model']}, "
+    meta_out["model_note"] = f"untrained {args.untrained}" if args.untrained else _rel(bench.checkpoint_given)
+    return meta_out
+
+
+def _announce(meta_out: dict) -> None:
+    """One line on stderr: what is timed, on what."""
+    print(f"{meta_out['clips']} clips of {', '.join(meta_out['sources'])} -> {', '.join(meta_out['targets'])} = "
+          f"{meta_out['results']} results, {meta_out['frames']} frames, {meta_out['windows']} windows of "
+          f"{meta_out['window']} frames; model {meta_out['model_note']} "
+          f"({meta_out['parameters']:,} parameters); {meta_out['repeats']} rounds; {meta_out['cpu_model']}, "
           f"{meta_out['cpu_count']} CPUs, torch {meta_out['torch_threads']} threads; "
-          f"cuda: {cuda_name or 'not available'}",
+          f"cuda: {meta_out['cuda'] or 'not available'}",
           file=sys.stderr, flush=True)
 
-    # ---- the measures
-    def loop(device="cpu", mdl=model):
-        for job in jobs:
-            retarget_clips(mdl, [job], device=device)
 
-    def batched(device="cpu", mdl=model, subset=None):
-        return retarget_clips(mdl, jobs if subset is None else jobs[:subset], batch_size=args.infer_batch,
-                              device=device)
+def _max_diff(a, b) -> float:
+    import numpy as np
 
-    extras: dict[str, dict] = {}  # per measure: task seconds outside/inside, last summary
+    return max(float(np.abs(np.asarray(x, np.float32).reshape(-1) - np.asarray(y, np.float32).reshape(-1)).max())
+               for x, y in zip(a, b))
 
-    def library(key, *, workers=1, scheduler=None, method="palum", device="cpu", keep=False, run_pairs=None):
-        out = Path(tempfile.mkdtemp(prefix="run-", dir=tmp)) / "results"
-        task_seconds = []
 
-        def progress(report, state):
-            if report is not None:
-                task_seconds.append(report.seconds)
-        try:
-            t0 = time.perf_counter()
-            summary = R.retarget_library(dataset.root, targets, out,
-                                         checkpoint=checkpoint if method == "palum" else None,
-                                         method=method, pairs=run_pairs or pairs, workers=workers, scheduler=scheduler,
-                                         batch_clips=args.batch_clips, device=device, progress=progress,
-                                         infer_batch=args.infer_batch, foot_lock=args.foot_lock)
-            dt = time.perf_counter() - t0
-            expected = len(run_pairs or pairs)
-            if summary["rows"] != expected or summary["errors"]:
-                first = summary["error_rows"][0] if summary["error_rows"] else None
-                raise RuntimeError(f"{key}: retarget_library wrote {summary['rows']} rows ({summary['errors']} errors) "
-                                   f"of {expected}; first error: {first}")
-            rows = R.read_results(out) if keep else None
-        finally:
-            shutil.rmtree(out.parent, ignore_errors=True)
-        info = extras.setdefault(key, {"wall": [], "in_tasks": [], "summary": None})
-        info["wall"].append(dt)
-        info["in_tasks"].append(sum(task_seconds))
-        info["summary"] = {k: summary[k] for k in ("parts", "model_loads", "tasks_per_worker", "seconds")}
-        return (dt, rows) if keep else dt
+def _warm_up_and_check(bench: _Bench, check_n: int, extra_devices: list[str]) -> tuple[dict, dict]:
+    """Run rows 1, 2, 3 and 5 (and the extra devices' 2 and 3) once on the first ``check_n``
+    results, untimed; (agreement: max |difference| of each path vs row 1, the extra devices'
+    models)."""
+    from palum import retarget as R
+    from palum.infer import retarget_clips
 
-    # ---- warm-up (not timed) and a check that every path computes the same thing
-    rss_start_mb = rss_mb()
-    check_n = min(4, len(keys)) * len(target_names)
+    pairs = bench.pairs
     print("warm-up and agreement check ...", file=sys.stderr, flush=True)
-    ref = [retarget_clips(model, [j])[0] for j in jobs[:check_n]]
-    together = batched(subset=check_n)
-    _, lib_rows = library("warmup", keep=True, run_pairs=pairs[:check_n])
-    library("warmup", method="copy", run_pairs=pairs[:check_n])
-
-    def max_diff(a, b):
-        return max(float(np.abs(np.asarray(x, np.float32).reshape(-1) - np.asarray(y, np.float32).reshape(-1)).max())
-                   for x, y in zip(a, b))
+    ref = [retarget_clips(bench.model, [j])[0] for j in bench.jobs[:check_n]]
+    together = bench.batched(subset=check_n)
+    _, lib_rows = bench.library("warmup", keep=True, run_pairs=pairs[:check_n])
+    bench.library("warmup", method="copy", run_pairs=pairs[:check_n])
     agree = {
-        "batched_vs_loop": max(max_diff([r.root_position, r.rotation_6d], [s.root_position, s.rotation_6d])
+        "batched_vs_loop": max(_max_diff([r.root_position, r.rotation_6d], [s.root_position, s.rotation_6d])
                                for r, s in zip(ref, together)),
-        "library_vs_loop": max(max_diff([r.root_position, r.rotation_6d], [row["root_position"], row["rotation_6d"]])
+        "library_vs_loop": max(_max_diff([r.root_position, r.rotation_6d], [row["root_position"], row["rotation_6d"]])
                                for r, row in zip(ref, lib_rows)),
     }
     extra_models = {}
     for dev in extra_devices:
-        extra_models[dev] = R.cached_model(checkpoint, dev)[0]
-        on_dev = batched(device=dev, mdl=extra_models[dev], subset=check_n)
-        library(f"warmup-{dev}", device=dev, run_pairs=pairs[:check_n])
+        extra_models[dev] = R.cached_model(bench.checkpoint, dev)[0]
+        on_dev = bench.batched(device=dev, mdl=extra_models[dev], subset=check_n)
+        bench.library(f"warmup-{dev}", device=dev, run_pairs=pairs[:check_n])
         agree[f"batched_{dev}_vs_loop_cpu"] = max(
-            max_diff([r.root_position, r.rotation_6d], [s.root_position, s.rotation_6d]) for r, s in zip(ref, on_dev))
-    extras.pop("warmup", None)
+            _max_diff([r.root_position, r.rotation_6d], [s.root_position, s.rotation_6d]) for r, s in zip(ref, on_dev))
+    bench.extras.pop("warmup", None)
     print("  max |difference| over the check's results (root_position, rotation_6d): "
           + ", ".join(f"{k} {v:.2e}" for k, v in agree.items()), file=sys.stderr, flush=True)
+    return agree, extra_models
 
+
+def _process_measures(bench: _Bench, meta_out: dict) -> tuple[list[Measure], str]:
+    """Rows 1-3 (this process), and the 2-worker balance note of rows 4a-4c; records the task
+    sizes in ``meta_out``."""
+    args, keys = bench.args, bench.keys
+    n_clips, n_windows = bench.n_clips, bench.n_windows
     task_sizes = [min(args.batch_clips, len(keys) - i) for i in range(0, len(keys), args.batch_clips)]
     # 2 workers take tasks in order as they free up; with equal clip cost, the busier one does at least this:
     loads = [0, 0]
@@ -531,70 +665,83 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
     balance = f"tasks of {'+'.join(map(str, task_sizes))} clips: at most {len(keys) / max(loads):.2f}x over 1 worker"
     meta_out["task_sizes"] = task_sizes
     measures = [
-        Measure("loop", "1. loop: retarget_clips per clip (baseline)", n_clips, n_windows, loop,
+        Measure("loop", "1. loop: retarget_clips per clip (baseline)", n_clips, n_windows, bench.loop,
                 "model loaded before; clips in memory; one retarget_clips([job]) per clip x target"),
         Measure("batched", f"2. one process, batched (infer batch {args.infer_batch})", n_clips, n_windows,
-                lambda: (batched(), None)[1],
+                lambda: (bench.batched(), None)[1],
                 "as 1, one retarget_clips(all jobs) call"),
-        Measure("library_w1", "3. retarget_library workers=1", n_clips, n_windows, lambda: library("library_w1"),
+        Measure("library_w1", "3. retarget_library workers=1", n_clips, n_windows,
+                lambda: bench.library("library_w1"),
                 f"in this process; batch_clips {args.batch_clips} ({meta_out['tasks']} tasks); reads shards, FK, "
                 "writes Parquet parts into a fresh temp dir; model cached in-process"),
     ]
-    worker_info: dict = {}
+    return measures, balance
+
+
+class _CloseNote:
+    """Row 4b's note, filled in after the rounds: how long closing the started clusters took."""
+
+    def __init__(self, closes: list[float]):
+        self.closes = closes
+
+    def __str__(self):
+        closes = self.closes
+        return (f"close takes best {min(closes):.2f}s / median {statistics.median(closes):.2f}s more"
+                if closes else "")
+
+
+def _dask_measures(bench: _Bench, stack: contextlib.ExitStack, worker_info: dict, check_n: int,
+                   balance: str) -> tuple[object, list[Measure]]:
+    """Rows 4a-4c, and the pre-started cluster of 4c (closed by ``stack``): workers with palum
+    imported and the model loaded, warmed up once. Returns (its client, the measures)."""
+    from dask.distributed import Client
+
+    n_clips, n_windows, checkpoint = bench.n_clips, bench.n_windows, bench.checkpoint
     closes: list[float] = []
-    if not args.no_dask:
-        from dask.distributed import Client
+    # The pre-started cluster of 4c: workers with palum imported and the model loaded.
+    worker_threads = max(1, (os.cpu_count() or 1) // 2)  # what retarget_library gives its own 2 workers
+    warm = stack.enter_context(new_cluster())
+    warm_client = stack.enter_context(Client(warm))
+    warm_client.wait_for_workers(2)
+    worker_info["warm_start"] = list(warm_client.run(_warm_worker, str(checkpoint), "cpu", worker_threads).values())
+    default_threads = sorted({w["torch_threads_default"] for w in worker_info["warm_start"]})
+    bench.library("warmup", scheduler=warm.scheduler_address, run_pairs=bench.pairs[:check_n])
+    bench.extras.pop("warmup", None)
+    return warm_client, [
+        Measure("library_w2", "4a. retarget_library workers=2 (incl. cluster start)", n_clips, n_windows,
+                lambda: bench.library("library_w2", workers=2),
+                f"starts and closes its own LocalCluster(2 processes); worker imports and model loads included; "
+                f"{balance}"),
+        Measure("cluster_start", "4b. LocalCluster(2) start (Client ready)", 0, 0,
+                lambda: time_cluster_start(closes), _CloseNote(closes)),
+        Measure("library_w2_warm", "4c. retarget_library workers=2 (pre-started cluster)", n_clips, n_windows,
+                lambda: bench.library("library_w2_warm", scheduler=warm.scheduler_address),
+                f"scheduler=address of a started LocalCluster(2) with palum imported, the model loaded and "
+                f"torch set to {worker_threads} thread(s) per worker, what 4a's workers get (a worker's own "
+                f"default: {', '.join(map(str, default_threads))}; retarget_library leaves it as it is with "
+                f"scheduler=): start-up excluded"),
+    ]
 
-        def start():
-            return time_cluster_start(closes)
 
-        # The pre-started cluster of 4c: workers with palum imported and the model loaded.
-        worker_threads = max(1, (os.cpu_count() or 1) // 2)  # what retarget_library gives its own 2 workers
-        warm = stack.enter_context(new_cluster())
-        warm_client = stack.enter_context(Client(warm))
-        warm_client.wait_for_workers(2)
-        worker_info["warm_start"] = list(warm_client.run(_warm_worker, str(checkpoint), "cpu", worker_threads).values())
-        default_threads = sorted({w["torch_threads_default"] for w in worker_info["warm_start"]})
-        library("warmup", scheduler=warm.scheduler_address, run_pairs=pairs[:check_n])
-        extras.pop("warmup", None)
-
-        class StartNote:  # filled in after the rounds
-            def __str__(self):
-                return (f"close takes best {min(closes):.2f}s / median {statistics.median(closes):.2f}s more"
-                        if closes else "")
-        measures += [
-            Measure("library_w2", "4a. retarget_library workers=2 (incl. cluster start)", n_clips, n_windows,
-                    lambda: library("library_w2", workers=2),
-                    f"starts and closes its own LocalCluster(2 processes); worker imports and model loads included; "
-                    f"{balance}"),
-            Measure("cluster_start", "4b. LocalCluster(2) start (Client ready)", 0, 0, start, StartNote()),
-            Measure("library_w2_warm", "4c. retarget_library workers=2 (pre-started cluster)", n_clips, n_windows,
-                    lambda: library("library_w2_warm", scheduler=warm.scheduler_address),
-                    f"scheduler=address of a started LocalCluster(2) with palum imported, the model loaded and "
-                    f"torch set to {worker_threads} thread(s) per worker, what 4a's workers get (a worker's own "
-                    f"default: {', '.join(map(str, default_threads))}; retarget_library leaves it as it is with "
-                    f"scheduler=): start-up excluded"),
-        ]
-    measures.append(Measure("copy_w1", "5. retarget_library --method copy workers=1", n_clips, n_windows,
-                            lambda: library("copy_w1", method="copy"),
-                            "no model: the machinery (read shards, copy rotations, FK, write parts); "
-                            "windows/s is nominal"))
+def _copy_and_device_measures(bench: _Bench, extra_devices: list[str], extra_models: dict) -> list[Measure]:
+    """Row 5 (the copy method) and rows 2 and 3 again on each extra device."""
+    n_clips, n_windows = bench.n_clips, bench.n_windows
+    measures = [Measure("copy_w1", "5. retarget_library --method copy workers=1", n_clips, n_windows,
+                        lambda: bench.library("copy_w1", method="copy"),
+                        "no model: the machinery (read shards, copy rotations, FK, write parts); "
+                        "windows/s is nominal")]
     for dev in extra_devices:
         measures += [
             Measure(f"batched_{dev}", f"2-{dev}. one process, batched, device={dev}", n_clips, n_windows,
-                    (lambda d=dev: (batched(device=d, mdl=extra_models[d]), None)[1])),
+                    (lambda d=dev: (bench.batched(device=d, mdl=extra_models[d]), None)[1])),
             Measure(f"library_w1_{dev}", f"3-{dev}. retarget_library workers=1, device={dev}", n_clips, n_windows,
-                    (lambda d=dev: library(f"library_w1_{d}", device=d))),
+                    (lambda d=dev: bench.library(f"library_w1_{d}", device=d))),
         ]
+    return measures
 
-    def record_rss(m: Measure) -> None:
-        if m.rss_mb is None:
-            m.rss_mb = rss_mb()
 
-    run_rounds(measures, args.repeats, after_each=record_rss, label_width=50)
-    if not args.no_dask:
-        worker_info["warm_end"] = list(warm_client.run(_worker_memory).values())
-
+def _results(measures: list[Measure], extras: dict[str, dict]) -> list[dict]:
+    """The table's rows (:func:`as_row`), the library rows with their task seconds and summary."""
     results = [as_row(m) for m in measures]
     for r in results:
         info = extras.get(r["key"])
@@ -603,20 +750,7 @@ def _run(args, argv, tmp: Path, stack: contextlib.ExitStack, started: float, loa
             r["task_seconds_sum"] = info["in_tasks"]
             r["library"] = info["summary"]
             r["seconds_outside_tasks_median"] = statistics.median(outside)
-    ratios = _speed_ratios(results)
-    meta_out.update(seconds=time.perf_counter() - started, load_after=machine_load(), agreement=agree,
-                    main_peak_rss_mb=rss_mb(), main_rss_before_warmup_mb=rss_start_mb,
-                    dask_workers=worker_info)
-
-    _print_report(sys.stdout, meta_out, results, ratios, worker_info, agree, check_n, busy)
-
-    if args.json_out:
-        Path(args.json_out).write_text(json.dumps({"meta": meta_out, "results": results, "ratios": ratios},
-                                                  indent=1, default=str))
-        print(f"wrote {args.json_out}", file=sys.stderr)
-    if args.profile:
-        profile_library(lambda: library("profile"), sys.stdout)
-    return 0
+    return results
 
 
 def _print_report(out, meta_out: dict, results: list[dict], ratios: dict, worker_info: dict, agree: dict,
