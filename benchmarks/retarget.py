@@ -552,9 +552,7 @@ def _target_inputs(dataset, targets: list[str], encoder_id: str, encoder_dim: in
         target_emb = R.target_name_embeddings(rigs, dataset, encoder_id, encoder_dim)
     except (TargetError, R.RetargetError) as error:
         raise BenchError(str(error)) from None
-    target_inputs = {r.name: SkeletonInput(parents=r.skeleton.parents, offsets=r.skeleton.offsets,
-                                           name_emb=target_emb[r.name], groups=r.groups,
-                                           root_height=r.root_height, height=r.height) for r in rigs}
+    target_inputs = {r.name: SkeletonInput.from_rig(r, target_emb[r.name]) for r in rigs}
     return target_inputs, [r.name for r in rigs]
 
 

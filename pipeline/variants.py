@@ -188,8 +188,8 @@ def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str,
     the manifest's excluded pairs onto the targets (renamed the same way), all of them even when
     ``pairs`` is limited."""
     from .splits import SCENARIOS
-    from .splits.base import _pair_sort_key
-    from .splits.validate import _counts
+    from .splits.base import pair_sort_key
+    from .splits.validate import manifest_counts
 
     raw = json.loads(json.dumps(manifest.raw))
     renamed = {t: v for t, v in targets.items() if v != t}
@@ -199,7 +199,7 @@ def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str,
         pair["target_character"] = targets[pair["target_character"]]
         scenarios[scenario].append(pair)
     for s in SCENARIOS:
-        scenarios[s].sort(key=_pair_sort_key)
+        scenarios[s].sort(key=pair_sort_key)
     raw["scenarios"] = scenarios
     raw["excluded"] = [dict(e, target_character=targets[e["target_character"]]) for e in raw["excluded"]
                        if e["target_character"] in targets]
@@ -214,7 +214,7 @@ def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str,
             raw["missing_clips"][new] = list(raw["missing_clips"][old])
     header = raw["header"]
     header.update(dataset_id=dataset_id, dataset_path=dataset_path, variant=note)
-    header["counts"] = _counts(raw)
+    header["counts"] = manifest_counts(raw)
     return raw
 
 

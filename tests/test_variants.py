@@ -19,7 +19,7 @@ from palum.evaluate import limit_pairs, manifest_pairs
 from pipeline.dataset import open_dataset
 from pipeline.repose import limb_elevation
 from pipeline.splits import SplitManifest, read_manifest
-from pipeline.splits.validate import _counts
+from pipeline.splits.validate import manifest_counts
 from pipeline.synthetic import build_example_dataset
 from pipeline.variants import (
     VariantError, build_variants, load_variant_spec, target_test_pairs, variant_manifest,
@@ -98,7 +98,7 @@ def test_excluded_pairs_onto_test_characters_follow_the_target(example):
     moved = raw["scenarios"]["uc+sm"].pop(0)
     raw["excluded"].append({**moved, "scenario": "uc+sm", "reason": "frame counts differ (made up)",
                             "source_frames": 60, "target_frames": 61})
-    raw["header"]["counts"] = _counts(raw)
+    raw["header"]["counts"] = manifest_counts(raw)
     manifest = SplitManifest(raw)
     pairs = target_test_pairs(manifest)
     variant = SplitManifest(variant_manifest(manifest, pairs, {"Stretch_m": "Stretch_m@x"}, "id", "ds", {}))

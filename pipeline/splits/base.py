@@ -40,5 +40,5 @@ def _scenario(target_seen: bool, motion_seen: bool) -> str:
     return ("sc" if target_seen else "uc") + "+" + ("sm" if motion_seen else "um")
 
 
-def _pair_sort_key(p: Mapping[str, Any]) -> tuple:
+def pair_sort_key(p: Mapping[str, Any]) -> tuple:
     return (p["target_character"], p["source_clip"], p["source_character"])

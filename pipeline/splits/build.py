@@ -9,9 +9,9 @@ from typing import Callable, Mapping
 
 import pandas as pd
 
-from .base import MANIFEST_FORMAT, SCENARIOS, SplitDatasetError, _pair_sort_key, _scenario
+from .base import MANIFEST_FORMAT, SCENARIOS, SplitDatasetError, pair_sort_key, _scenario
 from .spec import SplitSpec, _spec_error, choose_unseen_motions
-from .validate import _counts, validate_manifest
+from .validate import manifest_counts, validate_manifest
 
 
 def _clip_frames(clips: pd.DataFrame) -> dict[str, dict[str, int]]:
@@ -94,7 +94,7 @@ def build_split_manifest(clips: pd.DataFrame, topology: Mapping[str, str], spec:
         "excluded": excluded,
         "missing_clips": _missing_clips(characters.used, motions),
     }
-    manifest["header"]["counts"] = _counts(manifest)
+    manifest["header"]["counts"] = manifest_counts(manifest)
     validate_manifest(manifest)
     return manifest
 
@@ -210,7 +210,7 @@ def _validation_pairs(motions: _SplitMotions, train_set: set[str], topology: Map
                 kind = "intra" if topology[source] == topology[target] else "cross"
                 validation_pairs.append({"source_character": source, "source_clip": clip,
                                          "target_character": target, "kind": kind})
-    validation_pairs.sort(key=_pair_sort_key)
+    validation_pairs.sort(key=pair_sort_key)
     return validation_pairs
 
 
@@ -243,8 +243,8 @@ def _evaluation_pairs(motions: _SplitMotions, train_set: set[str], topology: Map
                 excluded.append({**pair, "scenario": scenario, "source_frames": fs,
                                  "target_frames": ft, "reason": reason})
     for pairs in scenarios.values():
-        pairs.sort(key=_pair_sort_key)
-    excluded.sort(key=_pair_sort_key)
+        pairs.sort(key=pair_sort_key)
+    excluded.sort(key=pair_sort_key)
     return scenarios, excluded
 
 

@@ -6,11 +6,12 @@ from __future__ import annotations
 from typing import Any, Mapping, Sequence
 
 from .base import (
-    KINDS, MANIFEST_FORMAT, SCENARIOS, SplitManifestError, _PAIR_KEYS, _pair_sort_key, _scenario,
+    KINDS, MANIFEST_FORMAT, SCENARIOS, SplitManifestError, _PAIR_KEYS, pair_sort_key, _scenario,
 )
 
 
-def _counts(manifest: Mapping[str, Any]) -> dict:
+def manifest_counts(manifest: Mapping[str, Any]) -> dict:
+    """The ``header.counts`` a manifest must record: pairs per scenario and kind, and the totals."""
     pairs = {}
     for s in SCENARIOS:
         per_kind = {k: 0 for k in KINDS}
@@ -290,8 +291,8 @@ class _InvariantCheck:
             pairs = scenarios.get(s, [])
             for p in pairs:
                 self._pair(s, p, evaluated)
-            if [_pair_sort_key(p) for p in pairs if set(p) == set(_PAIR_KEYS)] != sorted(
-                    _pair_sort_key(p) for p in pairs if set(p) == set(_PAIR_KEYS)):
+            if [pair_sort_key(p) for p in pairs if set(p) == set(_PAIR_KEYS)] != sorted(
+                    pair_sort_key(p) for p in pairs if set(p) == set(_PAIR_KEYS)):
                 self.fail(f"{s}: pairs are not sorted by (target_character, source_clip, source_character)")
         return evaluated
 
@@ -344,7 +345,7 @@ class _InvariantCheck:
     def counts(self) -> None:
         """``header.counts`` equal to the counts of the manifest's contents."""
         try:
-            expected_counts = _counts(self.manifest)
+            expected_counts = manifest_counts(self.manifest)
         except (KeyError, TypeError) as exc:
             self.fail(f"cannot count pairs: {exc}")
         else:
