@@ -264,6 +264,21 @@ def _plan_counts(results: Path, part_names: list[str], rows: list[tuple], rigs: 
     return counts, error_rows
 
 
+def _results_manifest(run_id: str, method: str, setup: _ModelSetup, dataset, rigs: list[Rig], selection: dict,
+                      batch_clips: int, common: dict, part_names: list[str]) -> dict:
+    """RESULTS/manifest.json of a run (without ``complete`` and ``counts``, which come after it)."""
+    return {
+        "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
+        "checkpoint": {"path": str(setup.path) if setup.path else None, "id": setup.id},
+        "checkpoint_id": setup.id, "name_encoder_id": setup.encoder_id,
+        "dataset": {"path": str(dataset.root.resolve()), "id": dataset.dataset_id},
+        "targets": [r.name for r in rigs], "target_sources": {r.name: r.origin for r in rigs},
+        "selection": selection, "batch_clips": batch_clips, "foot_lock": common["foot_lock"],
+        "t_pose": common["t_pose"], "role_names": common["role_names"], "parts": part_names,
+        "versions": _versions(),
+    }
+
+
 def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path], out: str | Path, *,
                      checkpoint: str | Path | None = None, method: str = "palum",
                      characters: Iterable[str] | None = None, clips_glob: str | None = None,
@@ -301,12 +316,13 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     rows, by_key = select_rows(dataset, rigs, characters, clips_glob, pairs)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
+    palum = method == "palum"
     common = dict(results=str(results.resolve()), dataset=str(dataset.root.resolve()), method=method,
                   checkpoint=str(setup.path) if setup.path else None, checkpoint_id=setup.id,
                   encoder_id=setup.encoder_id, device=device, targets={r.name: r for r in rigs},
-                  target_name_emb=target_name_emb, infer_batch=infer_batch,
-                  torch_threads=threads, foot_lock=bool(foot_lock and method == "palum"),
-                  t_pose=bool(t_pose and method == "palum"), role_names=bool(role_names and method == "palum"))
+                  target_name_emb=target_name_emb, infer_batch=infer_batch, torch_threads=threads,
+                  foot_lock=bool(foot_lock and palum), t_pose=bool(t_pose and palum),
+                  role_names=bool(role_names and palum))
     tasks = plan_tasks(rows, by_key, rigs, batch_clips, common)
     part_names = [t.part for t in tasks]
     run_id = stable_hash(part_names)[:16]
@@ -317,19 +333,10 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         _check_same_plan(results, run_id, part_names)
         remove_stale_temporaries(results, RESULTS_FILES)
         write_targets(results, [r.row() for r in rigs])
-        manifest = {
-            "format": RESULTS_FORMAT, "run_id": run_id, "method": method,
-            "checkpoint": {"path": str(setup.path) if setup.path else None, "id": setup.id},
-            "checkpoint_id": setup.id, "name_encoder_id": setup.encoder_id,
-            "dataset": {"path": str(dataset.root.resolve()), "id": dataset.dataset_id},
-            "targets": [r.name for r in rigs], "target_sources": {r.name: r.origin for r in rigs},
-            "selection": {"characters": list(characters) if characters is not None else None,
-                          "clips_glob": clips_glob, "pairs": pairs is not None},
-            "batch_clips": batch_clips, "foot_lock": common["foot_lock"], "t_pose": common["t_pose"],
-            "role_names": common["role_names"],
-            "parts": part_names,
-            "versions": _versions(),
-        }
+        selection = {"characters": list(characters) if characters is not None else None,
+                     "clips_glob": clips_glob, "pairs": pairs is not None}
+        manifest = _results_manifest(run_id, method, setup, dataset, rigs, selection, batch_clips, common,
+                                     part_names)
         write_manifest(results, {**manifest, "complete": False})
 
         # ---- run what is missing
@@ -344,10 +351,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
             "results": str(results), "method": method, "checkpoint": manifest["checkpoint"]["path"],
             "checkpoint_id": setup.id, "dataset": str(dataset.root), "dataset_id": dataset.dataset_id,
             **{k: v for k, v in counts.items() if k != "targets"}, "targets": [r.name for r in rigs],
-            "error_rows": error_rows,
-            "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
-            "clips_retargeted": state.clips_done, "model_loads": model_loads,
-            "names_embedded": setup.names_embedded,
+            "error_rows": error_rows, "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
+            "clips_retargeted": state.clips_done, "model_loads": model_loads, "names_embedded": setup.names_embedded,
             "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
             "clips_per_s": state.clips_done / max(seconds, 1e-9),
         }

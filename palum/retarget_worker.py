@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import collections
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -254,85 +254,119 @@ def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
 
 def compute_rows(task: RetargetTask) -> list[dict]:
     """The task's result rows, in plan order (clip by clip, targets in order)."""
-    from .baselines import copy_rotation_plan, copy_rotation_retarget
-    from .infer import RetargetJob
-
     dataset = _dataset(task.dataset)
     clips, problems = _load_clips(dataset, task.clips)
-    sources: dict[str, _Source | str] = {}
+    sources: dict[str, _Source | str] = {}  # character -> its source, or why it cannot be one
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
-    copy_plans: dict[tuple[str, str], object] = {}  # (character, target) -> palum.baselines.CopyPlan
-    jobs, job_keys, job_contexts = [], [], []
-    t_posed_targets: dict = {}  # target name -> palum.rest_pose.TPosed
+    pending = _ModelJobs()
+    # ---- each clip: copied at once (copy), or queued for the model (palum)
     for item in task.clips:
         key = (item.character, item.clip)
-        reason = problems.get(key)
-        if reason is None:
-            reason = _clip_problem(clips[key])
-        if reason is None:
-            if item.character not in sources:
-                try:
-                    sources[item.character] = _source(dataset, item.character,
-                                                      task.encoder_id if task.method == "palum" else None,
-                                                      task.role_names)
-                except Exception as error:
-                    sources[item.character] = f"source character {item.character!r}: {_reason(error)}"
-            source = sources[item.character]
-            reason = source if isinstance(source, str) else None
-        if reason is not None:
-            for target in item.targets:
-                outputs[(*key, target)] = reason
+        source = _source_or_reason(dataset, task, item, clips, problems, sources)
+        if isinstance(source, str):
+            outputs.update({(*key, target): source for target in item.targets})
             continue
-        clip = clips[key]
         for target_name in item.targets:
-            target = task.targets[target_name]
             row_key = (*key, target_name)
             try:
-                if task.method == "copy":
-                    if (item.character, target_name) not in copy_plans:
-                        copy_plans[(item.character, target_name)] = copy_rotation_plan(source.rig.skeleton,
-                                                                                       target.skeleton)
-                    outputs[row_key] = copy_rotation_retarget(
-                        source.rig.skeleton, target.skeleton, clip.root_position, clip.rotation_6d,
-                        source.rig.root_height, target.root_height, plan=copy_plans[(item.character, target_name)])
-                else:
-                    source_pose, target_pose = _model_rigs(source, target, task, t_posed_targets)
-                    jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
-                                            source_pose.to_model(clip.rotation_6d)))
-                    job_keys.append(row_key)
-                    job_contexts.append((source, clip, target, target_pose))
+                _copy_or_queue(task, source, clips[key], task.targets[target_name], row_key, outputs, pending)
             except Exception as error:
                 outputs[row_key] = _reason(error)
-    if jobs:
-        model, _ = cached_model(task.checkpoint, task.device)
-        outputs.update(_infer(model, jobs, job_keys, task))
-        for key, (_, _, _, target_pose) in zip(job_keys, job_contexts):  # back onto the target's rest pose
-            if not isinstance(outputs[key], str):
-                outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
-        if task.foot_lock:
-            _lock_feet(outputs, job_keys, job_contexts)
-
+    # ---- the model over every queued job at once, back onto the targets' rest poses, feet locked
+    if pending.jobs:
+        _run_model(task, pending, outputs)
+    # ---- the rows, as stored (float32, FK of the stored values)
     rows = []
     for item in task.clips:
         clip = clips.get((item.character, item.clip))
         for target_name in item.targets:
             target = task.targets[target_name]
-            out = outputs[(item.character, item.clip, target_name)]
-            if not isinstance(out, str):
-                try:
-                    root = np.ascontiguousarray(out[0], dtype=np.float32).reshape(-1, 3)
-                    rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
-                    if rot.shape[1] != target.skeleton.num_joints:
-                        raise ValueError(f"output has {rot.shape[1]} joints, target has {target.skeleton.num_joints}")
-                    # FK from the stored (float32) values, so the row agrees with itself exactly.
-                    positions = target_positions(target.skeleton, root.astype(np.float64), rot).astype(np.float32)
-                    if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
-                        raise ValueError("the retargeted motion contains NaN or infinite values")
-                    out = (root, rot, positions)
-                except Exception as error:
-                    out = _reason(error)
+            out = _stored(outputs[(item.character, item.clip, target_name)], target)
             rows.append(_row(task, item, target, clip, out))
     return rows
+
+
+@dataclass
+class _ModelJobs:
+    """What a task queues for the model: one palum.infer.RetargetJob per row key, and for each the
+    context the steps after the model need: (source, clip, target rig, target TPosed)."""
+
+    jobs: list = field(default_factory=list)
+    keys: list = field(default_factory=list)
+    contexts: list = field(default_factory=list)
+    copy_plans: dict = field(default_factory=dict)  # (character, target) -> palum.baselines.CopyPlan
+    t_posed_targets: dict = field(default_factory=dict)  # target name -> palum.rest_pose.TPosed
+
+
+def _source_or_reason(dataset: Dataset, task: RetargetTask, item: ClipItem, clips: dict, problems: dict,
+                      sources: dict) -> _Source | str:
+    """The item's source character, or why its clip cannot be retargeted (the clip's problem
+    first, then the character's; ``sources`` caches each character's answer)."""
+    key = (item.character, item.clip)
+    reason = problems.get(key)
+    if reason is None:
+        reason = _clip_problem(clips[key])
+    if reason is not None:
+        return reason
+    if item.character not in sources:
+        try:
+            sources[item.character] = _source(dataset, item.character,
+                                              task.encoder_id if task.method == "palum" else None, task.role_names)
+        except Exception as error:
+            sources[item.character] = f"source character {item.character!r}: {_reason(error)}"
+    return sources[item.character]
+
+
+def _copy_or_queue(task: RetargetTask, source: _Source, clip, target: Rig, row_key: tuple, outputs: dict,
+                   pending: _ModelJobs) -> None:
+    """copy: the row's output now (one copy plan per source and target); palum: the row's job queued."""
+    from .baselines import copy_rotation_plan, copy_rotation_retarget
+    from .infer import RetargetJob
+
+    if task.method == "copy":
+        plan_key = (row_key[0], row_key[2])  # (source character, target)
+        if plan_key not in pending.copy_plans:
+            pending.copy_plans[plan_key] = copy_rotation_plan(source.rig.skeleton, target.skeleton)
+        outputs[row_key] = copy_rotation_retarget(
+            source.rig.skeleton, target.skeleton, clip.root_position, clip.rotation_6d,
+            source.rig.root_height, target.root_height, plan=pending.copy_plans[plan_key])
+        return
+    source_pose, target_pose = _model_rigs(source, target, task, pending.t_posed_targets)
+    pending.jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
+                                    source_pose.to_model(clip.rotation_6d)))
+    pending.keys.append(row_key)
+    pending.contexts.append((source, clip, target, target_pose))
+
+
+def _run_model(task: RetargetTask, pending: _ModelJobs, outputs: dict) -> None:
+    """The model on every queued job (palum.infer), each output put back onto its target's rest
+    pose, then (``task.foot_lock``) the feet locked; in place in ``outputs``."""
+    model, _ = cached_model(task.checkpoint, task.device)
+    outputs.update(_infer(model, pending.jobs, pending.keys, task))
+    for key, (_, _, _, target_pose) in zip(pending.keys, pending.contexts):  # back onto the target's rest pose
+        if not isinstance(outputs[key], str):
+            outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
+    if task.foot_lock:
+        _lock_feet(outputs, pending.keys, pending.contexts)
+
+
+def _stored(out: tuple | str, target: Rig) -> tuple | str:
+    """An output as its row stores it: (root (F, 3), rot6d (F, J, 6), FK positions (F, J, 3)), all
+    float32, the positions FK of the stored float32 values (so the row agrees with itself
+    exactly); or the reason it cannot be stored (a wrong joint count, NaN or infinity)."""
+    if isinstance(out, str):
+        return out
+    try:
+        root = np.ascontiguousarray(out[0], dtype=np.float32).reshape(-1, 3)
+        rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
+        if rot.shape[1] != target.skeleton.num_joints:
+            raise ValueError(f"output has {rot.shape[1]} joints, target has {target.skeleton.num_joints}")
+        positions = target_positions(target.skeleton, root.astype(np.float64), rot).astype(np.float32)
+        if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
+            raise ValueError("the retargeted motion contains NaN or infinite values")
+        return root, rot, positions
+    except Exception as error:
+        return _reason(error)
 
 
 _EMPTY = np.zeros(0, dtype=np.float32)
