@@ -193,7 +193,7 @@ def _read_head(text: str, path: str):
     try:
         cached = _HIERARCHIES.get(key) if key is not None else None
         if cached is not None:
-            skeleton, i = cached[0].copy(), cached[1]
+            skeleton, i = cached[0].unchecked_copy(), cached[1]
             tail = _split_lines(text[line_start:cut])  # the MOTION line to the Frame Time line
             declared, frames_line, frame_time, k = _read_motion_header(tail, 1, path)
             if k != len(tail):

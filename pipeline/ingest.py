@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 
 from . import __version__
 from .bone_split import can_san_split, san_split
-from .bvh import BvhError, motion_of_joints, read_bvh_values
+from .bvh import BvhError, read_bvh_values
 from .discover import FileTask, IngestError, discover, recorded_name  # noqa: F401  (re-exported)
 from .distributed import map_in_order
 from .features import (
@@ -48,12 +48,11 @@ from .features import (
     resample_index,
 )
 from .groups import GroupingError, body_part_groups
+from .ingest_plan import kept_motion, policy_fk_error, rig_plan, skeleton_row_of
 from .policy import (
     JointPolicy,
     PolicyError,
-    apply_policy,
     policy_from_dict,
-    removal_fk_error,
     select_joints,
     with_ancestors,
 )
@@ -77,7 +76,7 @@ from .shards import (
     write_clip_shard,
     write_reject_shard,
 )
-from .skeleton import Skeleton, forward_kinematics
+from .skeleton import Skeleton, fk_positions
 
 SKELETON_TOLERANCE = 1e-3  # BVH units: clips of one character must share rest offsets to this
 
@@ -116,7 +115,7 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
               positions=None) -> dict:
     """One clips.parquet row; ``positions``: the motion's FK positions, when the caller has them."""
     if positions is None:
-        positions, _ = forward_kinematics(skel.parents, motion.rotations, motion.translations)
+        positions = fk_positions(skel.parents, motion.rotations, motion.translations)
     rot6d = matrix_to_rotation_6d(motion.rotations)
     return {
         "character": character, "clip": clip, "variant": variant,
@@ -152,30 +151,28 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         # built for those alone (the policy keeps the same joints of that sub-skeleton).
         skeleton, values, frame_time, needed = read_bvh_values(
             data, task.path, after_hierarchy=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
-        sub_skel = skeleton.subset(needed)
-        motion = motion_of_joints(skeleton, values, frame_time, needed)
-        kept_skel, kept_motion, kept_sub = apply_policy(sub_skel, motion, policy)
-        kept_index = needed[kept_sub]
-        groups = body_part_groups(kept_skel)
+        # What depends on the rig and the policy alone comes from a cache (pipeline.ingest_plan).
+        plan = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups)
+        kept = kept_motion(plan, values, frame_time)
+        kept_skel, source_motion = plan.kept_skel, kept.motion
         # One FK pass of the kept joints at the source rate: the policy's error check and the
         # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
-        positions = forward_kinematics(kept_skel.parents, kept_motion.rotations, kept_motion.translations)[0]
-        fk_error = removal_fk_error(sub_skel, motion, kept_sub, kept_skel, kept_motion, after=positions)
-        out_motion = resample(kept_motion, options.fps)
-        index, _ = resample_index(kept_motion, options.fps)
+        positions = fk_positions(kept_skel.parents, source_motion.rotations, source_motion.translations)
+        fk_error = policy_fk_error(plan, kept, positions, skeleton, values)
+        out_motion = resample(source_motion, options.fps)
+        index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
-        result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, kept_index,
-                                              skeleton, groups))
-        result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, motion.fps,
-                                      motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
+        result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
+        result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
+                                      source_motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
         if options.split == "san" and can_san_split(kept_skel):
-            split_skel, split_motion = san_split(kept_skel, out_motion)
+            split_skel, split_motion = san_split(kept_skel.copy(), out_motion)
             split_groups = body_part_groups(split_skel)
             name = f"{task.character}_m"
             result.skeletons.append(skeleton_row(name, "san_split", task.character, task.path, sha, split_skel,
                                                   range(split_skel.num_joints), split_skel, split_groups))
-            result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, motion.fps,
-                                          motion.num_frames, split_skel, split_motion, fk_error))
+            result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, source_motion.fps,
+                                          source_motion.num_frames, split_skel, split_motion, fk_error))
         _check_finite(result, skeleton, values)
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .options import BUILTIN_DIR, builtin_policies  # noqa: F401  (also pipeline.policy's names)
-from .skeleton import Motion, Skeleton, forward_kinematics, strip_namespace
+from .skeleton import Motion, Skeleton, fk_positions, strip_namespace
 
 
 class PolicyError(ValueError):
@@ -196,16 +196,33 @@ def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduc
     after the removal, over all frames (FK runs over the kept joints and their
     ancestors only). ``after``: the FK positions of ``reduced_motion``, when the caller
     has them. When no ancestor of a kept joint was removed, the kept joints' rotations and
-    translations are the original ones, so the error is exactly 0 (no FK of the original)."""
+    translations are the original ones, so the error is exactly 0 (no FK of the original).
+    Likewise for every kept joint below no removed joint: its FK before and after is the same
+    product of the same values, so (when ``after`` is finite) the FK before runs only over the
+    removed joints' kept descendants and their ancestors; the largest error is the same number."""
     needed = with_ancestors(skeleton, kept)
     if after is None:
-        after = forward_kinematics(reduced.parents, reduced_motion.rotations, reduced_motion.translations)[0]
-    if len(needed) == len(kept) and np.isfinite(after).all():
+        after = fk_positions(reduced.parents, reduced_motion.rotations, reduced_motion.translations)
+    finite = bool(np.isfinite(after).all())
+    if len(needed) == len(kept) and finite:
         return 0.0
+    compared = kept
+    if finite:  # only the kept joints with a removed ancestor can differ
+        kept_set = set(int(j) for j in kept)
+        parents = [int(p) for p in skeleton.parents]
+        under = [False] * len(parents)  # has an ancestor outside kept (one pass, parents first)
+        for j in range(1, len(parents)):
+            under[j] = parents[j] not in kept_set or under[parents[j]]
+        below = [j for j in (int(k) for k in kept) if under[j]]
+        compared = np.array(below, dtype=np.int64)
+        needed = with_ancestors(skeleton, compared)
     position = {int(j): k for k, j in enumerate(needed)}
     sub_parents = np.array([position[int(skeleton.parents[j])] if skeleton.parents[j] >= 0 else -1 for j in needed])
-    before = forward_kinematics(sub_parents, motion.rotations[:, needed], motion.translations[:, needed])[0]
-    before = before[:, [position[int(j)] for j in kept]]
+    before = fk_positions(sub_parents, motion.rotations[:, needed], motion.translations[:, needed])
+    before = before[:, [position[int(j)] for j in compared]]
+    if compared is not kept:
+        row = {int(j): k for k, j in enumerate(kept)}
+        after = after[:, [row[int(j)] for j in compared]]
     return float(np.abs(before - after).max()) if before.size else 0.0
 
 

@@ -127,6 +127,17 @@ class Skeleton:
             end_sites={k: v.copy() for k, v in self.end_sites.items()},
         )
 
+    def unchecked_copy(self) -> "Skeleton":
+        """:meth:`copy` without ``__post_init__``'s checks and conversions, for a skeleton known to
+        be unchanged since it passed them (the BVH reader's cache of parsed hierarchies)."""
+        new = object.__new__(type(self))
+        new.names = list(self.names)
+        new.parents = self.parents.copy()
+        new.offsets = self.offsets.copy()
+        new.channels = list(self.channels)
+        new.end_sites = {k: v.copy() for k, v in self.end_sites.items()}
+        return new
+
 
 @dataclass
 class Motion:
@@ -187,6 +198,40 @@ def forward_kinematics(parents: np.ndarray, rotations_local: np.ndarray, transla
         np.matmul(parent_rot, translation_columns[:, j], out=columns[:, j])
         np.add(positions[:, j], positions[:, p], out=positions[:, j])
     return positions, global_rot
+
+
+def fk_positions(parents: np.ndarray, rotations_local: np.ndarray, translations: np.ndarray) -> np.ndarray:
+    """The positions (F, J, 3) of :func:`forward_kinematics`, bit for bit, with less work: no global
+    rotations of leaf joints (no child needs them), and a joint whose translation is the same in
+    every frame (a rest offset) gets ``G_parent @ t`` of all frames from one (3F, 3) @ (3,)
+    product, the same BLAS dot products as F (3, 3) @ (3, 1) ones. parents: (J,),
+    rotations_local: (F, J, 3, 3), translations: (F, J, 3)."""
+    parents = [int(p) for p in parents]
+    has_child = [False] * len(parents)
+    for p in parents[1:]:
+        has_child[p] = True
+    num_frames = rotations_local.shape[0]
+    bits = translations.view(np.int64) if translations.dtype == np.float64 else None
+    constant = (bits == bits[:1]).all(axis=(0, 2)) if bits is not None and num_frames else None
+    # Joint-major global rotations: each joint's (F, 3, 3) is contiguous (the products do not depend on it).
+    global_rot = np.empty((len(parents),) + rotations_local.shape[:1] + (3, 3), dtype=rotations_local.dtype)
+    positions = np.empty(translations.shape, dtype=np.float64)
+    global_rot[0] = rotations_local[:, 0]
+    positions[:, 0] = translations[:, 0]
+    columns = positions[..., None]
+    translation_columns = translations[..., None]
+    for j in range(1, len(parents)):
+        p = parents[j]
+        parent_rot = global_rot[p]
+        if has_child[j]:
+            np.matmul(parent_rot, rotations_local[:, j], out=global_rot[j])
+        if constant is not None and constant[j]:
+            moved = np.dot(parent_rot.reshape(-1, 3), translations[0, j]).reshape(num_frames, 3)
+            np.add(moved, positions[:, p], out=positions[:, j])
+            continue
+        np.matmul(parent_rot, translation_columns[:, j], out=columns[:, j])
+        np.add(positions[:, j], positions[:, p], out=positions[:, j])
+    return positions
 
 
 def motion_positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:

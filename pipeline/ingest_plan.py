@@ -1,0 +1,250 @@
+"""The per-rig half of ingest's work on one file, done once per rig and policy.
+
+A library's clips share a few rigs, so what depends only on the rig and the joint policy (the
+joints a policy keeps and their ancestors, the reduced skeleton, its body-part groups, the
+skeleton row, and where each kept joint's values are in the frame table) is computed once, by
+the same functions as before, and kept in a small cache (:func:`rig_plan`) keyed on the whole
+skeleton (names, parents, offsets, channels, End Sites) and the policy.
+
+:func:`kept_motion` then turns one file's (F, C) channel values into the kept joints' Motion at
+the source rate, the same numbers :func:`pipeline.bvh.motion_of_joints` followed by
+:func:`pipeline.policy.reduce_motion` give (Euler angles in degrees, in channel order: a
+``Zrotation Xrotation Yrotation`` joint has local rotation ``Rz @ Rx @ Ry``; a removed joint's
+rotation composed into its kept children), without building the motion of the joints the policy
+removes. :func:`policy_fk_error` is :func:`pipeline.policy.removal_fk_error` of that motion.
+Every float is produced by the same numpy operation on the same operands as before, so every
+value is bit for bit the same.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotations
+from .bvh import _channel_layout, motion_of_joints
+from .groups import body_part_groups
+from .policy import apply_policy, removal_fk_error
+from .skeleton import Motion, Skeleton, fk_positions
+
+_PLANS: dict = {}  # (policy, skeleton key) -> RigPlan
+_PLANS_KEPT = 32
+
+
+@dataclass(frozen=True)
+class RigPlan:
+    """What ingest needs of one rig under one policy. Indices: ``needed`` (sorted) into the file's
+    skeleton; ``kept_sub`` into ``sub_skel`` (the skeleton of ``needed``); ``kept_index`` into the
+    file's skeleton. ``row``: the skeleton row's fields after its five per-file ones."""
+    needed: np.ndarray
+    sub_skel: Skeleton
+    kept_skel: Skeleton
+    kept_sub: np.ndarray
+    kept_index: np.ndarray
+    groups: list
+    row: dict
+    rot_groups: tuple     # ((Euler order, kept positions (Kg,), value columns (Kg, 3)), ...)
+    full_rotations: bool  # one group, every kept joint in order: its matrices are the rotations
+    pos_kept: np.ndarray  # kept positions with position channels
+    pos_cols: np.ndarray  # (len(pos_kept), 3) their X/Y/Z value columns
+    pos_delta: np.ndarray  # (len(pos_kept), 3) reduced offset - own offset (removed ancestors' offsets)
+    first_columns: np.ndarray  # each joint of the file's skeleton: its first column in the (F, C) values
+    chains: tuple         # ((kept position, (removed sub index, ...) nearest first), ...)
+    removed_rot: tuple    # ((Euler order, removed sub indices (Rg,), value columns (Rg, 3)), ...)
+    error_needed: np.ndarray    # sub indices of the kept joints below a removed joint, and their ancestors
+    error_parents: np.ndarray   # parents within error_needed
+    error_before: np.ndarray    # positions in error_needed of the compared kept joints
+    error_after: np.ndarray     # their kept positions
+
+
+def skeleton_key(skeleton: Skeleton) -> tuple:
+    """Everything of a skeleton that the plan depends on, exactly (offsets as their bytes)."""
+    return (tuple(skeleton.names), skeleton.parents.tobytes(), skeleton.offsets.tobytes(),
+            tuple(skeleton.channels),
+            tuple((j, np.asarray(v, dtype=np.float64).tobytes()) for j, v in sorted(skeleton.end_sites.items())))
+
+
+def rig_plan(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_of=body_part_groups) -> RigPlan:
+    """The plan of ``skeleton`` under ``policy`` (``needed``: the joints the policy keeps and their
+    ancestors, as ingest selected them before the frames were read); cached per rig, policy and the
+    two functions that make the skeleton row (``skeleton_row``, ``groups_of``: ingest passes its own).
+    Raises what :func:`pipeline.policy.apply_policy`, ``groups_of`` and ``skeleton_row`` raise, in
+    that order (nothing is cached then)."""
+    try:
+        key = (policy, skeleton_key(skeleton), skeleton_row, groups_of)
+        hash(key)
+    except TypeError:  # a policy built with lists: not cacheable
+        key = None
+    plan = _PLANS.get(key) if key is not None else None
+    if plan is not None and np.array_equal(plan.needed, needed):
+        return plan
+    plan = _build(skeleton, np.asarray(needed, dtype=np.int64), policy, skeleton_row, groups_of)
+    if key is not None:
+        if len(_PLANS) >= _PLANS_KEPT:  # drop the oldest (tolerant of another thread doing so)
+            _PLANS.pop(next(iter(_PLANS), None), None)
+        _PLANS[key] = plan
+    return plan
+
+
+def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_of) -> RigPlan:
+    sub_skel = skeleton.subset(needed)
+    kept_skel, _, kept_sub = apply_policy(sub_skel, None, policy)
+    kept_index = needed[kept_sub]
+    groups = groups_of(kept_skel)
+    row = skeleton_row("", "", "", "", "", kept_skel, kept_index, skeleton, groups)
+    row = {k: v for k, v in row.items()
+           if k not in ("character", "variant", "base_character", "source_path", "source_sha256")}
+
+    first = np.cumsum([0] + [len(c) for c in skeleton.channels[:-1]]).astype(np.int64)
+    kept_list = [int(j) for j in kept_sub]
+    kept_set = set(kept_list)
+
+    def columns(sub_joints):
+        """((order, positions in sub_joints, value columns) per Euler order, in first-seen order)."""
+        by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+        for k, j in enumerate(sub_joints):
+            original = int(needed[j])
+            order, rot_k, _ = _channel_layout(skeleton.channels[original])
+            if rot_k:
+                members, cols = by_order.setdefault(order, ([], []))
+                members.append(k)
+                cols.append([int(first[original]) + c for c in rot_k])
+        return tuple((order, np.array(m, dtype=np.int64), np.array(c, dtype=np.int64).reshape(-1, 3))
+                     for order, (m, c) in by_order.items())
+
+    rot_groups = columns(kept_list)
+    full_rotations = len(rot_groups) == 1 and np.array_equal(rot_groups[0][1], np.arange(len(kept_list)))
+    pos_kept, pos_cols, pos_delta = [], [], []
+    chains = []
+    for k, j in enumerate(kept_list):
+        original = int(needed[j])
+        _, _, pos_k = _channel_layout(skeleton.channels[original])
+        if pos_k:
+            pos_kept.append(k)
+            pos_cols.append([int(first[original]) + c for c in pos_k])
+            pos_delta.append(kept_skel.offsets[k] - sub_skel.offsets[j])
+        chain, a = [], int(sub_skel.parents[j])
+        while a >= 0 and a not in kept_set:
+            chain.append(a)
+            a = int(sub_skel.parents[a])
+        if chain:
+            chains.append((k, tuple(chain)))
+    removed = sorted({a for _, chain in chains for a in chain})
+    removed_groups = columns(removed)
+    removed_rot = tuple((order, np.array([removed[m] for m in members], dtype=np.int64), cols)
+                        for order, members, cols in removed_groups)
+
+    # The kept joints below a removed joint, and their ancestors: the FK before the removal.
+    under = _below_removed(sub_skel, kept_set)
+    below = [k for k, j in enumerate(kept_list) if under[j]]
+    ancestors = set()
+    for k in below:
+        a = kept_list[k]
+        while a >= 0 and a not in ancestors:
+            ancestors.add(a)
+            a = int(sub_skel.parents[a])
+    error_needed = np.array(sorted(ancestors), dtype=np.int64)
+    position = {int(j): i for i, j in enumerate(error_needed)}
+    error_parents = np.array([position[int(sub_skel.parents[j])] if sub_skel.parents[j] >= 0 else -1
+                              for j in error_needed], dtype=np.int64)
+    return RigPlan(
+        needed=needed, sub_skel=sub_skel, kept_skel=kept_skel, kept_sub=kept_sub, kept_index=kept_index,
+        groups=groups, row=row, rot_groups=rot_groups, full_rotations=bool(full_rotations),
+        pos_kept=np.array(pos_kept, dtype=np.int64), pos_cols=np.array(pos_cols, dtype=np.int64).reshape(-1, 3),
+        pos_delta=np.array(pos_delta, dtype=np.float64).reshape(-1, 3), first_columns=first, chains=tuple(chains),
+        removed_rot=removed_rot, error_needed=error_needed, error_parents=error_parents,
+        error_before=np.array([position[kept_list[k]] for k in below], dtype=np.int64),
+        error_after=np.array(below, dtype=np.int64))
+
+
+def _below_removed(skeleton: Skeleton, kept_set: set[int]) -> list[bool]:
+    """For each joint: does it have an ancestor outside ``kept_set``? (One pass, parents first.)"""
+    parents = [int(p) for p in skeleton.parents]
+    under = [False] * len(parents)
+    for j in range(1, len(parents)):
+        p = parents[j]
+        under[j] = p not in kept_set or under[p]
+    return under
+
+
+def skeleton_row_of(plan: RigPlan, character: str, variant: str, base: str, source_path: str, sha: str) -> dict:
+    """The skeleton row of a file of ``plan``'s rig: its own lists (copies of the plan's)."""
+    row = {"character": character, "variant": variant, "base_character": base, "source_path": source_path,
+           "source_sha256": sha}
+    for k, v in plan.row.items():
+        row[k] = [list(g) for g in v] if k == "groups" else list(v) if isinstance(v, list) else v
+    return row
+
+
+@dataclass
+class KeptMotion:
+    """The kept joints' Motion at the source rate, and what :func:`policy_fk_error` needs of the
+    motion before the removal (None when no kept joint is below a removed one)."""
+    motion: Motion
+    before_rotations: np.ndarray | None  # (F, len(error_needed), 3, 3) local, before composing
+    before_translations: np.ndarray | None
+
+
+def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMotion:
+    """The kept joints' Motion from the file's (F, C) channel values (Euler angles in degrees, in
+    channel order): what ``reduce_motion(sub_skel, motion_of_joints(...), kept_sub, kept_skel)``
+    gives, value for value, converting only the kept joints and the removed joints between them."""
+    num_frames = values.shape[0]
+    kept_count = plan.kept_skel.num_joints
+    if plan.full_rotations:
+        order, _, cols = plan.rot_groups[0]
+        rot = rotations.euler_to_matrix(values[:, cols], order)
+    else:
+        rot = rotations.identity((num_frames, kept_count))
+        for order, members, cols in plan.rot_groups:
+            rot[:, members] = rotations.euler_to_matrix(values[:, cols], order)
+    trans = np.broadcast_to(plan.kept_skel.offsets, (num_frames, kept_count, 3)).copy()
+    if len(plan.pos_kept):
+        trans[:, plan.pos_kept] = values[:, plan.pos_cols] + plan.pos_delta
+    before_rot = before_trans = None
+    if plan.chains:
+        identity = rotations.identity((num_frames,))  # a removed joint without rotation channels
+        removed = {}
+        for order, members, cols in plan.removed_rot:
+            matrices = rotations.euler_to_matrix(values[:, cols], order)
+            for i, j in enumerate(members):
+                removed[int(j)] = matrices[:, i]
+        before_rot, before_trans = _before(plan, values, rot, removed, identity)
+        for k, chain in plan.chains:  # nearest first: L' = L_far @ ... @ L_near @ L_j
+            for a in chain:
+                rot[:, k] = removed.get(a, identity) @ rot[:, k]
+    return KeptMotion(Motion(rot, trans, float(frame_time)), before_rot, before_trans)
+
+
+def _before(plan: RigPlan, values: np.ndarray, rot: np.ndarray, removed: dict, identity: np.ndarray):
+    """Local rotations and translations of ``plan.error_needed`` before the removal (the kept
+    joints' rotations not yet composed): ``motion_of_joints``'s values of those joints."""
+    num_frames = values.shape[0]
+    sub = plan.sub_skel
+    kept_position = {int(j): k for k, j in enumerate(plan.kept_sub)}
+    count = len(plan.error_needed)
+    before_rot = np.empty((num_frames, count, 3, 3))
+    before_trans = np.broadcast_to(sub.offsets[plan.error_needed], (num_frames, count, 3)).copy()
+    for i, j in enumerate(int(j) for j in plan.error_needed):
+        before_rot[:, i] = rot[:, kept_position[j]] if j in kept_position else removed.get(j, identity)
+        _, _, pos_k = _channel_layout(sub.channels[j])
+        if pos_k:
+            first = int(plan.first_columns[int(plan.needed[j])])
+            before_trans[:, i] = values[:, [first + c for c in pos_k]]
+    return before_rot, before_trans
+
+
+def policy_fk_error(plan: RigPlan, kept: KeptMotion, after: np.ndarray, skeleton: Skeleton,
+                    values: np.ndarray) -> float:
+    """:func:`pipeline.policy.removal_fk_error` of the file: the largest distance (BVH units) between
+    a kept joint's FK position before and after the removal, over all frames. ``after``: the kept
+    motion's FK positions (F, K, 3) at the source rate; ``skeleton``, ``values``: the file's."""
+    if not np.isfinite(after).all():  # the general computation, which gives NaN or inf its way
+        motion = motion_of_joints(skeleton, values, kept.motion.frame_time, plan.needed)
+        return removal_fk_error(plan.sub_skel, motion, plan.kept_sub, plan.kept_skel, kept.motion, after=after)
+    if not len(plan.error_after):
+        return 0.0
+    before = fk_positions(plan.error_parents, kept.before_rotations, kept.before_translations)
+    before = before[:, plan.error_before]
+    return float(np.abs(before - after[:, plan.error_after]).max()) if before.size else 0.0
