@@ -43,6 +43,7 @@ import re
 import numpy as np
 
 from . import rotations
+from .bvh_frames import _frame_values_fast  # noqa: F401  (phase 2b's fast path; tests spy on it here)
 from .bvh_write import POSITION_CHANNELS as _POSITION_CHANNELS
 from .bvh_write import format_bvh, motion_to_channels, write_bvh  # noqa: F401  (pipeline.bvh's public API)
 from .skeleton import Motion, Skeleton, strip_namespace
@@ -408,41 +409,6 @@ def _read_motion_header(lines, i, path) -> tuple[int, int, float, int]:
     if not np.isfinite(frame_time) or frame_time <= 0:
         _fail(path, time_line, f"Frame Time must be a positive number, got {time_text!r}")
     return declared, frames_line, frame_time, i
-
-
-_OTHER_BLANKS = "\v\f\x1c\x1d\x1e\x1f"  # ASCII characters str.split/strip treat as blanks, pyarrow's ascii kernels not all
-
-
-def _frame_values_fast(body: str, declared: int, num_values: int) -> np.ndarray | None:
-    """Phase 2b, fast path: the frame lines ``body`` as a (declared, num_values) float64 array,
-    parsed in C++ (pyarrow: split at line breaks, trim, split at blanks, cast to float64), or
-    None whenever it cannot vouch for the result (non-ASCII text, unusual blanks, a wrong frame
-    or value count, a token that is not a number, NaN or infinity): the reference path then
-    reads the block and names the bad line. Never allocates for the declared count."""
-    if declared == 0 or num_values == 0 or not body.isascii() or any(c in body for c in _OTHER_BLANKS):
-        return None
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    if "\r" in body:  # CRLF and lone CR are line breaks too
-        body = body.replace("\r\n", "\n").replace("\r", "\n")
-    kind = pa.string() if len(body) < 2**31 - 1 else pa.large_string()  # ASCII: characters are bytes
-    lines = pc.ascii_trim_whitespace(pc.split_pattern(pa.array([body], kind), "\n").flatten())
-    blank = pc.equal(pc.binary_length(lines), 0)
-    if pc.any(blank).as_py():
-        lines = lines.filter(pc.invert(blank))
-    if len(lines) != declared:
-        return None
-    tokens = pc.ascii_split_whitespace(lines)
-    counts = pc.min_max(pc.list_value_length(tokens)).as_py()
-    if counts["min"] != num_values or counts["max"] != num_values:
-        return None
-    try:
-        values = pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
-    except pa.ArrowInvalid:
-        return None
-    values = values.reshape(declared, num_values)
-    return values if np.isfinite(values).all() else None
 
 
 def _frame_values_reference(lines, i, declared, frames_line, num_values, path) -> np.ndarray:

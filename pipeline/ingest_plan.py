@@ -44,14 +44,14 @@ class RigPlan:
     kept_index: np.ndarray
     groups: list
     row: dict
-    rot_groups: tuple     # ((Euler order, kept positions (Kg,), value columns (Kg, 3)), ...)
-    full_rotations: bool  # one group, every kept joint in order: its matrices are the rotations
+    rot_joints: tuple     # the kept joints (sub indices) then the removed ones that a chain composes
+    rot_groups: tuple     # ((Euler order, positions in rot_joints (Rg,), value columns (Rg, 3)), ...)
+    full_rotations: bool  # one group, all of rot_joints in order: its matrices are the rotations
     pos_kept: np.ndarray  # kept positions with position channels
     pos_cols: np.ndarray  # (len(pos_kept), 3) their X/Y/Z value columns
     pos_delta: np.ndarray  # (len(pos_kept), 3) reduced offset - own offset (removed ancestors' offsets)
     first_columns: np.ndarray  # each joint of the file's skeleton: its first column in the (F, C) values
     chains: tuple         # ((kept position, (removed sub index, ...) nearest first), ...)
-    removed_rot: tuple    # ((Euler order, removed sub indices (Rg,), value columns (Rg, 3)), ...)
     error_needed: np.ndarray    # sub indices of the kept joints below a removed joint, and their ancestors
     error_parents: np.ndarray   # parents within error_needed
     error_before: np.ndarray    # positions in error_needed of the compared kept joints
@@ -113,8 +113,6 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
         return tuple((order, np.array(m, dtype=np.int64), np.array(c, dtype=np.int64).reshape(-1, 3))
                      for order, (m, c) in by_order.items())
 
-    rot_groups = columns(kept_list)
-    full_rotations = len(rot_groups) == 1 and np.array_equal(rot_groups[0][1], np.arange(len(kept_list)))
     pos_kept, pos_cols, pos_delta = [], [], []
     chains = []
     for k, j in enumerate(kept_list):
@@ -130,10 +128,11 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
             a = int(sub_skel.parents[a])
         if chain:
             chains.append((k, tuple(chain)))
-    removed = sorted({a for _, chain in chains for a in chain})
-    removed_groups = columns(removed)
-    removed_rot = tuple((order, np.array([removed[m] for m in members], dtype=np.int64), cols)
-                        for order, members, cols in removed_groups)
+    # One Euler conversion for the kept joints and the removed ones between them (elementwise, so
+    # the same numbers as a conversion of each alone).
+    rot_joints = tuple(kept_list + sorted({a for _, chain in chains for a in chain}))
+    rot_groups = columns(rot_joints)
+    full_rotations = len(rot_groups) == 1 and np.array_equal(rot_groups[0][1], np.arange(len(rot_joints)))
 
     # The kept joints below a removed joint, and their ancestors: the FK before the removal.
     under = _below_removed(sub_skel, kept_set)
@@ -150,10 +149,10 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
                               for j in error_needed], dtype=np.int64)
     return RigPlan(
         needed=needed, sub_skel=sub_skel, kept_skel=kept_skel, kept_sub=kept_sub, kept_index=kept_index,
-        groups=groups, row=row, rot_groups=rot_groups, full_rotations=bool(full_rotations),
+        groups=groups, row=row, rot_joints=rot_joints, rot_groups=rot_groups, full_rotations=bool(full_rotations),
         pos_kept=np.array(pos_kept, dtype=np.int64), pos_cols=np.array(pos_cols, dtype=np.int64).reshape(-1, 3),
         pos_delta=np.array(pos_delta, dtype=np.float64).reshape(-1, 3), first_columns=first, chains=tuple(chains),
-        removed_rot=removed_rot, error_needed=error_needed, error_parents=error_parents,
+        error_needed=error_needed, error_parents=error_parents,
         error_before=np.array([position[kept_list[k]] for k in below], dtype=np.int64),
         error_after=np.array(below, dtype=np.int64))
 
@@ -192,24 +191,27 @@ def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMot
     gives, value for value, converting only the kept joints and the removed joints between them."""
     num_frames = values.shape[0]
     kept_count = plan.kept_skel.num_joints
+    removed = {}  # removed sub index -> (F, 3, 3) local rotation (those with rotation channels)
     if plan.full_rotations:
         order, _, cols = plan.rot_groups[0]
-        rot = rotations.euler_to_matrix(values[:, cols], order)
+        matrices = rotations.euler_to_matrix(values[:, cols], order)
+        rot = matrices[:, :kept_count]
+        for i in range(kept_count, len(plan.rot_joints)):
+            removed[plan.rot_joints[i]] = matrices[:, i]
     else:
         rot = rotations.identity((num_frames, kept_count))
         for order, members, cols in plan.rot_groups:
-            rot[:, members] = rotations.euler_to_matrix(values[:, cols], order)
+            matrices = rotations.euler_to_matrix(values[:, cols], order)
+            kept = members < kept_count
+            rot[:, members[kept]] = matrices[:, kept]
+            for i in np.flatnonzero(~kept):
+                removed[plan.rot_joints[members[i]]] = matrices[:, i]
     trans = np.broadcast_to(plan.kept_skel.offsets, (num_frames, kept_count, 3)).copy()
     if len(plan.pos_kept):
         trans[:, plan.pos_kept] = values[:, plan.pos_cols] + plan.pos_delta
     before_rot = before_trans = None
     if plan.chains:
         identity = rotations.identity((num_frames,))  # a removed joint without rotation channels
-        removed = {}
-        for order, members, cols in plan.removed_rot:
-            matrices = rotations.euler_to_matrix(values[:, cols], order)
-            for i, j in enumerate(members):
-                removed[int(j)] = matrices[:, i]
         before_rot, before_trans = _before(plan, values, rot, removed, identity)
         for k, chain in plan.chains:  # nearest first: L' = L_far @ ... @ L_near @ L_j
             for a in chain:
