@@ -27,11 +27,15 @@ compare directly).
                         RSS of its workers is reported after the rounds);
                         and, as this machine's parallel ceiling, process_file
                         split over 2 plain processes (no Dask, 6e)
+  4b/5b. baseline       with ``--baseline REV``: rows 4 and 5 for the ``pipeline``
+                        package of git revision REV (e.g. ``main``), exported to a
+                        temporary folder and imported as ``pipeline_baseline``, in
+                        the same rounds, so a change's speed-up is read off one run
 
 Usage (bvhio is a benchmark-only dependency: ``pip install bvhio``)::
 
     python benchmarks/ingest.py --library /path/to/mixamo-unpacked [--character Aj [--character BigVegas ...]]
-        [--repeats 3] [--json-out results.json] [--profile 5]
+        [--repeats 3] [--json-out results.json] [--profile 5] [--baseline main]
 
 ``--character`` may be repeated (a library of several characters, so per-run
 start-up does not dominate); ``--character all`` takes every character folder.
@@ -392,6 +396,57 @@ def profile_process_file(tasks, options, count, out=sys.stdout, top=25):
 
 
 
+def load_baseline(rev: str, stack: contextlib.ExitStack):
+    """The ``pipeline`` package of git revision ``rev``, exported (``git archive``) into a temporary
+    folder and imported as ``pipeline_baseline`` (its imports are relative): (its bvh module, its
+    ingest module, the commit)."""
+    import subprocess
+    import tarfile
+
+    commit = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=REPO, capture_output=True,
+                            text=True, check=False)
+    if commit.returncode != 0:
+        raise BenchError(f"--baseline {rev}: not a git revision of {REPO} ({commit.stderr.strip()})")
+    folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="palum-baseline-")))
+    archive = subprocess.run(["git", "archive", "--format=tar", commit.stdout.strip(), "pipeline"], cwd=REPO,
+                             capture_output=True, check=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(folder, filter="data")
+    (folder / "pipeline").rename(folder / "pipeline_baseline")
+    sys.path.insert(0, str(folder))
+    stack.callback(sys.path.remove, str(folder))
+    return (importlib.import_module("pipeline_baseline.bvh"), importlib.import_module("pipeline_baseline.ingest"),
+            commit.stdout.strip())
+
+
+def baseline_measures(bvh, ingest_module, label, paths, datas, tasks, options) -> list[Measure]:
+    """Rows 4 and 5 for the baseline package (its own IngestOptions and FileTask, the same files)."""
+    base_options = ingest_module.IngestOptions(**dataclasses_asdict(options))
+    base_tasks = [ingest_module.FileTask(**dataclasses_asdict(t)) for t in tasks]
+    bvh.parse_bvh_bytes(datas[0], paths[0])  # warm-up outside the timings, as for ours
+    ingest_module.process_file(base_tasks[0], base_options)
+
+    def parse():
+        for p, d in zip(paths, datas):
+            bvh.parse_bvh_bytes(d, p)
+
+    def process():
+        for t in base_tasks:
+            r = ingest_module.process_file(t, base_options)
+            if r.reject is not None:
+                raise RuntimeError(r.reject)
+    nbytes = sum(map(len, datas))
+    return [Measure("base_parse", f"4b. baseline parse_bvh_bytes [{label}]", len(paths), nbytes, parse,
+                    "as 4, the baseline's code"),
+            Measure("base_process", f"5b. baseline process_file [{label}]", len(paths), nbytes, process,
+                    "as 5, the baseline's code")]
+
+
+def dataclasses_asdict(obj) -> dict:
+    import dataclasses
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+
+
 def ratio(results, a, b, stat):
     ra = next((r for r in results if r["key"] == a), None)
     rb = next((r for r in results if r["key"] == b), None)
@@ -416,6 +471,9 @@ def main(argv=None):
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="afterwards, cProfile process_file on N files spread over the set (not timed)")
     parser.add_argument("--json-out", help="also write the results as JSON here")
+    parser.add_argument("--baseline", metavar="REV",
+                        help="also time rows 4 and 5 with the pipeline package of this git revision (e.g. main), "
+                             "in the same rounds (rows 4b, 5b)")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
@@ -476,6 +534,13 @@ def main(argv=None):
             measures += bvhio_measures(bvhio, paths, sizes, fk_idx)
         measures.append(loadtxt_measure(texts, sizes))
         measures += our_measures(paths, datas, tasks, options)
+        if args.baseline:
+            base_bvh, base_ingest, base_commit = load_baseline(args.baseline, stack)
+            meta["baseline"] = {"rev": args.baseline, "commit": base_commit}
+            base = baseline_measures(base_bvh, base_ingest, f"{args.baseline} {base_commit[:7]}", paths, datas,
+                                     tasks, options)
+            measures[-1:-1] = base[:1]  # 4b after 4, 5b after 5
+            measures.append(base[1])
         if not args.no_dask:
             full = discover(folders, "folder")
             full_bytes = sum(Path(t.path).stat().st_size for t in full)
@@ -496,6 +561,10 @@ def main(argv=None):
         ratios[f"ours_process_over_bvhio_parse_{kind}"] = ratio(results, "ours_process", "bvhio_parse", stat)
         ratios[f"ingest_w1_over_bvhio_parse_{kind}"] = ratio(results, "ingest_w1", "bvhio_parse", stat)
         ratios[f"ours_parse_over_bvhio_parse_{kind}"] = ratio(results, "ours_parse", "bvhio_parse", stat)
+        ratios[f"base_process_over_bvhio_parse_{kind}"] = ratio(results, "base_process", "bvhio_parse", stat)
+        ratios[f"base_parse_over_bvhio_parse_{kind}"] = ratio(results, "base_parse", "bvhio_parse", stat)
+        ratios[f"ours_process_over_base_process_{kind}"] = ratio(results, "ours_process", "base_process", stat)
+        ratios[f"ours_parse_over_base_parse_{kind}"] = ratio(results, "ours_parse", "base_parse", stat)
         ratios[f"ours_process_over_bvhio_fk_{kind}"] = ratio(results, "ours_process", "bvhio_fk", stat)
         ratios[f"loadtxt_over_ours_parse_{kind}"] = ratio(results, "loadtxt", "ours_parse", stat)
         ratios[f"processes_2_over_1_{kind}"] = ratio(results, "processes_2", "ours_process", stat)
@@ -531,6 +600,11 @@ def main(argv=None):
     show("ours parse+policy+FK+features / bvhio parse", "ours_process_over_bvhio_parse", TARGET_RATIO)
     show("ours ingest workers=1 (the above + Parquet shards) / bvhio parse", "ingest_w1_over_bvhio_parse", TARGET_RATIO)
     show("ours parse / bvhio parse", "ours_parse_over_bvhio_parse")
+    if args.baseline:
+        show("baseline parse+policy+FK+features / bvhio parse", "base_process_over_bvhio_parse", TARGET_RATIO)
+        show("baseline parse / bvhio parse", "base_parse_over_bvhio_parse")
+        show("ours process_file / baseline process_file (speed-up)", "ours_process_over_base_process")
+        show("ours parse / baseline parse (speed-up)", "ours_parse_over_base_parse")
     fk_row = next((r for r in results if r["key"] == "bvhio_fk"), None)
     sub = "" if fk_row is None or fk_row["files"] == len(paths) else " (bvhio on its subset)"
     show(f"ours parse+policy+FK+features / bvhio parse+FK{sub}", "ours_process_over_bvhio_fk")
