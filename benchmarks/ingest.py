@@ -27,7 +27,7 @@ compare directly).
                         RSS of its workers is reported after the rounds);
                         and, as this machine's parallel ceiling, process_file
                         split over 2 plain processes (no Dask, 6e)
-  4b/5b. baseline       with ``--baseline REV``: rows 4 and 5 for the ``pipeline``
+  4b/5b/6a-b. baseline  with ``--baseline REV``: rows 4, 5 and 6a for the ``pipeline``
                         package of git revision REV (e.g. ``main``), exported to a
                         temporary folder and imported as ``pipeline_baseline``, in
                         the same rounds, so a change's speed-up is read off one run
@@ -272,15 +272,16 @@ def our_measures(paths, datas, tasks, options) -> list[Measure]:
 
 
 
-def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack) -> list[Measure]:
+def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack,
+                    baseline=None) -> list[Measure]:
     from dask.distributed import Client
 
-    def one(workers, scheduler=None):
+    def one(workers, scheduler=None, run=ingest):
         out = Path(tempfile.mkdtemp(prefix="palum-bench-ingest-"))
         try:
             t0 = time.perf_counter()
-            summary = ingest(list(folders), out / "ds", policy, fps=30.0, split="none", workers=workers,
-                             scheduler=scheduler)
+            summary = run(list(folders), out / "ds", policy, fps=30.0, split="none", workers=workers,
+                          scheduler=scheduler)
             dt = time.perf_counter() - t0
         finally:
             shutil.rmtree(out, ignore_errors=True)
@@ -320,6 +321,10 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
                 lambda: one(2, scheduler=warm.scheduler_address),
                 "ingest(scheduler=address) of a started, warmed-up LocalCluster(2): start-up excluded"),
     ]
+    if baseline is not None:  # (label, the baseline's ingest function): its row 6a
+        label, base_ingest = baseline
+        measures.insert(1, Measure("base_ingest_w1", f"6a-b. baseline ingest workers=1 [{label}]", nfiles, nbytes,
+                                   lambda: one(1, run=base_ingest), "as 6a, the baseline's code"))
     return measures, warm
 
 
@@ -534,18 +539,19 @@ def main(argv=None):
             measures += bvhio_measures(bvhio, paths, sizes, fk_idx)
         measures.append(loadtxt_measure(texts, sizes))
         measures += our_measures(paths, datas, tasks, options)
+        baseline = None
         if args.baseline:
             base_bvh, base_ingest, base_commit = load_baseline(args.baseline, stack)
             meta["baseline"] = {"rev": args.baseline, "commit": base_commit}
-            base = baseline_measures(base_bvh, base_ingest, f"{args.baseline} {base_commit[:7]}", paths, datas,
-                                     tasks, options)
+            baseline = (f"{args.baseline} {base_commit[:7]}", base_ingest.ingest)
+            base = baseline_measures(base_bvh, base_ingest, baseline[0], paths, datas, tasks, options)
             measures[-1:-1] = base[:1]  # 4b after 4, 5b after 5
             measures.append(base[1])
         if not args.no_dask:
             full = discover(folders, "folder")
             full_bytes = sum(Path(t.path).stat().st_size for t in full)
             pool = processes_measure(tasks, options, nbytes, stack)  # fork before any Dask threads exist
-            more, warm = ingest_measures(folders, policy, full_bytes, len(full), stack)
+            more, warm = ingest_measures(folders, policy, full_bytes, len(full), stack, baseline)
             measures += more
             measures.append(pool)
         run_rounds(measures, args.repeats)
@@ -565,6 +571,8 @@ def main(argv=None):
         ratios[f"base_parse_over_bvhio_parse_{kind}"] = ratio(results, "base_parse", "bvhio_parse", stat)
         ratios[f"ours_process_over_base_process_{kind}"] = ratio(results, "ours_process", "base_process", stat)
         ratios[f"ours_parse_over_base_parse_{kind}"] = ratio(results, "ours_parse", "base_parse", stat)
+        ratios[f"base_ingest_w1_over_bvhio_parse_{kind}"] = ratio(results, "base_ingest_w1", "bvhio_parse", stat)
+        ratios[f"ingest_w1_over_base_ingest_w1_{kind}"] = ratio(results, "ingest_w1", "base_ingest_w1", stat)
         ratios[f"ours_process_over_bvhio_fk_{kind}"] = ratio(results, "ours_process", "bvhio_fk", stat)
         ratios[f"loadtxt_over_ours_parse_{kind}"] = ratio(results, "loadtxt", "ours_parse", stat)
         ratios[f"processes_2_over_1_{kind}"] = ratio(results, "processes_2", "ours_process", stat)
@@ -605,6 +613,8 @@ def main(argv=None):
         show("baseline parse / bvhio parse", "base_parse_over_bvhio_parse")
         show("ours process_file / baseline process_file (speed-up)", "ours_process_over_base_process")
         show("ours parse / baseline parse (speed-up)", "ours_parse_over_base_parse")
+        show("baseline ingest workers=1 / bvhio parse", "base_ingest_w1_over_bvhio_parse", TARGET_RATIO)
+        show("ours ingest workers=1 / baseline ingest workers=1 (speed-up)", "ingest_w1_over_base_ingest_w1")
     fk_row = next((r for r in results if r["key"] == "bvhio_fk"), None)
     sub = "" if fk_row is None or fk_row["files"] == len(paths) else " (bvhio on its subset)"
     show(f"ours parse+policy+FK+features / bvhio parse+FK{sub}", "ours_process_over_bvhio_fk")
