@@ -238,7 +238,10 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
     state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
     model_loads: dict[int, int] = {}
     tasks_per_worker: dict[int, int] = collections.Counter()
-    window = max(2, 2 * max(workers, 1))
+    # Tasks in flight: reports are consumed in task order, so a long task holds up the refill;
+    # four per worker keeps the others busy meanwhile (a task in flight costs the driver a few KB;
+    # with a scheduler the worker count is not known here, so eight).
+    window = 8 if scheduler is not None else max(2, 4 * max(workers, 1))
     if progress is not None:
         progress(None, state)  # the start, so a progress bar's clock starts with the work
     for report in map_in_order(run_task, todo, workers=workers, scheduler=scheduler, window=window):

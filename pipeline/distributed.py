@@ -42,13 +42,31 @@ def worker_start_method() -> str:
     return "spawn"
 
 
+def worker_environment() -> dict:
+    """The environment Dask's nannies set before they start a worker process
+    (``distributed.nanny.pre-spawn-environ``), less ``MALLOC_TRIM_THRESHOLD_``: with any
+    malloc threshold set, glibc no longer raises its mmap threshold as large buffers are freed,
+    so every numpy or torch buffer over 128 KiB is a fresh mmap whose pages fault in again. A
+    retarget task ran 1.35x slower on a Dask worker than in this process for that alone
+    (3x the page faults, 3x the system time; benchmarks/retarget_scale.py). Without it,
+    workers allocate as this process does."""
+    import dask
+    import distributed  # noqa: F401  (loads distributed's config defaults)
+
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", None) or {})
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return environ
+
+
 def local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded processes, started by
-    :func:`worker_start_method`, without a dashboard or log noise (the caller closes it)."""
+    :func:`worker_start_method` with :func:`worker_environment`, without a dashboard or log
+    noise (the caller closes it)."""
     import dask
     from dask.distributed import LocalCluster
 
-    with dask.config.set({"distributed.worker.multiprocessing-method": worker_start_method()}):
+    with dask.config.set({"distributed.worker.multiprocessing-method": worker_start_method(),
+                          "distributed.nanny.pre-spawn-environ": worker_environment()}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=40)
 

@@ -106,3 +106,24 @@ def test_a_forked_child_does_not_keep_its_parents_folder_lock(tmp_path):
         except ProcessLookupError:
             break
         time.sleep(0.05)
+
+
+def test_local_workers_get_dasks_environment_less_the_malloc_trim_threshold():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ for its workers, which pins glibc's mmap threshold:
+    every large buffer is a fresh mmap (a retarget task ran 1.35x slower). Our clusters drop it
+    and keep the rest (one BLAS/OpenMP thread per worker until a task says otherwise)."""
+    import dask
+    from dask.distributed import Client
+
+    from pipeline.distributed import local_cluster, worker_environment
+
+    assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
+    assert "MALLOC_TRIM_THRESHOLD_" not in worker_environment()
+    assert worker_environment()["OMP_NUM_THREADS"] == 1
+    cluster = local_cluster(1)
+    try:
+        with Client(cluster) as client:
+            environ = next(iter(client.run(lambda: dict(os.environ)).values()))
+    finally:
+        cluster.close()
+    assert "MALLOC_TRIM_THRESHOLD_" not in environ and environ.get("OMP_NUM_THREADS") == "1"
