@@ -47,7 +47,7 @@ def worker_environment() -> dict:
     (``distributed.nanny.pre-spawn-environ``), less ``MALLOC_TRIM_THRESHOLD_``: with any
     malloc threshold set, glibc no longer raises its mmap threshold as large buffers are freed,
     so every numpy or torch buffer over 128 KiB is a fresh mmap whose pages fault in again. A
-    retarget task ran 1.35x slower on a Dask worker than in this process for that alone
+    retarget task ran 1.25-1.6x slower on a Dask worker than in this process for that alone
     (3x the page faults, 3x the system time; benchmarks/retarget_scale.py). Without it,
     workers allocate as this process does."""
     import dask

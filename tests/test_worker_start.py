@@ -110,7 +110,7 @@ def test_a_forked_child_does_not_keep_its_parents_folder_lock(tmp_path):
 
 def test_local_workers_get_dasks_environment_less_the_malloc_trim_threshold():
     """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ for its workers, which pins glibc's mmap threshold:
-    every large buffer is a fresh mmap (a retarget task ran 1.35x slower). Our clusters drop it
+    every large buffer is a fresh mmap (a retarget task ran 1.25-1.6x slower). Our clusters drop it
     and keep the rest (one BLAS/OpenMP thread per worker until a task says otherwise)."""
     import dask
     from dask.distributed import Client
