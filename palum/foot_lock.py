@@ -165,7 +165,7 @@ def _chain(parents: np.ndarray, joint: int, leg: Sequence[int]) -> list[int]:
     return out
 
 
-def _reach(skeleton: Skeleton, local: np.ndarray, translations: np.ndarray, joint: int, chain: Sequence[int],
+def _reach(parents: np.ndarray, local: np.ndarray, translations: np.ndarray, joint: int, chain: Sequence[int],
            frames: np.ndarray, goal: np.ndarray, iterations: int, keep_orientation: bool) -> None:
     """Bend ``chain`` (in place in ``local`` (F, J, 3, 3)) on ``frames`` so ``joint`` reaches ``goal``
     (len(frames), 3) as nearly as the chain allows."""
@@ -173,21 +173,35 @@ def _reach(skeleton: Skeleton, local: np.ndarray, translations: np.ndarray, join
         return
     sub_local, sub_trans = local[frames], translations[frames]
     full = np.ones(len(frames))
-    _, before = forward_kinematics(skeleton.parents, sub_local, sub_trans)
+    _, before = forward_kinematics(parents, sub_local, sub_trans)
     if len(chain) == 2:  # knee, hip: exact
-        _two_bone(skeleton.parents, sub_local, sub_trans, joint, chain[0], chain[1], goal)
+        _two_bone(parents, sub_local, sub_trans, joint, chain[0], chain[1], goal)
     else:  # cyclic coordinate descent, nearest joint first
         for _ in range(iterations):
             for j in chain:
-                positions, rotations = forward_kinematics(skeleton.parents, sub_local, sub_trans)
+                positions, rotations = forward_kinematics(parents, sub_local, sub_trans)
                 here = positions[:, j]
-                _turn_joint(sub_local, rotations, skeleton.parents, j,
+                _turn_joint(sub_local, rotations, parents, j,
                             rotation_towards(positions[:, joint] - here, goal - here, full))
     if keep_orientation:  # the planted joint keeps its predicted global orientation
-        _, rotations = forward_kinematics(skeleton.parents, sub_local, sub_trans)
-        parent = rotations[:, int(skeleton.parents[joint])]
+        _, rotations = forward_kinematics(parents, sub_local, sub_trans)
+        parent = rotations[:, int(parents[joint])]
         sub_local[:, joint] = np.swapaxes(parent, -1, -2) @ before[:, joint]
     local[frames] = sub_local
+
+
+def _leg_subset(parents: np.ndarray, leg: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted indices of the ``leg`` joints and all their ancestors, their parents renumbered
+    within that subset, -1 for the root): the sub-skeleton a leg's FK and IK need."""
+    needed = set()
+    for j in leg:
+        j = int(j)
+        while j >= 0 and j not in needed:
+            needed.add(j)
+            j = int(parents[j])
+    index = np.array(sorted(needed), dtype=np.int64)
+    where = {int(j): k for k, j in enumerate(index)}
+    return index, np.array([where[int(parents[j])] if parents[j] >= 0 else -1 for j in index], dtype=np.int64)
 
 
 def lock_feet(skeleton: Skeleton, groups: Sequence[Sequence[int]], root_position: np.ndarray,
@@ -207,19 +221,28 @@ def lock_feet(skeleton: Skeleton, groups: Sequence[Sequence[int]], root_position
     translations[:, 0] = root_position
     for leg in (groups[GROUP_NAMES.index(g)] for g in LEG_GROUPS):
         feet = sorted(j for j in contacts if j in set(leg))
+        if not feet:
+            continue
+        # The leg's problem alone: its joints and their ancestors (a joint's FK needs no other joint,
+        # so every position and rotation below is bit for bit what FK of the whole rig gives).
+        needed, parents = _leg_subset(skeleton.parents, leg)
+        where = {int(j): k for k, j in enumerate(needed)}
+        leg_local, leg_translations = local[:, needed], translations[:, needed]  # (F, J_leg, ...) copies
+        leg_members = [where[int(j)] for j in leg]
         for order, joint in enumerate(feet):
-            chain = _chain(skeleton.parents, joint, leg)
+            chain = _chain(parents, where[joint], leg_members)
             if order > 0:  # a toe moves only where the joints before it in the foot are free
                 free = ~np.any([contacts[f] for f in feet[:order]], axis=0)
                 contact = contacts[joint] & free
             else:
                 contact = contacts[joint]
-            positions = forward_kinematics(skeleton.parents, local, translations)[0][:, joint]
+            positions = forward_kinematics(parents, leg_local, leg_translations)[0][:, where[joint]]
             weight, goal = lock_targets(positions, contact, options.blend, options.min_run)
             frames_on = np.flatnonzero(weight > 0)
-            _reach(skeleton, local, translations, joint, chain, frames_on, goal[frames_on], options.iterations,
-                   keep_orientation=order == 0)
-            changed[np.ix_(frames_on, chain + [joint])] = True
+            _reach(parents, leg_local, leg_translations, where[joint], chain, frames_on, goal[frames_on],
+                   options.iterations, keep_orientation=order == 0)
+            changed[np.ix_(frames_on, [int(needed[k]) for k in chain] + [joint])] = True
+        local[:, needed] = leg_local
     out = rotation_6d.copy()
     out[changed] = matrix_to_rotation_6d(local[changed])
     return out
