@@ -30,6 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from pipeline.groups import GROUP_NAMES
+from pipeline.policy import with_ancestors
 from pipeline.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from pipeline.skeleton import Skeleton, forward_kinematics
 
@@ -190,20 +191,6 @@ def _reach(parents: np.ndarray, local: np.ndarray, translations: np.ndarray, joi
     local[frames] = sub_local
 
 
-def _leg_subset(parents: np.ndarray, leg: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """(sorted indices of the ``leg`` joints and all their ancestors, their parents renumbered
-    within that subset, -1 for the root): the sub-skeleton a leg's FK and IK need."""
-    needed = set()
-    for j in leg:
-        j = int(j)
-        while j >= 0 and j not in needed:
-            needed.add(j)
-            j = int(parents[j])
-    index = np.array(sorted(needed), dtype=np.int64)
-    where = {int(j): k for k, j in enumerate(index)}
-    return index, np.array([where[int(parents[j])] if parents[j] >= 0 else -1 for j in index], dtype=np.int64)
-
-
 def lock_feet(skeleton: Skeleton, groups: Sequence[Sequence[int]], root_position: np.ndarray,
               rotation_6d: np.ndarray, contacts: dict[int, np.ndarray],
               options: FootLockOptions = FootLockOptions()) -> np.ndarray:
@@ -225,7 +212,8 @@ def lock_feet(skeleton: Skeleton, groups: Sequence[Sequence[int]], root_position
             continue
         # The leg's problem alone: its joints and their ancestors (a joint's FK needs no other joint,
         # so every position and rotation below is bit for bit what FK of the whole rig gives).
-        needed, parents = _leg_subset(skeleton.parents, leg)
+        needed = with_ancestors(skeleton, leg)
+        parents = skeleton.subset(needed).parents
         where = {int(j): k for k, j in enumerate(needed)}
         leg_local, leg_translations = local[:, needed], translations[:, needed]  # (F, J_leg, ...) copies
         leg_members = [where[int(j)] for j in leg]

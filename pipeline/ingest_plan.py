@@ -25,7 +25,7 @@ import numpy as np
 from . import rotations
 from .bvh import _channel_layout, motion_of_joints
 from .groups import body_part_groups
-from .policy import apply_policy, removal_fk_error
+from .policy import apply_policy, below_removed, removal_fk_error, with_ancestors
 from .skeleton import Motion, Skeleton, fk_positions
 
 _PLANS: dict = {}  # (policy, skeleton key) -> RigPlan
@@ -135,18 +135,12 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
     full_rotations = len(rot_groups) == 1 and np.array_equal(rot_groups[0][1], np.arange(len(rot_joints)))
 
     # The kept joints below a removed joint, and their ancestors: the FK before the removal.
-    under = _below_removed(sub_skel, kept_set)
+    under = below_removed(sub_skel, kept_set)
     below = [k for k, j in enumerate(kept_list) if under[j]]
-    ancestors = set()
-    for k in below:
-        a = kept_list[k]
-        while a >= 0 and a not in ancestors:
-            ancestors.add(a)
-            a = int(sub_skel.parents[a])
-    error_needed = np.array(sorted(ancestors), dtype=np.int64)
+    error_needed = with_ancestors(sub_skel, [kept_list[k] for k in below])
     position = {int(j): i for i, j in enumerate(error_needed)}
-    error_parents = np.array([position[int(sub_skel.parents[j])] if sub_skel.parents[j] >= 0 else -1
-                              for j in error_needed], dtype=np.int64)
+    error_parents = (sub_skel.subset(error_needed).parents.astype(np.int64) if len(error_needed)
+                     else np.zeros(0, dtype=np.int64))  # no kept joint below a removed one
     return RigPlan(
         needed=needed, sub_skel=sub_skel, kept_skel=kept_skel, kept_sub=kept_sub, kept_index=kept_index,
         groups=groups, row=row, rot_joints=rot_joints, rot_groups=rot_groups, full_rotations=bool(full_rotations),
@@ -155,16 +149,6 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
         error_needed=error_needed, error_parents=error_parents,
         error_before=np.array([position[kept_list[k]] for k in below], dtype=np.int64),
         error_after=np.array(below, dtype=np.int64))
-
-
-def _below_removed(skeleton: Skeleton, kept_set: set[int]) -> list[bool]:
-    """For each joint: does it have an ancestor outside ``kept_set``? (One pass, parents first.)"""
-    parents = [int(p) for p in skeleton.parents]
-    under = [False] * len(parents)
-    for j in range(1, len(parents)):
-        p = parents[j]
-        under[j] = p not in kept_set or under[p]
-    return under
 
 
 def skeleton_row_of(plan: RigPlan, character: str, variant: str, base: str, source_path: str, sha: str) -> dict:

@@ -190,6 +190,16 @@ def with_ancestors(skeleton: Skeleton, joints: np.ndarray) -> np.ndarray:
     return np.array(sorted(needed), dtype=np.int64)
 
 
+def below_removed(skeleton: Skeleton, kept_set: set[int]) -> list[bool]:
+    """For each joint: does it have an ancestor outside ``kept_set``? (One pass, parents first.)"""
+    parents = [int(p) for p in skeleton.parents]
+    under = [False] * len(parents)
+    for j in range(1, len(parents)):
+        p = parents[j]
+        under[j] = p not in kept_set or under[p]
+    return under
+
+
 def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton,
                      reduced_motion: Motion, after: np.ndarray | None = None) -> float:
     """Largest distance (BVH units) between a kept joint's FK position before and
@@ -208,11 +218,7 @@ def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduc
         return 0.0
     compared = kept
     if finite:  # only the kept joints with a removed ancestor can differ
-        kept_set = set(int(j) for j in kept)
-        parents = [int(p) for p in skeleton.parents]
-        under = [False] * len(parents)  # has an ancestor outside kept (one pass, parents first)
-        for j in range(1, len(parents)):
-            under[j] = parents[j] not in kept_set or under[parents[j]]
+        under = below_removed(skeleton, set(int(j) for j in kept))
         below = [j for j in (int(k) for k in kept) if under[j]]
         compared = np.array(below, dtype=np.int64)
         needed = with_ancestors(skeleton, compared)

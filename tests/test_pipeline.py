@@ -349,3 +349,13 @@ def test_policy_keeps_removed_offsets_for_joints_with_position_channels():
     reduced, reduced_motion, kept = apply_policy(skel, motion, MIXAMO)
     assert reduced.stripped_names == ["Hips", "Spine", "Neck"]
     assert removal_fk_error(skel, motion, kept, reduced, reduced_motion) < 1e-12
+
+
+def test_a_policy_that_removes_no_joint_between_kept_ones_ingests_every_file(library, tmp_path):
+    # No kept joint lies below a removed one (Mixamo's Goblin_m under the mixamo policy): the
+    # policy's error check has no joint to compare and the error is 0, not a reject.
+    keep_all = JointPolicy("keep-all", (), ("",))
+    summary = ingest([library], tmp_path / "ds", keep_all)
+    assert summary.rejects_written == 0 and summary.clips_written == 6
+    clips = open_dataset(tmp_path / "ds").clip_table()
+    assert set(clips["policy_fk_error"]) == {0.0}
