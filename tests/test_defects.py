@@ -29,7 +29,7 @@ from palum.train import save_checkpoint
 from pipeline.bvh import write_bvh
 from pipeline.dataset import open_dataset
 from pipeline.ingest import ingest
-from pipeline.names import CACHE_FILENAME, NameEmbeddingCache, cache_path
+from pipeline.names import CACHE_FILENAME, BuiltinNameEncoder, NameEmbeddingCache, cache_path
 from pipeline.policy import load_policy
 from pipeline.shards import FolderBusy, FolderLock
 from pipeline.synthetic import BUILTIN_CHARACTERS, humanoid_skeleton, procedural_motion, write_example_library
@@ -440,3 +440,18 @@ def test_two_processes_filling_the_name_cache_keep_each_others_names(tmp_path):
     assert [p.wait(timeout=300) for p in procs] == [0, 0]
     names = NameEmbeddingCache(path).names("builtin:v1")
     assert len(names) == 24 and pq.read_table(path).num_rows == 24
+
+
+def test_processes_that_read_the_name_cache_exit_cleanly(tmp_path):
+    # pyarrow's threaded read from a file object left pool work running after it returned;
+    # a process exiting then aborted with SIGABRT about one time in four (CI saw it).
+    path = tmp_path / CACHE_FILENAME
+    NameEmbeddingCache(path).fill(BuiltinNameEncoder(), [f"Joint{i}" for i in range(8)])
+    script = ("import sys\nfrom pipeline.names import NameEmbeddingCache\n"
+              "for _ in range(12):\n    NameEmbeddingCache(sys.argv[1])\n")
+    codes = []
+    for _ in range(4):
+        procs = [subprocess.Popen([sys.executable, "-c", script, str(path)], env=ENV,
+                                  stderr=subprocess.PIPE) for _ in range(4)]
+        codes += [(p.wait(timeout=300), p.stderr.read().decode()) for p in procs]
+    assert [c for c in codes if c[0] != 0] == []

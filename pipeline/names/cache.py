@@ -68,7 +68,10 @@ class NameEmbeddingCache:
             with handle:
                 # the version of the file read, not of whatever replaced it since
                 version = self._version(os.fstat(handle.fileno()))
-                table = pq.read_table(handle)
+                # One thread: pyarrow's threaded read from a Python file object leaves pool
+                # work running after it returns, and a process exiting then aborts
+                # ("terminate called without an active exception", 1 exit in 4 measured).
+                table = pq.read_table(handle, use_threads=False, pre_buffer=False)
         except Exception as e:
             raise NameCacheError(f"{self.path}: cannot read the name-embedding cache: {e}") from e
         missing = [c for c in _CACHE_SCHEMA.names if c not in table.column_names]
