@@ -5,8 +5,10 @@
 does not depend on which worker finished first. With ``workers <= 1`` and no
 scheduler it runs in this process (no Dask at all); with ``workers >= 2`` it
 starts a local cluster of that many single-threaded processes; with
-``scheduler`` it connects to an existing cluster. At most ``window`` items are
-in flight, so results never pile up in worker memory. ``stop()``, when given, is asked
+``scheduler`` it connects to an existing cluster. Items are handed out one per worker
+thread, the next one whenever any worker finishes (not the oldest: a slow item holds up
+no other worker), and at most ``window`` are handed out and not yet yielded, so results
+never pile up in worker memory. ``stop()``, when given, is asked
 before each new item is handed out: once it is true no more are, and the items already
 handed out are still yielded (so a consumer can clean up after each of them).
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import sys
+import time
 from typing import Callable, Iterable, Iterator
 
 
@@ -81,7 +84,7 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
         return
     from dask.distributed import Client
 
-    window = window or max(4, 2 * max(workers, 1))
+    window = window or max(4, 4 * max(workers, 1))
     cluster = None
     if scheduler is None:
         cluster = local_cluster(workers)
@@ -89,21 +92,62 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
     else:
         client = Client(scheduler)
     try:
-        pending: collections.deque = collections.deque()
-        iterator = iter(items)
-        for item in iterator:
-            pending.append(client.submit(fn, item, *args, pure=False))
-            if len(pending) >= window:
-                break
-        while pending:
-            future = pending.popleft()
-            result = future.result()
-            future.release()
-            nxt = None if stop is not None and stop() else next(iterator, None)
-            if nxt is not None:
-                pending.append(client.submit(fn, nxt, *args, pure=False))
-            yield result
+        yield from _in_order(client, fn, iter(items), args, window, _WorkerThreads(client, workers), stop)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+class _WorkerThreads:
+    """How many items may be handed out and unfinished: one per worker thread of the cluster, so an
+    item waits in the driver until some worker is free rather than in the queue of a busy one.
+    Asked of the scheduler at most once a second (workers may join a running cluster)."""
+
+    def __init__(self, client, workers: int):
+        self.client, self.fallback = client, max(workers, 1)
+        self.count, self.asked = self.fallback, -1.0
+
+    def __call__(self) -> int:
+        now = time.monotonic()
+        if now - self.asked >= 1.0:
+            self.asked = now
+            self.count = sum(self.client.nthreads().values()) or self.fallback
+        return self.count
+
+
+def _in_order(client, fn: Callable, iterator: Iterator, args: tuple, window: int, busy: Callable[[], int],
+              stop: Callable[[], bool] | None) -> Iterator:
+    """Hand items out as workers finish theirs (any of them, not the oldest: a slow item does not
+    hold up the others' refills, and no item waits behind another on a busy worker), and yield
+    the results in item order. At most ``busy()`` items are handed out and
+    unfinished, and at most ``window`` handed out and not yet yielded (finished results wait in
+    the cluster, not here, until their turn)."""
+    from dask.distributed import wait
+
+    pending: collections.deque = collections.deque()  # handed out, not yet yielded, in item order
+    running: set = set()  # handed out, not known to be finished
+    exhausted = False
+    while True:
+        running = {future for future in running if not future.done()}
+        while not exhausted and len(pending) < window and len(running) < busy():
+            item = next(iterator, _END) if stop is None or not stop() else _END
+            if item is _END:
+                exhausted = True
+                break
+            future = client.submit(fn, item, *args, pure=False)
+            pending.append(future)
+            running.add(future)
+        if not pending:
+            return
+        head = pending[0]
+        if not head.done():
+            wait(running, return_when="FIRST_COMPLETED")  # head is among them
+            continue
+        pending.popleft()
+        result = head.result()
+        head.release()
+        yield result
+
+
+_END = object()

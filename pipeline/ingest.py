@@ -335,7 +335,7 @@ def _ingest_on_workers(recorder: _Recorder, todo: list[FileTask], options: Inges
               for k, i in enumerate(range(0, len(todo), size))]
     stopped = False
     results = map_in_order(process_chunk, chunks, options, workers=workers, scheduler=scheduler,
-                           window=2 * max(workers, 2), stop=lambda: stopped)
+                           window=4 * max(workers, 2), stop=lambda: stopped)
     try:
         for (_, tasks), chunk in zip(chunks, results):
             if stopped:  # a strict stop: the chunks already handed out are dropped as they come

@@ -127,3 +127,18 @@ def test_local_workers_get_dasks_environment_less_the_malloc_trim_threshold():
     finally:
         cluster.close()
     assert "MALLOC_TRIM_THRESHOLD_" not in environ and environ.get("OMP_NUM_THREADS") == "1"
+
+
+def _pid_after(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_a_slow_item_does_not_hold_up_the_items_behind_it():
+    """Items go to a worker when it is free, not all at once: handed out together, Dask gave each
+    worker its share at once, so the item behind a slow one waited while the other worker sat
+    idle (ingest chunks of one character take longer than another's; retarget tasks differ 2x)."""
+    from pipeline.distributed import map_in_order
+
+    pids = list(map_in_order(_pid_after, [1.0, 0.1, 0.1, 0.1, 0.1], workers=2, window=5))
+    assert pids[0] not in pids[1:], pids
