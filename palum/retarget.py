@@ -71,8 +71,8 @@ from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.che
     model_from_checkpoint,
 )
 from .retarget_plan import (  # noqa: F401  (the task types and planning helpers: also palum.retarget.*)
-    METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, embed_source_names, part_name, plan_tasks,
-    select_rows, stable_hash, target_identity, target_name_embeddings,
+    METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, embed_source_names, longest_first, part_name,
+    plan_tasks, select_rows, stable_hash, target_identity, target_name_embeddings,
 )
 from .retarget_worker import (  # noqa: F401  (also palum.retarget.*)
     cached_model, clear_model_cache, compute_rows, target_positions,
@@ -238,10 +238,12 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
     state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
     model_loads: dict[int, int] = {}
     tasks_per_worker: dict[int, int] = collections.Counter()
-    # Tasks in flight: reports are consumed in task order, so a long task holds up the refill;
-    # four per worker keeps the others busy meanwhile (a task in flight costs the driver a few KB;
-    # with a scheduler the worker count is not known here, so eight).
+    # Tasks handed out and not yet reported: reports are consumed in task order, so a long task
+    # holds later reports back; four per worker lets the others go on meanwhile (a task costs the
+    # driver a few KB; with a scheduler the worker count is not known here, so eight).
     window = 8 if scheduler is not None else max(2, 4 * max(workers, 1))
+    if workers > 1 or scheduler is not None:
+        todo = longest_first(todo)  # so the run does not end on one worker's long task
     if progress is not None:
         progress(None, state)  # the start, so a progress bar's clock starts with the work
     for report in map_in_order(run_task, todo, workers=workers, scheduler=scheduler, window=window):

@@ -38,6 +38,7 @@ class ClipItem:
     clip: str
     shard: str            # file name of the clip's shard under DATASET/clips
     targets: list[str]    # target names, in row order
+    frames: int = 0       # the clip's frame count (what a task costs goes with it)
 
 
 @dataclass
@@ -224,7 +225,7 @@ def plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTa
     for character, clip, target in rows:
         key = (character, clip)
         if key not in items:
-            items[key] = ClipItem(character, clip, str(by_key[key].shard), [])
+            items[key] = ClipItem(character, clip, str(by_key[key].shard), [], int(by_key[key].frames))
         items[key].targets.append(target)
     ordered = list(items.values())
     tasks = []
@@ -238,3 +239,15 @@ def plan_tasks(rows, by_key, rigs, batch_clips, common: dict) -> list[RetargetTa
         tasks.append(RetargetTask(index=index, part=part_name(hashed, method, common["checkpoint_id"]),
                                   clips=chunk, **common))
     return tasks
+
+
+def task_cost(task: RetargetTask) -> int:
+    """What a task costs, in output frames: every clip's frames times its targets."""
+    return sum(item.frames * len(item.targets) for item in task.clips)
+
+
+def longest_first(tasks: list[RetargetTask]) -> list[RetargetTask]:
+    """``tasks`` by :func:`task_cost`, largest first (ties in plan order): handed out to workers
+    in that order, the last task to finish is a short one. Each task writes its own part, so the
+    results do not depend on the order."""
+    return sorted(tasks, key=lambda task: (-task_cost(task), task.index))

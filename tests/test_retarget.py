@@ -19,7 +19,8 @@ from cli.retarget import retarget_command
 from palum.checkpoint import save_checkpoint
 from palum.config import PalumConfig
 from palum.model import PalumModel
-from palum.retarget import RetargetError, clear_model_cache, read_results, result_arrays, retarget_library
+from palum.retarget import (ClipItem, RetargetError, RetargetTask, clear_model_cache, longest_first, read_results,
+                            result_arrays, retarget_library)
 from pipeline.bvh import read_bvh, write_bvh
 from pipeline.dataset import open_dataset
 from pipeline.export import export_results
@@ -120,6 +121,19 @@ def test_two_dask_workers_equal_one_and_load_the_model_once_each(fixture, serial
     assert sum(summary["tasks_per_worker"].values()) == 3  # three tasks on two processes
     assert summary["model_loads"] and all(n == 1 for n in summary["model_loads"].values())
     assert set(summary["model_loads"]) == set(summary["tasks_per_worker"])
+
+
+def test_workers_are_handed_the_longest_tasks_first():
+    """A run on workers hands its tasks out by output frames (frames x targets), largest first, so
+    it does not end on one worker's long task while the other waits; ties keep the plan order."""
+    def task(index, frames, targets):
+        return RetargetTask(index=index, part=f"part{index}", results="", dataset="", method="copy",
+                            checkpoint=None, checkpoint_id="", encoder_id=None, device="cpu",
+                            clips=[ClipItem("A", f"clip{index}", "shard", ["T"] * targets, frames)],
+                            targets={}, target_name_emb={})
+
+    tasks = [task(0, 10, 1), task(1, 50, 2), task(2, 100, 1), task(3, 50, 2), task(4, 40, 3)]
+    assert [t.index for t in longest_first(tasks)] == [4, 1, 2, 3, 0]
 
 
 def test_killed_run_resumes_to_the_clean_result(fixture, serial_run, monkeypatch):
