@@ -9,8 +9,9 @@ A checkpoint is data, never code. The file is a ``torch.save`` of one dict that
      "model": {name: tensor},                 # the state dict
      "optimizer": AdamW state_dict | None,    # None in an exported (inference) checkpoint
      "step": int,
-     "rng": None | {"torch": uint8 tensor, "numpy": NUMPY_STATE, "cuda": uint8 tensor (GPU runs),
-                    "ranks": [per-rank {"torch", "numpy", "cuda"}] (DDP runs)}}
+     "rng": None | {"torch": uint8 tensor, "cuda": uint8 tensor (GPU runs),
+                    "numpy": NUMPY_STATE (only in files palum.train wrote before 2026-12-15),
+                    "ranks": [per-rank {"torch", "cuda", "numpy"}] (DDP runs)}}
 
     NUMPY_STATE = {"bit_generator": "MT19937", "key": int64 tensor (the uint32 key),
                    "pos": int, "has_gauss": int, "cached_gaussian": float}

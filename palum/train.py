@@ -172,9 +172,11 @@ def training_characters(manifest: SplitManifest) -> tuple[list[tuple[str, str]],
 
 
 def _rng_state(device: torch.device) -> dict:
-    """This process's RNG states: torch CPU, numpy's global one and, on a GPU, its CUDA generator
-    (decoder noise and dropout are drawn there on CUDA)."""
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+    """This process's RNG states that training draws from: torch CPU and, on a GPU, its CUDA
+    generator (decoder noise and dropout are drawn there on CUDA). Not numpy's global one:
+    nothing in training draws from it (the data streams have their own seeded generators), and
+    saving it made two runs of one command write different checkpoint bytes."""
+    state = {"torch": torch.get_rng_state()}
     if device.type == "cuda":
         state["cuda"] = torch.cuda.get_rng_state(device)
     return state
@@ -182,7 +184,8 @@ def _rng_state(device: torch.device) -> dict:
 
 def _set_rng_state(state: dict, device: torch.device) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    if state.get("numpy") is not None:  # checkpoints written before 2026-12-15 hold it
+        np.random.set_state(state["numpy"])
     if device.type == "cuda" and state.get("cuda") is not None:
         torch.cuda.set_rng_state(state["cuda"], device)
 
@@ -210,7 +213,6 @@ def _restore_rng(saved: dict, device: torch.device, context: DistributedContext,
             print(f"warning: resuming a {saved_world}-process run with {context.world_size} processes: "
                   "the data streams and noise differ from an uninterrupted run", file=sys.stderr)
         torch.manual_seed(seed + context.rank + 1_000_003 * step)
-        np.random.set_state(saved["numpy"])
 
 
 def _rig_augment(config: PalumConfig, options: TrainOptions, dataset, characters: Sequence[str], encoder_id: str,

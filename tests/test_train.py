@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import torch.distributed as dist
@@ -242,6 +243,19 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(data, straight):
     assert [rows_b[s] for s in (3, 4)] == [rows_a[s] for s in (3, 4)]
     assert rows_b == rows_a
     assert second["final_losses"] == straight["summary"]["final_losses"]
+
+
+def test_two_runs_of_one_command_write_the_same_checkpoint_bytes(data, straight, tmp_path):
+    """The checkpoint is the run's artifact: the same options give the same file, whatever state
+    numpy's global generator is in (it was saved, and differs from process to process)."""
+    state = np.random.get_state()
+    try:
+        np.random.seed(12345)  # as a fresh process would have it: any other state
+        train(options(data, tmp_path / "again"), CONFIG)
+    finally:
+        np.random.set_state(state)
+    again = (tmp_path / "again" / "checkpoint.pt").read_bytes()
+    assert again == (straight["out"] / "checkpoint.pt").read_bytes()
 
 
 def test_resume_refuses_another_manifest_dataset_or_seed(data, straight, tmp_path):
