@@ -21,8 +21,8 @@ cache lacks are embedded on the way, into that cache as `embed-names` would (the
 Tasks run in this process (``workers=1``), on a local Dask cluster of ``workers`` processes
 (one thread each), or on an existing scheduler (its workers must see the dataset, checkpoint and
 results paths: a task reads its clips and writes its part itself, and sends back only a small
-report); reports are consumed in task order with a
-bounded number of tasks in flight. Each worker process loads the model once (a module-level
+report); on workers the tasks go out largest first (frames x targets), each to a free worker,
+and reports are consumed in that order with a bounded number of tasks in flight. Each worker process loads the model once (a module-level
 cache keyed by the checkpoint's path, mtime, size and device; :data:`MODEL_LOADS` counts the
 loads) and runs a task's clips through :func:`palum.infer.retarget_clips` together (windows,
 batching, blended seams). A clip that cannot be retargeted (NaN in its arrays, joints without
@@ -233,14 +233,14 @@ def _check_same_plan(results: Path, run_id: str, part_names: list[str]) -> None:
 
 def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
                progress: Callable[[TaskReport | None, RetargetProgress], None] | None):
-    """Run ``todo`` (in this process or on a cluster), consuming reports in task order:
-    (progress state, model loads per worker pid, tasks per worker pid)."""
+    """Run ``todo`` (in this process in plan order, or on a cluster largest task first), consuming
+    reports in that order: (progress state, model loads per worker pid, tasks per worker pid)."""
     state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
     model_loads: dict[int, int] = {}
     tasks_per_worker: dict[int, int] = collections.Counter()
-    # Tasks handed out and not yet reported: reports are consumed in task order, so a long task
+    # Tasks handed out and not yet reported: reports are consumed in hand-out order, so a long task
     # holds later reports back; four per worker lets the others go on meanwhile (a task costs the
-    # driver a few KB; with a scheduler the worker count is not known here, so eight).
+    # driver a few KB; with a scheduler, eight or two per worker thread, whichever is more).
     window = 8 if scheduler is not None else max(2, 4 * max(workers, 1))
     if workers > 1 or scheduler is not None:
         todo = longest_first(todo)  # so the run does not end on one worker's long task
@@ -299,7 +299,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     ``encoder``: the name encoder spec, only needed when the checkpoint's encoder is a local T5
     directory and some target joint names are not in the dataset's name cache.
     ``progress(report, state)`` is called once with ``report=None`` before the first task, then
-    after each task in task order.
+    after each task, in the order the tasks are handed out (plan order in this process; largest
+    first on workers).
     ``foot_lock`` (palum only): hold the target's feet still where the source's are planted
     (palum.foot_lock: two-bone IK on the legs, the root untouched); the copy baseline never is.
     ``t_pose`` (palum only): rigs resting away from a T-pose (A-pose, CMU) are re-posed exactly

@@ -7,8 +7,8 @@ scheduler it runs in this process (no Dask at all); with ``workers >= 2`` it
 starts a local cluster of that many single-threaded processes; with
 ``scheduler`` it connects to an existing cluster. Items are handed out one per worker
 thread, the next one whenever any worker finishes (not the oldest: a slow item holds up
-no other worker), and at most ``window`` are handed out and not yet yielded, so results
-never pile up in worker memory. ``stop()``, when given, is asked
+no other worker), and at most ``window`` (or two per worker thread, when that is more) are
+handed out and not yet yielded, so results never pile up in worker memory. ``stop()``, when given, is asked
 before each new item is handed out: once it is true no more are, and the items already
 handed out are still yielded (so a consumer can clean up after each of them).
 
@@ -85,6 +85,8 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
     from dask.distributed import Client
 
     window = window or max(4, 4 * max(workers, 1))
+    if window < 1:
+        raise ValueError(f"window must be at least 1, got {window}")
     cluster = None
     if scheduler is None:
         cluster = local_cluster(workers)
@@ -120,9 +122,9 @@ def _in_order(client, fn: Callable, iterator: Iterator, args: tuple, window: int
               stop: Callable[[], bool] | None) -> Iterator:
     """Hand items out as workers finish theirs (any of them, not the oldest: a slow item does not
     hold up the others' refills, and no item waits behind another on a busy worker), and yield
-    the results in item order. At most ``busy()`` items are handed out and
-    unfinished, and at most ``window`` handed out and not yet yielded (finished results wait in
-    the cluster, not here, until their turn)."""
+    the results in item order. At most ``busy()`` items are handed out and unfinished, and at
+    most ``max(window, 2 * busy())`` handed out and not yet yielded (finished results wait in
+    the cluster, not here, until their turn; a large cluster is never held to ``window``)."""
     from dask.distributed import wait
 
     pending: collections.deque = collections.deque()  # handed out, not yet yielded, in item order
@@ -130,7 +132,8 @@ def _in_order(client, fn: Callable, iterator: Iterator, args: tuple, window: int
     exhausted = False
     while True:
         running = {future for future in running if not future.done()}
-        while not exhausted and len(pending) < window and len(running) < busy():
+        threads = busy()
+        while not exhausted and len(pending) < max(window, 2 * threads) and len(running) < threads:
             item = next(iterator, _END) if stop is None or not stop() else _END
             if item is _END:
                 exhausted = True
@@ -142,7 +145,12 @@ def _in_order(client, fn: Callable, iterator: Iterator, args: tuple, window: int
             return
         head = pending[0]
         if not head.done():
-            wait(running, return_when="FIRST_COMPLETED")  # head is among them
+            # The head too: a finished result whose worker died is computed again, and is then
+            # not in ``running``. At most a second, so workers that join are given items.
+            try:
+                wait(running | {head}, timeout=1.0, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                pass
             continue
         pending.popleft()
         result = head.result()

@@ -142,3 +142,37 @@ def test_a_slow_item_does_not_hold_up_the_items_behind_it():
 
     pids = list(map_in_order(_pid_after, [1.0, 0.1, 0.1, 0.1, 0.1], workers=2, window=5))
     assert pids[0] not in pids[1:], pids
+
+
+def _started_at(seconds: float) -> float:
+    started = time.time()
+    time.sleep(seconds)
+    return started
+
+
+def test_workers_that_join_a_running_cluster_are_given_items():
+    """With ``scheduler=``, a cluster may have no worker yet when the run starts: the count of
+    worker threads is asked again while an item runs, so workers that join get items at once
+    rather than after the first item (which retarget hands out first: its longest)."""
+    import threading
+
+    from dask.distributed import LocalCluster
+
+    from pipeline.distributed import map_in_order
+
+    cluster = LocalCluster(n_workers=0, processes=False, threads_per_worker=1, dashboard_address=":0",
+                           silence_logs=40)
+    try:
+        threading.Timer(0.3, cluster.scale, args=(3,)).start()
+        begun = time.time()
+        starts = list(map_in_order(_started_at, [2.5, 2.5, 2.5], scheduler=cluster.scheduler_address))
+    finally:
+        cluster.close()
+    assert max(starts) - begun < 2.0, [round(s - begun, 2) for s in starts]
+
+
+def test_a_window_below_one_is_refused():
+    from pipeline.distributed import map_in_order
+
+    with pytest.raises(ValueError, match="window"):
+        list(map_in_order(_pid_after, [0.0], workers=2, window=-1))
