@@ -55,8 +55,8 @@ below it the forearm's; every other joint gets ``F = I``. Limits:
 * only the arms are estimated: the legs, spine, clavicles and head of the common conventions all
   rest the same way (legs down, spine up), and their per-character differences (Mixamo knees and
   clavicles differ by up to 28 degrees) are proportions, not another rest pose, which the plain
-  copy already handles; legs resting apart are the T-pose frames' case (below), a spine resting
-  otherwise needs explicit rest frames;
+  copy already handles; legs resting apart are :func:`leg_rest_frames`' case (below), a spine
+  resting otherwise needs explicit rest frames;
 * the smallest rotation cannot see a twist about the bone: it is exact for a rest pose that turns
   the arm about an axis perpendicular to it (the A-pose of :func:`pipeline.repose.a_pose_rotations`
   on a rig whose arms are along the lateral axis), and for any other only the bone's direction is
@@ -64,12 +64,13 @@ below it the forearm's; every other joint gets ``F = I``. Limits:
 * a rig whose T-pose arms were not along the lateral axis (tilted by ``t`` degrees > tolerance)
   has them moved to the axis: the arm then follows the source's direction, not the local copy.
 
-A rig with a limb (an arm or a leg) resting more than 15 degrees from the T-pose takes the
-frames of the re-pose that :mod:`palum.rest_pose` shows the model instead of the estimate
-(:func:`t_pose_rest_frames`: ``F[j] = A[j]^T`` for ``A`` the global rest rotations of
-:func:`pipeline.repose.t_pose_rotations`, which turns each such limb at its root onto the T-pose):
-CMU's legs rest 20 degrees apart, and with the arms-only estimate the copy crossed them. Every
-Mixamo rig is within 4 degrees, so it keeps the estimate (the identity), bit for bit.
+Legs resting more than 15 degrees from straight down take the frames of the re-pose that
+:mod:`palum.rest_pose` shows the model (:func:`leg_rest_frames`: ``F[j] = A[j]^T`` on the leg's
+joints, for ``A`` the global rest rotations of :func:`pipeline.repose.t_pose_rotations`, which
+turns such a leg at the thigh straight down): CMU's legs rest 20 degrees apart, and with the
+arms-only estimate the copy crossed them. The arms keep the estimate (bone by bone, so a bent
+elbow at rest is followed; the re-pose turns the whole arm at the shoulder). Every Mixamo rig's
+legs are within 4 degrees, so nothing changes for them, bit for bit.
 
 Explicit rest frames (``source_rest`` / ``target_rest``, (J, 3, 3)), e.g. from
 :func:`pipeline.repose.global_rest_rotations`, replace the estimate and make the transfer exact for
@@ -85,7 +86,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.repose import ReposeError, global_rest_rotations, snap_to_axis, t_pose_rotations
+from pipeline.repose import ReposeError, global_rest_rotations, limb_roots, snap_to_axis, t_pose_rotations
 from pipeline.roles import SIDES, RoleError, RoleMap, find_roles
 from pipeline.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from pipeline.skeleton import Skeleton, strip_namespace
@@ -233,18 +234,21 @@ def estimate_rest_frames(skeleton: Skeleton, roles: RoleMap | None = None,
     return frames
 
 
-def t_pose_rest_frames(skeleton: Skeleton) -> np.ndarray | None:
-    """(J, 3, 3) rest frames of a rig with a limb resting more than 15 degrees from the T-pose
-    (module docstring): ``F[j] = A[j]^T`` for ``A`` the global rest rotations that
-    :func:`pipeline.repose.t_pose_rotations` re-poses it with. None for a rig on the T-pose
-    already (every Mixamo rig) or whose limbs cannot be found."""
+def leg_rest_frames(skeleton: Skeleton) -> np.ndarray | None:
+    """(J, 3, 3) rest frames of a rig whose legs rest more than 15 degrees from straight down
+    (module docstring): ``F[j] = A[j]^T`` on each such leg's thigh and every joint below it, for
+    ``A`` the global rest rotations that :func:`pipeline.repose.t_pose_rotations` turns that thigh
+    with; the identity elsewhere. None when no leg is that far off (every Mixamo rig) or the
+    limbs cannot be found."""
     try:
-        rest = t_pose_rotations(skeleton)
+        turns, roots = t_pose_rotations(skeleton), limb_roots(skeleton)
     except ReposeError:
         return None
-    if not rest:
+    thighs = {skeleton.names[roots[leg]] for leg in ("left_leg", "right_leg")}
+    turns = {name: rotation for name, rotation in turns.items() if name in thighs}
+    if not turns:
         return None
-    return np.swapaxes(global_rest_rotations(skeleton, rest), -1, -2)
+    return np.swapaxes(global_rest_rotations(skeleton, turns), -1, -2)
 
 
 def _check_rest(rest, skeleton: Skeleton, what: str) -> np.ndarray | None:
@@ -260,10 +264,9 @@ def _check_rest(rest, skeleton: Skeleton, what: str) -> np.ndarray | None:
 def copy_rotation_plan(source: Skeleton, target: Skeleton, source_rest=None, target_rest=None) -> CopyPlan:
     """The joint mapping and rest frames :func:`copy_rotation_retarget` uses for this rig pair.
 
-    ``source_rest`` / ``target_rest``: (J, 3, 3) rest frames (module docstring); None takes the
-    T-pose frames of a rig with a limb away from the T-pose (:func:`t_pose_rest_frames`), else
-    estimates them (:func:`estimate_rest_frames`), or takes the identity where that rig's roles
-    cannot be found.
+    ``source_rest`` / ``target_rest``: (J, 3, 3) rest frames (module docstring); None estimates
+    them (:func:`estimate_rest_frames`, with :func:`leg_rest_frames` on legs resting apart), or
+    takes the identity where that rig's roles cannot be found.
     """
     source, target = _check_skeleton(source, "source"), _check_skeleton(target, "target")
     by_name = _name_mapping(source, target)
@@ -277,9 +280,10 @@ def copy_rotation_plan(source: Skeleton, target: Skeleton, source_rest=None, tar
         if rest is not None:
             rests.append(_check_rest(rest, skeleton, what))
         elif by_role:
-            frames = t_pose_rest_frames(skeleton)
-            if frames is None:
-                frames = estimate_rest_frames(skeleton, roles)
+            frames = estimate_rest_frames(skeleton, roles)
+            legs = leg_rest_frames(skeleton)
+            if legs is not None:  # the identity but on the legs, where the estimate is the identity
+                frames = frames @ legs
             rests.append(_check_rest(frames, skeleton, what))
         else:
             rests.append(None)

@@ -19,7 +19,7 @@ from palum.baselines import (
     copy_rotation_plan,
     copy_rotation_retarget,
     estimate_rest_frames,
-    t_pose_rest_frames,
+    leg_rest_frames,
 )
 from palum.retarget import read_results, result_arrays, retarget_library
 from pipeline.bvh import read_bvh, write_bvh
@@ -158,14 +158,18 @@ def test_explicit_rest_frames_make_any_repose_exact():
     assert np.abs(got - expected).max() <= 1e-5 * height(target)
 
 
-def test_copy_onto_a_rig_whose_legs_rest_apart_keeps_the_legs_apart():
+@pytest.mark.parametrize("arms", [0.0, 10.0, 45.0])
+def test_copy_onto_a_rig_whose_legs_rest_apart_keeps_the_legs_apart(arms):
     """CMU's legs rest about 20 degrees apart: with the arms-only estimate the copy turned each leg
-    in by that much, so the legs crossed. Such a rig takes the frames of its T-pose re-pose
-    (palum.baselines.t_pose_rest_frames), the same one palum shows the model."""
+    in by that much, so the legs crossed. Such legs take the frames of their T-pose re-pose
+    (palum.baselines.leg_rest_frames, the re-pose palum shows the model); the arms, lowered or
+    not, keep the estimate."""
     source, root, rot6d = source_clip()
     target = target_rig()
-    splay = {"LeftUpLeg": axis_angle_matrix([0, 0, 1], 20.0), "RightUpLeg": axis_angle_matrix([0, 0, 1], -20.0)}
-    other = repose(target, None, splay)[0]
+    rest = {"LeftUpLeg": axis_angle_matrix([0, 0, 1], 20.0), "RightUpLeg": axis_angle_matrix([0, 0, 1], -20.0)}
+    if arms:
+        rest.update(a_pose_rotations(target, arms))
+    other = repose(target, None, rest)[0]
     expected = positions(target, *copy(source, target, root, rot6d))
     # the splayed legs lower the rest root height, hence copy's root scale: give it the original's
     got = positions(other, *copy_rotation_retarget(source, other, root, rot6d, root_height(source),
@@ -174,10 +178,12 @@ def test_copy_onto_a_rig_whose_legs_rest_apart_keeps_the_legs_apart():
         source, other, root, rot6d, root_height(source), root_height(target),
         target_rest=estimate_rest_frames(other)))
     feet = [other.names.index(n) for n in ("LeftFoot", "RightFoot")]
-    # the target's own legs rest 1.4 degrees apart (the T-pose frames straighten them too): not exact
+    hands = [other.names.index(n) for n in ("LeftHand", "RightHand")]
+    # the target's own legs rest 1.4 degrees apart (the re-pose straightens them too): not exact
     assert np.abs(got - expected)[:, feet].max() < 0.02 * height(target)
+    assert np.abs(got - expected)[:, hands].max() <= 1e-5 * height(target)
     assert np.abs(arms_only - expected)[:, feet].max() > 0.05 * height(target)
-    assert t_pose_rest_frames(target) is None  # a rig near the T-pose keeps the estimate, bit for bit
+    assert leg_rest_frames(target) is None  # legs near straight down: the plain copy, bit for bit
 
 
 def test_estimated_rest_frames_of_an_a_pose_are_the_repose_rotations():
