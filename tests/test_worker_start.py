@@ -140,7 +140,7 @@ def test_a_slow_item_does_not_hold_up_the_items_behind_it():
     idle (ingest chunks of one character take longer than another's; retarget tasks differ 2x)."""
     from pipeline.distributed import map_in_order
 
-    pids = list(map_in_order(_pid_after, [1.0, 0.1, 0.1, 0.1, 0.1], workers=2, window=5))
+    pids = list(map_in_order(_pid_after, [2.0, 0.1, 0.1, 0.1, 0.1], workers=2, window=5))
     assert pids[0] not in pids[1:], pids
 
 
@@ -165,10 +165,11 @@ def test_workers_that_join_a_running_cluster_are_given_items():
     try:
         threading.Timer(0.3, cluster.scale, args=(3,)).start()
         begun = time.time()
-        starts = list(map_in_order(_started_at, [2.5, 2.5, 2.5], scheduler=cluster.scheduler_address))
+        starts = list(map_in_order(_started_at, [3.0, 3.0, 3.0], scheduler=cluster.scheduler_address))
     finally:
         cluster.close()
-    assert max(starts) - begun < 2.0, [round(s - begun, 2) for s in starts]
+    # asked again within a second: about 1.0-1.3 s; before, only once the first item ended (3.3 s)
+    assert max(starts) - begun < 2.5, [round(s - begun, 2) for s in starts]
 
 
 def test_a_window_below_one_is_refused():
