@@ -109,7 +109,7 @@ def _validate_channels(channels, path, line_no):
 
 
 @functools.lru_cache(maxsize=256)
-def _channel_layout(channels: tuple[str, ...]) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
+def channel_layout(channels: tuple[str, ...]) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
     """(rotation order, rotation columns, X/Y/Z position columns) within one joint's channels."""
     rot = tuple(k for k, c in enumerate(channels) if c.lower() in _ROTATION_CHANNELS)
     pos = {c[0].upper(): k for k, c in enumerate(channels) if c.lower() in _POSITION_CHANNELS}
@@ -514,7 +514,7 @@ def _value_columns(channels: tuple[tuple[str, ...], ...], wanted: tuple[int, ...
     for j, chans in enumerate(channels):
         if first is not None:
             column = first[j]
-        order, rot_k, pos_k = _channel_layout(chans)
+        order, rot_k, pos_k = channel_layout(chans)
         if pos_k:
             pos_joints.append(j)
             pos_cols.append([column + k for k in pos_k])

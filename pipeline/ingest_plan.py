@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import rotations
-from .bvh import _channel_layout, motion_of_joints
+from .bvh import channel_layout, motion_of_joints
 from .groups import body_part_groups
 from .policy import apply_policy, below_removed, removal_fk_error, with_ancestors
 from .skeleton import Motion, Skeleton, fk_positions
@@ -105,7 +105,7 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
         by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
         for k, j in enumerate(sub_joints):
             original = int(needed[j])
-            order, rot_k, _ = _channel_layout(skeleton.channels[original])
+            order, rot_k, _ = channel_layout(skeleton.channels[original])
             if rot_k:
                 members, cols = by_order.setdefault(order, ([], []))
                 members.append(k)
@@ -117,7 +117,7 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
     chains = []
     for k, j in enumerate(kept_list):
         original = int(needed[j])
-        _, _, pos_k = _channel_layout(skeleton.channels[original])
+        _, _, pos_k = channel_layout(skeleton.channels[original])
         if pos_k:
             pos_kept.append(k)
             pos_cols.append([int(first[original]) + c for c in pos_k])
@@ -214,7 +214,7 @@ def _before(plan: RigPlan, values: np.ndarray, rot: np.ndarray, removed: dict, i
     before_trans = np.broadcast_to(sub.offsets[plan.error_needed], (num_frames, count, 3)).copy()
     for i, j in enumerate(int(j) for j in plan.error_needed):
         before_rot[:, i] = rot[:, kept_position[j]] if j in kept_position else removed.get(j, identity)
-        _, _, pos_k = _channel_layout(sub.channels[j])
+        _, _, pos_k = channel_layout(sub.channels[j])
         if pos_k:
             first = int(plan.first_columns[int(plan.needed[j])])
             before_trans[:, i] = values[:, [first + c for c in pos_k]]
