@@ -22,7 +22,8 @@ Tasks run in this process (``workers=1``), on a local Dask cluster of ``workers`
 (one thread each), or on an existing scheduler (its workers must see the dataset, checkpoint and
 results paths: a task reads its clips and writes its part itself, and sends back only a small
 report); on workers the tasks go out largest first (frames x targets), each to a free worker,
-and reports are consumed in that order with a bounded number of tasks in flight. Each worker process loads the model once (a module-level
+and reports are consumed in that order with a bounded number of tasks in flight. Each worker
+process loads the model once (a module-level
 cache keyed by the checkpoint's path, mtime, size and device; :data:`MODEL_LOADS` counts the
 loads) and runs a task's clips through :func:`palum.infer.retarget_clips` together (windows,
 batching, blended seams). A clip that cannot be retargeted (NaN in its arrays, joints without
@@ -75,7 +76,7 @@ from .retarget_plan import (  # noqa: F401  (the task types and planning helpers
     plan_tasks, select_rows, stable_hash, target_identity, target_name_embeddings,
 )
 from .retarget_worker import (  # noqa: F401  (also palum.retarget.*)
-    cached_model, clear_model_cache, compute_rows, target_positions,
+    cached_model, clear_model_cache, compute_rows,
 )
 
 

@@ -19,10 +19,9 @@ import pyarrow.parquet as pq
 from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
 from pipeline.names import NameEmbeddingCache, NameEmbeddingError, cache_path
 from pipeline.rig import Rig
-from pipeline.rotations import rotation_6d_to_matrix
-from pipeline.skeleton import Skeleton, forward_kinematics
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
+from .metrics import fk_positions
 from .retarget_plan import ClipItem, RetargetTask
 
 if TYPE_CHECKING:
@@ -221,21 +220,10 @@ def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
         return out
 
 
-def target_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
-    """(F, J, 3) global FK positions on ``skeleton`` (a target's kept joints; non-root joints at
-    their rest offsets) of ``root_position`` (F, 3) and ``rotation_6d`` (F, J, 6)."""
-    frames = root_position.shape[0]
-    rotations = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
-    translations = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
-    translations[:, 0] = root_position
-    return forward_kinematics(skeleton.parents, rotations, translations)[0]
-
-
 def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
     """Hold the retargeted feet still where the source's are planted (palum.foot_lock), in place in
     ``outputs``; a row the lock fails on becomes an error row saying so."""
     from .foot_lock import lock_retargeted_feet
-    from .metrics import fk_positions
 
     source_positions = {}
     for key, (source, clip, target, _) in zip(keys, contexts):
@@ -288,8 +276,9 @@ def compute_rows(task: RetargetTask) -> list[dict]:
 
 @dataclass
 class _ModelJobs:
-    """What a task queues for the model: one palum.infer.RetargetJob per row key, and for each the
-    context the steps after the model need: (source, clip, target rig, target TPosed)."""
+    """What a task builds on the way: for the model, one palum.infer.RetargetJob per row key and
+    the context the steps after the model need, (source, clip, target rig, target TPosed); and
+    what it reuses across rows (each source and target's copy plan, each target's TPosed)."""
 
     jobs: list = field(default_factory=list)
     keys: list = field(default_factory=list)
@@ -361,7 +350,7 @@ def _stored(out: tuple | str, target: Rig) -> tuple | str:
         rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
         if rot.shape[1] != target.skeleton.num_joints:
             raise ValueError(f"output has {rot.shape[1]} joints, target has {target.skeleton.num_joints}")
-        positions = target_positions(target.skeleton, root.astype(np.float64), rot).astype(np.float32)
+        positions = fk_positions(target.skeleton, root, rot).astype(np.float32)
         if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
             raise ValueError("the retargeted motion contains NaN or infinite values")
         return root, rot, positions
