@@ -78,11 +78,8 @@ def main() -> None:
     from pipeline.ingest import ingest
     from pipeline.names import embed_dataset_names
     from pipeline.policy import load_policy
-    from pipeline.results import read_results, result_arrays
+    from pipeline.results import read_results, read_targets, result_arrays
     from pipeline.rig import Rig
-    from pipeline.skeleton import forward_kinematics
-    from pipeline.rotations import rotation_6d_to_matrix
-    import pyarrow.parquet as pq
 
     cmu, targets = Path(args.cmu), Path(args.targets)
     if not cmu.is_dir() or not targets.is_dir():
@@ -108,7 +105,7 @@ def main() -> None:
     source = dataset.character(source_name)
     clips = {c.clip: c for c in dataset.iter_clips([source_name], None, columns=["root_position", "rotation_6d",
                                                                                   "positions"])}
-    rigs = {r["character"]: Rig.from_row(r) for r in pq.read_table(folders["copy"] / "targets.parquet").to_pylist()}
+    rigs = {r["character"]: Rig.from_row(r) for r in read_targets(folders["copy"])}
     rows_out, source_rows = [], {}
     for label, folder in folders.items():
         for row in read_results(folder):

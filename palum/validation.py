@@ -26,6 +26,7 @@ from pipeline.dataset import open_dataset
 from pipeline.splits import SplitManifest, SplitPair
 
 from .data import CharacterBank
+from .foot_lock import FootLockOptions, lock_retargeted_feet
 from .infer import RetargetJob, retarget_clips
 from .kinematics import motion_features
 from .metrics import clip_error, fk_positions, foot_joints, foot_sliding
@@ -62,7 +63,7 @@ class Validator:
     """Scores a model on (a fixed subset of) the validation pairs; holds their data in memory."""
 
     def __init__(self, dataset_dir: str | Path, manifest: SplitManifest | Mapping, bank: CharacterBank,
-                 max_pairs: int | None = 48, batch_size: int = 64, foot_lock=False,
+                 max_pairs: int | None = 48, batch_size: int = 64, foot_lock: bool | FootLockOptions = False,
                  target_rigs: Mapping[str, tuple] | None = None, t_pose: bool = False):
         manifest = SplitManifest.of(manifest)  # validated: its validation pairs use training characters only
         candidates = manifest.validation_pairs
@@ -130,8 +131,6 @@ class Validator:
                 model.train(was_training)
             outputs = [(r.root_position, pose.from_model(r.rotation_6d)) for r, pose in zip(results, target_poses)]
             if self.foot_lock:
-                from .foot_lock import FootLockOptions, lock_retargeted_feet
-
                 options = self.foot_lock if isinstance(self.foot_lock, FootLockOptions) else FootLockOptions()
                 for n, (p, (root, rot), (_, rig, _)) in enumerate(zip(self.pairs, outputs, targets)):
                     source, clip = self.info[p.source], self.clips[(p.source, p.clip)]
