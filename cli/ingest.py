@@ -46,7 +46,8 @@ def _default_policy(out: str):
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes of a local Dask cluster; 1 runs in this process. Starting and closing "
                    "the cluster costs about 0.4 s: on 2 cores, 2 workers ingest 2 Mixamo characters "
-                   "(216 files) 1.3x faster than 1, a large library up to 1.7x.")
+                   "(216 files) 1.3x faster than 1, and the work itself 1.7x (what a large library "
+                   "approaches).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Address of an existing Dask scheduler (tcp://host:8786); overrides --workers.")
 @click.option("--strict", is_flag=True, help="Stop at the first rejected file.")

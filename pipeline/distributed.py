@@ -8,14 +8,14 @@ starts a local cluster of that many single-threaded processes; with
 ``scheduler`` it connects to an existing cluster. Items are handed out one per worker
 thread, the next one whenever any worker finishes (not the oldest: a slow item holds up
 no other worker), and at most ``window`` (or two per worker thread, when that is more) are
-handed out and not yet yielded, so results never pile up in worker memory. ``stop()``, when given, is asked
-before each new item is handed out: once it is true no more are, and the items already
-handed out are still yielded (so a consumer can clean up after each of them).
+handed out and not yet yielded, so results never pile up in worker memory. ``stop()``,
+when given, is asked before each new item is handed out: once it is true no more are, and
+the items already handed out are still yielded (so a consumer can clean up after each of them).
 
 How the local cluster's worker processes start (:func:`worker_start_method`): on Linux,
 from a driver that has not loaded torch (``ingest`` never does), they are forked, so they
-start with the driver's imports in place (a 2-worker cluster is ready in ~0.2 s instead of
-~0.7 s, and closes in 0.03 s instead of 0.2 s, on the 2-core machine of
+start with the driver's imports in place (a 2-worker cluster is ready in 0.10-0.12 s instead
+of 0.49-0.54 s, and closes in 0.04 s instead of 0.13 s, on the 2-core machine of
 benchmarks/RESULTS-ingest.md); otherwise they are spawned, Dask's default, because a fork
 of a process whose OpenMP runtime (torch's) has started threads can hang in the child.
 A method set in Dask's config (``distributed.worker.multiprocessing-method``, other than
