@@ -23,11 +23,19 @@ def _frame_values_fast(body: str, declared: int, num_values: int) -> np.ndarray 
     Values are split at single spaces first (the usual layout, and a cheaper kernel): with no tab
     in the block, a trimmed line's tokens are then exactly ``str.split()``'s whenever none is
     empty, and an empty one (two blanks in a row) is not a number, so the cast fails; only then,
-    or for a block with tabs, the lines are split at runs of blanks instead."""
+    or for a block with tabs, the lines are split at runs of blanks instead.
+
+    Before any of that, :func:`_plain_layout_values` tries the commonest layout (decimal
+    numbers with a point, single spaces or runs of them, LF line ends: every Mixamo file),
+    which needs no split at all."""
     if declared == 0 or num_values == 0 or not body.isascii() or any(c in body for c in _OTHER_BLANKS):
         return None
     import pyarrow as pa
     import pyarrow.compute as pc
+
+    values = _plain_layout_values(body, declared, num_values)
+    if values is not None:
+        return values
 
     if "\r" in body:  # CRLF and lone CR are line breaks too
         body = body.replace("\r\n", "\n").replace("\r", "\n")
@@ -62,3 +70,56 @@ def _cast_tokens(tokens, num_values: int) -> np.ndarray | None:
         return pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
     except pa.ArrowInvalid:
         return None
+
+
+def _plain_layout_values(body: str, declared: int, num_values: int) -> np.ndarray | None:
+    """The frame lines as a (declared, num_values) float64 array when they have the plain layout:
+    only spaces and LF line ends as blanks, every token a decimal number with one point and no
+    exponent (``-12.345678``); None otherwise (the caller then splits the lines). Same values, bit
+    for bit, as Python's ``float()`` of each token.
+
+    No split: every blank byte becomes a ``0`` and each token runs up to the next one, so
+    ``"-0.5 12.25 \\n"`` is cast as the strings ``"-0.50"``, ``"12.2500"``: zeros appended after
+    a decimal point leave the decimal value, and so its correctly rounded float64, unchanged.
+    That holds only for tokens with a point and no exponent, hence the checks: no byte above
+    ``9`` (no letter: no exponent, NaN or infinity), no control byte but LF, as many points as
+    tokens (a token with two fails the cast, so none has none), no point right before a blank
+    (``"."`` would become the number ``".0"``), and each line's tokens counted from where the
+    LFs fall. The caller has checked that the text is ASCII."""
+    raw = body.encode("ascii")
+    b = np.frombuffer(raw, np.uint8)  # (bytes,)
+    if not raw or raw[0] <= 32 or b.max() > 57:
+        return None
+    newlines = np.count_nonzero(b == 10)
+    if np.count_nonzero(b < 32) != newlines:
+        return None
+    blank = b <= 32  # space or LF
+    point = b == 46
+    if (point[:-1] & blank[1:]).any():
+        return None
+    after_blank = np.flatnonzero(blank[:-1] > blank[1:])  # the last blank before each token but the first
+    tokens = after_blank.size + 1
+    if tokens != declared * num_values or np.count_nonzero(point) != tokens:
+        return None
+    # offsets[k]: where token k starts (a blank, then a byte that is not); offsets[-1]: the end
+    offsets = np.empty(tokens + 1, np.int32 if b.size < 2**31 else np.int64)
+    offsets[0], offsets[1:-1], offsets[-1] = 0, after_blank, b.size
+    offsets[1:-1] += 1
+    # Line k+1 starts at token (k+1) * num_values: the blanks before it end in an LF, and no other
+    # blanks hold one (the LFs after the last token aside), so each line has num_values tokens.
+    line_starts = offsets[num_values:-1:num_values]
+    trailing = raw.count(b"\n", int(offsets[-2]))
+    if newlines != line_starts.size + trailing or not (b[line_starts - 1] == 10).all():
+        return None
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    text = np.maximum(b, blank.view(np.uint8) * np.uint8(48))  # each blank a "0"
+    kind = pa.string() if offsets.dtype == np.int32 else pa.large_string()
+    strings = pa.Array.from_buffers(kind, tokens, [None, pa.py_buffer(offsets), pa.py_buffer(text)])
+    try:
+        values = pc.cast(strings, pa.float64()).to_numpy(zero_copy_only=False)
+    except pa.ArrowInvalid:
+        return None
+    values = values.reshape(declared, num_values)
+    return values if np.isfinite(values).all() else None
