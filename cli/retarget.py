@@ -71,11 +71,14 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
         nonlocal bar
         if quiet:
             return
+        by_frames = state.work_total > 0  # the bar moves with the work (tasks of long clips go first on workers)
         if bar is None:
-            bar = tqdm(total=state.clips_total, unit="clip", desc="retarget", file=sys.stderr, dynamic_ncols=True)
+            bar = tqdm(total=state.work_total if by_frames else state.clips_total,
+                       unit="frame" if by_frames else "clip", desc="retarget",
+                       file=sys.stderr, dynamic_ncols=True)
         if report is not None:
-            bar.update(report.clips)  # tqdm shows clips/s
-            bar.set_postfix(errors=state.errors)
+            bar.update(state.work_done - bar.n if by_frames else report.clips)
+            bar.set_postfix(clips=f"{state.clips_done}/{state.clips_total}", errors=state.errors)
 
     try:
         summary = retarget_library(motions, list(targets), out, checkpoint=checkpoint, method=method,

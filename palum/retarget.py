@@ -73,7 +73,7 @@ from .checkpoint import (  # noqa: F401  (checkpoint_id: also palum.retarget.che
 )
 from .retarget_plan import (  # noqa: F401  (the task types and planning helpers: also palum.retarget.*)
     METHODS, ClipItem, RetargetError, RetargetTask, TaskReport, embed_source_names, longest_first, part_name,
-    plan_tasks, select_rows, stable_hash, target_identity, target_name_embeddings,
+    plan_tasks, select_rows, stable_hash, target_identity, target_name_embeddings, task_cost,
 )
 from .retarget_worker import (  # noqa: F401  (also palum.retarget.*)
     cached_model, clear_model_cache, compute_rows,
@@ -114,8 +114,10 @@ class RetargetProgress:
 
     tasks_total: int
     clips_total: int
+    work_total: int = 0  # output frames (every clip's frames x its targets): what a task costs
     tasks_done: int = 0
     clips_done: int = 0
+    work_done: int = 0
     rows_done: int = 0
     errors: int = 0
     started: float = field(default_factory=time.perf_counter)
@@ -236,7 +238,9 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
                progress: Callable[[TaskReport | None, RetargetProgress], None] | None):
     """Run ``todo`` (in this process in plan order, or on a cluster largest task first), consuming
     reports in that order: (progress state, model loads per worker pid, tasks per worker pid)."""
-    state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo))
+    state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo),
+                             work_total=sum(task_cost(t) for t in todo))
+    cost = {t.index: task_cost(t) for t in todo}
     model_loads: dict[int, int] = {}
     tasks_per_worker: dict[int, int] = collections.Counter()
     # Tasks handed out and not yet reported: reports are consumed in hand-out order, so a long task
@@ -252,6 +256,7 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
         tasks_per_worker[report.pid] += 1
         state.tasks_done += 1
         state.clips_done += report.clips
+        state.work_done += cost[report.index]
         state.rows_done += report.rows
         state.errors += len(report.errors)
         if progress is not None:

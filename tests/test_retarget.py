@@ -3,6 +3,9 @@ on generated fixtures: a tiny random-weight checkpoint, two characters, a few sh
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import shutil
 from pathlib import Path
 
@@ -272,6 +275,32 @@ def test_pairs_select_exact_rows(fixture, tmp_path):
     rows = read_results(tmp_path / "pairs")
     assert summary["rows"] == 2
     assert [tuple(r[k] for k in KEY) for r in rows] == [("Stretch", "Walk", "Robo"), ("Robo", "Walk", "Stretch")]
+
+
+def test_progress_moves_with_the_output_frames(fixture, tmp_path):
+    """The progress state counts work as output frames (a clip's frames x its targets), so a bar's
+    ETA holds when long tasks go first; clips and tasks are counted too, and all end at their totals."""
+    ds = open_dataset(fixture["dataset"])
+    table = ds.clip_table()
+    frames = dict(zip(table["clip"][table["character"] == "Robo"], table["frames"][table["character"] == "Robo"]))
+    states = []
+    summary = retarget_library(fixture["dataset"], ["Robo", "Stretch"], tmp_path / "copy", method="copy",
+                               characters=["Robo"], batch_clips=2,
+                               progress=lambda report, state: states.append((report, dataclasses.replace(state))))
+    assert states[0][0] is None and states[0][1].work_done == 0
+    last = states[-1][1]
+    assert last.work_total == last.work_done == 2 * sum(frames.values())  # two targets
+    assert last.clips_done == last.clips_total == len(frames) and last.tasks_done == last.tasks_total
+    done = [state.work_done for _, state in states]
+    assert done == sorted(done) and len(set(done)) == len(done)  # every task moves it
+    for (report, state), (_, before) in zip(states[1:], states):
+        assert state.work_done - before.work_done == report.frames  # all rows ok: the frames it wrote
+    assert summary["errors"] == 0
+    result = CliRunner().invoke(retarget_command, ["--motions", str(fixture["dataset"]), "--to", "Robo",
+                                                   "--method", "copy", "--out", str(tmp_path / "cli")])
+    assert result.exit_code == 0, result.output
+    clips = int(re.search(r"for (\d+) clips", result.output).group(1))
+    assert "frame/s" in result.output and f"clips={clips}/{clips}" in result.output
 
 
 def test_cli_retarget_and_export(fixture, tmp_path):
