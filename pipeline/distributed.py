@@ -25,6 +25,7 @@ the default ``spawn``) is always used as it is.
 from __future__ import annotations
 
 import collections
+import logging
 import sys
 import time
 from typing import Callable, Iterable, Iterator
@@ -91,6 +92,7 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
     if scheduler is None:
         cluster = local_cluster(workers)
         client = Client(cluster)
+        client.run(quiet_task_failures)
     else:
         client = Client(scheduler)
     try:
@@ -99,6 +101,22 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+class _TaskFailureFilter(logging.Filter):
+    """Drops a Dask worker's "Compute Failed" record (the task, its exception and traceback)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Compute Failed")
+
+
+def quiet_task_failures() -> None:
+    """Run on each worker of a local cluster (``client.run``): a task that raises is no longer also
+    logged by its worker. :func:`map_in_order` raises that same exception in the driver, where the
+    command reports it once; a user's own cluster keeps its logging as it is."""
+    logger = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _TaskFailureFilter) for f in logger.filters):
+        logger.addFilter(_TaskFailureFilter())
 
 
 class _WorkerThreads:

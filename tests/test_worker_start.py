@@ -177,3 +177,26 @@ def test_a_window_below_one_is_refused():
 
     with pytest.raises(ValueError, match="window"):
         list(map_in_order(_pid_after, [0.0], workers=2, window=-1))
+
+
+
+def test_a_failing_task_is_reported_once_by_the_driver():
+    """A task that raises on a local cluster: map_in_order raises its exception in the driver (the
+    command reports it), and the worker no longer also prints "Compute Failed" with the traceback."""
+    done = _python("""
+        from pipeline.distributed import map_in_order
+
+        def fails_on_three(x):
+            if x == 3:
+                raise OSError(28, "No space left on device")
+            return x
+
+        if __name__ == "__main__":
+            try:
+                list(map_in_order(fails_on_three, range(6), workers=2))
+            except OSError as error:
+                print("driver:", error)
+        """)
+    assert done.returncode == 0, done.stderr
+    assert "driver: [Errno 28] No space left on device" in done.stdout
+    assert "Compute Failed" not in done.stderr and "No space left" not in done.stderr, done.stderr
