@@ -28,14 +28,13 @@ def _frame_values_fast(body: str, declared: int, num_values: int) -> np.ndarray 
     Before any of that, :func:`_plain_layout_values` tries the commonest layout (decimal
     numbers with a point, single spaces or runs of them, LF line ends: every Mixamo file),
     which needs no split at all."""
-    if declared == 0 or num_values == 0 or not body.isascii() or any(c in body for c in _OTHER_BLANKS):
+    if declared <= 0 or num_values <= 0 or not body.isascii():
         return None
+    values = _plain_layout_values(body, declared, num_values)  # it declines _OTHER_BLANKS (control bytes)
+    if values is not None or any(c in body for c in _OTHER_BLANKS):
+        return values
     import pyarrow as pa
     import pyarrow.compute as pc
-
-    values = _plain_layout_values(body, declared, num_values)
-    if values is not None:
-        return values
 
     if "\r" in body:  # CRLF and lone CR are line breaks too
         body = body.replace("\r\n", "\n").replace("\r", "\n")
@@ -85,7 +84,9 @@ def _plain_layout_values(body: str, declared: int, num_values: int) -> np.ndarra
     ``9`` (no letter: no exponent, NaN or infinity), no control byte but LF, as many points as
     tokens (a token with two fails the cast, so none has none), no point right before a blank
     (``"."`` would become the number ``".0"``), and each line's tokens counted from where the
-    LFs fall. The caller has checked that the text is ASCII."""
+    LFs fall. The caller has checked that the text is ASCII; ``declared`` and ``num_values`` are ints."""
+    if declared <= 0 or num_values <= 0:
+        return None
     raw = body.encode("ascii")
     b = np.frombuffer(raw, np.uint8)  # (bytes,)
     if not raw or raw[0] <= 32 or b.max() > 57:

@@ -59,7 +59,7 @@ def test_plain_layout_gives_float_of_every_token(space, line_end, tail):
     ("-1.500000", "1.5e3"), ("-1.500000", "1E-3"), ("-1.500000", "12"), ("-1.500000", "5."), ("-1.500000", "."),
     ("-1.500000", "-."), ("-1.500000", "1.2.3"), ("-1.500000", "nan"), ("-1.500000", "inf.0"), ("-1.500000", "0x1.8"),
     ("-1.500000", "1" * 400 + ".5"), ("-1.500000", "1,5"), ("-1.500000", "1_0.5"), (" ", "\t"), ("\n", "\r\n"),
-    ("\n", "\n\n"), ("\n", "\n  "), ("-1.500000", "-1.5\x01"), ("-1.500000", "- 1.5"),
+    ("\n", "\n\n"), ("\n", "\n  "), (" ", "\v"), (" ", "\f"), (" ", "\x1c"), (" ", "\x00"), ("-1.500000", "-1.5\x01"), ("-1.500000", "- 1.5"),
 ], ids=lambda c: repr(c[1])[:12])
 def test_plain_layout_declines_what_it_cannot_vouch_for(change):
     old, new = change
@@ -79,6 +79,7 @@ def test_plain_layout_checks_the_frame_and_value_counts():
     assert _plain_layout_values(" 1.0 2.0 3.0\n", 1, 3) is None  # a leading blank: the splitting reader's case
     assert _plain_layout_values(body, 10**15, 3) is None  # a lying Frames: count allocates nothing for it
     assert _plain_layout_values("", 1, 1) is None
+    assert _plain_layout_values("1.0", -1, -1) is None and bvh_frames._frame_values_fast("1.0", -1, -1) is None
 
 
 def test_a_mixamo_style_file_takes_the_plain_path_and_reads_as_the_reference(monkeypatch):
