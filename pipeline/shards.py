@@ -143,19 +143,13 @@ def atomic_write_json(path: Path, obj) -> None:
 
 
 def _write_parquet(table: pa.Table, path: Path, float_columns: list[str] | None = None) -> None:
-    """zstd Parquet at ``path`` (not atomic by itself), flushed to disk.
-
-    zstd's fast level -1 (any zstd reader decodes it), and min/max statistics only for the columns
-    that are not lists (a reader filters on character or clip, never on a list's min or max):
-    clip shards are written 1.15-1.3x faster than with level 1 and all statistics, for 1% more bytes
-    (benchmarks/RESULTS-ingest.md)."""
+    """zstd Parquet at ``path`` (not atomic by itself), flushed to disk."""
     float_columns = [c for c in (float_columns or []) if c.split(".")[0] in table.column_names]
     string_like = [f.name for f in table.schema if pa.types.is_string(f.type)]
     pq.write_table(
-        table, path, compression="zstd", compression_level=-1,
+        table, path, compression="zstd",
         use_dictionary=string_like or False,
         use_byte_stream_split=float_columns or False,
-        write_statistics=[f.name for f in table.schema if not pa.types.is_nested(f.type)] or False,
     )
     with open(path, "rb+") as handle:
         os.fsync(handle.fileno())
