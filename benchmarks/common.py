@@ -83,11 +83,13 @@ def time_cluster_start(closes: list[float]) -> float:
 
 def run_rounds(measures, repeats: int, after_each=None, label_width: int = 46) -> None:
     """Round-robin: every round runs each measure once, so a burst of load from a neighbour
-    on the shared machine hits all rows alike instead of one row's repeats. A measure has
-    ``fn`` (returns its own time in seconds, or None to be timed here), ``label`` and
+    on the shared machine hits all rows alike instead of one row's repeats; every other round
+    runs them in reverse, so no row always runs right after the same one (in a fixed order, a
+    baseline timed after our row on the same data read 0.88-0.97x of identical code). A measure
+    has ``fn`` (returns its own time in seconds, or None to be timed here), ``label`` and
     ``times``; ``after_each(measure)`` runs after each timing (e.g. to record memory)."""
     for round_no in range(repeats):
-        for m in measures:
+        for m in (measures if round_no % 2 == 0 else measures[::-1]):
             gc.collect()
             t0 = time.perf_counter()
             own = m.fn()
