@@ -66,9 +66,16 @@ def _cast_tokens(tokens, num_values: int) -> np.ndarray | None:
     if counts["min"] != num_values or counts["max"] != num_values:
         return None
     try:
-        return pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
+        return _as_numpy(pc.cast(tokens.flatten(), pa.float64()))
     except pa.ArrowInvalid:
         return None
+
+
+def _as_numpy(doubles) -> np.ndarray:
+    """A pyarrow float64 array without nulls (a cast's result: a bad token raises instead) as a
+    read-only numpy view of its buffer. Not ``Array.to_numpy()``: its first call imports pandas
+    (0.17 s of a fresh process, paid by every ingest and each of its workers)."""
+    return np.frombuffer(doubles.buffers()[1], dtype=np.float64, count=len(doubles), offset=doubles.offset * 8)
 
 
 def _plain_layout_values(body: str, declared: int, num_values: int) -> np.ndarray | None:
@@ -119,7 +126,7 @@ def _plain_layout_values(body: str, declared: int, num_values: int) -> np.ndarra
     kind = pa.string() if offsets.dtype == np.int32 else pa.large_string()
     strings = pa.Array.from_buffers(kind, tokens, [None, pa.py_buffer(offsets), pa.py_buffer(text)])
     try:
-        values = pc.cast(strings, pa.float64()).to_numpy(zero_copy_only=False)
+        values = _as_numpy(pc.cast(strings, pa.float64()))
     except pa.ArrowInvalid:
         return None
     values = values.reshape(declared, num_values)

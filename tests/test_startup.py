@@ -56,6 +56,29 @@ print(json.dumps(report))
     assert {args: found for args, found in report.items() if found} == {}
 
 
+def test_reading_a_bvh_file_imports_no_pandas(tmp_path):
+    """`palum-batch rig FILE.bvh` and every other reader of one file: the frame parser hands
+    pyarrow's float64 buffer to numpy itself, as ``Array.to_numpy()`` imports pandas on its first
+    call (0.17 s; `rig` took 0.49-0.53 s with it, 0.26-0.27 s without)."""
+    from pipeline.bvh import write_bvh
+    from pipeline.synthetic import humanoid_skeleton, procedural_motion
+
+    skeleton = humanoid_skeleton()
+    write_bvh(tmp_path / "a.bvh", skeleton, procedural_motion(skeleton, frames=3))
+    code = _LOADED + """
+from pipeline.bvh import read_bvh
+import pipeline.bvh as bvh
+answers = []
+real = bvh._frame_values_fast
+bvh._frame_values_fast = lambda *a: answers.append(real(*a)) or answers[-1]
+skeleton, motion = read_bvh(sys.argv[1])
+print(json.dumps({"loaded": loaded(), "fast": answers[-1] is not None, "frames": motion.num_frames}))
+"""
+    report = _run(code, str(tmp_path / "a.bvh"))
+    assert report["fast"] and report["frames"] == 3  # the pyarrow reader read it
+    assert "pandas" not in report["loaded"] and "torch" not in report["loaded"], report["loaded"]
+
+
 def test_ingest_imports_no_torch(tmp_path):
     from pipeline.synthetic import write_example_library
 
