@@ -46,4 +46,5 @@ def render_command(address, others, out, fps, max_frames, dataset, view):
         raise click.ClickException(str(error)) from None
     except OSError as error:
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}") from None
-    click.echo(f"wrote {path} ({len(panels)} panels: {', '.join(p.title for p in panels)})")
+    click.echo(f"wrote {path} ({len(panels)} panel{'s' if len(panels) != 1 else ''}: "
+               f"{', '.join(p.title for p in panels)})")

@@ -19,7 +19,8 @@ def rig_command(path, as_json):
     (pipeline/roles.py). Heights are in the file's units (Y up): SAN's height and the
     root's rest height above the lowest joint, of the rig the auto policy keeps.
     A rig whose roles cannot all be found is an error (exit 1) naming the missing ones;
-    such a rig needs a joint policy file (--policy FILE.toml of ingest and retarget).
+    such a rig needs a joint policy file (ingest --policy FILE.toml); once ingested, it is a
+    retarget --to target by its character name.
 
     \b
     Examples:
