@@ -50,6 +50,19 @@ class Measure:
         return took
 
 
+def _example_bvh(folder: Path) -> str:
+    """A 300-frame humanoid clip with fingers (the size of a Mixamo clip's MOTION block), written
+    by the project's own code, for the row that reads one file."""
+    sys.path.insert(0, str(REPO))
+    from pipeline.bvh import write_bvh
+    from pipeline.synthetic import humanoid_skeleton, procedural_motion
+
+    skeleton = humanoid_skeleton(fingers=True)
+    path = folder / "Walk.bvh"
+    write_bvh(path, skeleton, procedural_motion(skeleton, frames=300, fps=30.0))
+    return str(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=5, help="rounds; the table shows the best and the median")
@@ -62,11 +75,13 @@ def main() -> None:
     if not script.is_file():
         raise SystemExit(f"{script}: not found (pip install -e . in this interpreter's venv)")
     here = tempfile.mkdtemp(prefix="startup-bench-")  # run outside the repo: no accidental imports from cwd
+    clip = _example_bvh(Path(here))
     measures = [
         Measure("python -c pass (interpreter floor)", [python, "-c", "pass"], here),
         Measure("palum-batch --help", [str(script), "--help"], here),
         Measure("palum-batch ingest --help", [str(script), "ingest", "--help"], here),
         Measure("palum-batch train --help", [str(script), "train", "--help"], here),
+        Measure("palum-batch rig FILE.bvh (one 300-frame humanoid clip)", [str(script), "rig", clip], here),
         Measure('python -c "import cli.main"', [python, "-c", "import cli.main"], here),
         Measure('python -c "import torch" (reference)', [python, "-c", "import torch"], here),
     ]
@@ -75,8 +90,10 @@ def main() -> None:
         old_tree = Path(tempfile.mkdtemp(prefix="startup-old-")) / "tree"
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(old_tree), args.old], cwd=REPO, check=True)
         env = {**os.environ, "PYTHONPATH": str(old_tree)}
-        for label, argv in (("--help", ["--help"]), ("ingest --help", ["ingest", "--help"]),
-                            ("train --help", ["train", "--help"])):
+        olds = [("--help", ["--help"]), ("ingest --help", ["ingest", "--help"]), ("train --help", ["train", "--help"])]
+        if (old_tree / "cli" / "rig.py").is_file():  # the command came later than the default --old
+            olds.append(("rig FILE.bvh", ["rig", clip]))
+        for label, argv in olds:
             measures.append(Measure(f"old ({args.old}) palum-batch {label}", [python, "-c", ENTRY, *argv], here, env))
         measures.append(Measure(f'old ({args.old}) python -c "import cli.main"', [python, "-c", "import cli.main"],
                                 here, env))
