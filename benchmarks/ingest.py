@@ -345,11 +345,20 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
-def worker_memory(cluster) -> list[float]:
-    """Peak RSS (MB) of each worker process of ``cluster``, after the rounds."""
+def _unique_mb() -> float:
+    import psutil  # a dependency of distributed
+    return psutil.Process().memory_full_info().uss / 1e6
+
+
+def worker_memory(cluster) -> tuple[list[float], list[float]]:
+    """(peak RSS, unique memory now) in MB of each worker process of ``cluster``, after the rounds.
+    A forked worker's RSS also counts the pages it shares with this process, which holds every
+    benchmark file in memory (bytes and text): on 6 characters that was 1,055 MB against about
+    260 MB for workers forked by an ``ingest`` that holds no files. The unique set (USS) is the
+    worker's own."""
     from dask.distributed import Client
     with Client(cluster) as client:
-        return sorted(client.run(_peak_rss_mb).values())
+        return sorted(client.run(_peak_rss_mb).values()), sorted(client.run(_unique_mb).values())
 
 
 def _process_chunk(tasks, options) -> int:
@@ -556,7 +565,7 @@ def main(argv=None):
             measures.append(pool)
         run_rounds(measures, args.repeats)
         if not args.no_dask:
-            meta["worker_peak_rss_mb"] = worker_memory(warm)
+            meta["worker_peak_rss_mb"], meta["worker_unique_mb"] = worker_memory(warm)
     results = [as_row(m) for m in measures]
     for r in results:
         r["note"] = str(r["note"])
@@ -625,7 +634,9 @@ def main(argv=None):
     show("process_file 2 plain processes / 1 (this machine's ceiling)", "processes_2_over_1")
     if meta.get("worker_peak_rss_mb"):
         print(f"  ingest worker peak RSS (pre-started cluster, after all rounds): "
-              f"{', '.join(f'{v:.0f} MB' for v in meta['worker_peak_rss_mb'])}", file=out)
+              f"{', '.join(f'{v:.0f} MB' for v in meta['worker_peak_rss_mb'])} (counts the pages a forked worker "
+              f"shares with this process, which holds every file); unique memory (USS) then: "
+              f"{', '.join(f'{v:.0f} MB' for v in meta['worker_unique_mb'])}", file=out)
     print(f"\nbenchmark wall time {meta['seconds']:.0f}s; machine load before: {meta['load_before']}; "
           f"after: {meta['load_after']}", file=out)
 
