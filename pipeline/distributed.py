@@ -65,12 +65,15 @@ def worker_environment() -> dict:
 def local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded processes, started by
     :func:`worker_start_method` with :func:`worker_environment`, without a dashboard or log
-    noise (the caller closes it)."""
+    noise (each worker preloads ``pipeline.worker_setup``: :func:`quiet_task_failures`; the
+    caller closes it)."""
     import dask
     from dask.distributed import LocalCluster
 
+    preload = list(dask.config.get("distributed.worker.preload", None) or []) + ["pipeline.worker_setup"]
     with dask.config.set({"distributed.worker.multiprocessing-method": worker_start_method(),
-                          "distributed.nanny.pre-spawn-environ": worker_environment()}):
+                          "distributed.nanny.pre-spawn-environ": worker_environment(),
+                          "distributed.worker.preload": preload}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=40)
 
@@ -88,17 +91,17 @@ def map_in_order(fn: Callable, items: Iterable, *args, workers: int = 1, schedul
     window = window or max(4, 4 * max(workers, 1))
     if window < 1:
         raise ValueError(f"window must be at least 1, got {window}")
-    cluster = None
-    if scheduler is None:
-        cluster = local_cluster(workers)
-        client = Client(cluster)
-        client.run(quiet_task_failures)
-    else:
-        client = Client(scheduler)
+    cluster = client = None
     try:
+        if scheduler is None:
+            cluster = local_cluster(workers)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
         yield from _in_order(client, fn, iter(items), args, window, _WorkerThreads(client, workers), stop)
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
 
@@ -111,9 +114,10 @@ class _TaskFailureFilter(logging.Filter):
 
 
 def quiet_task_failures() -> None:
-    """Run on each worker of a local cluster (``client.run``): a task that raises is no longer also
-    logged by its worker. :func:`map_in_order` raises that same exception in the driver, where the
-    command reports it once; a user's own cluster keeps its logging as it is."""
+    """Run as each worker of a local cluster starts (``pipeline.worker_setup``, a restarted one
+    too): a task that raises is no longer also logged by its worker. :func:`map_in_order` raises
+    that same exception in the driver, where the command reports it once; a user's own cluster
+    keeps its logging as it is."""
     logger = logging.getLogger("distributed.worker")
     if not any(isinstance(f, _TaskFailureFilter) for f in logger.filters):
         logger.addFilter(_TaskFailureFilter())

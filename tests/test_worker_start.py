@@ -179,7 +179,6 @@ def test_a_window_below_one_is_refused():
         list(map_in_order(_pid_after, [0.0], workers=2, window=-1))
 
 
-
 def test_a_failing_task_is_reported_once_by_the_driver():
     """A task that raises on a local cluster: map_in_order raises its exception in the driver (the
     command reports it), and the worker no longer also prints "Compute Failed" with the traceback."""
@@ -200,3 +199,32 @@ def test_a_failing_task_is_reported_once_by_the_driver():
     assert done.returncode == 0, done.stderr
     assert "driver: [Errno 28] No space left on device" in done.stdout
     assert "Compute Failed" not in done.stderr and "No space left" not in done.stderr, done.stderr
+
+
+def test_a_restarted_worker_is_quiet_too(tmp_path):
+    """A worker that dies is restarted by its nanny, which preloads ``pipeline.worker_setup`` in it
+    as in the first one, so a task failing there is not logged twice either."""
+    done = _python("""
+        import logging, os, sys, time
+        from pathlib import Path
+        from pipeline.distributed import _TaskFailureFilter, map_in_order
+
+        marker = Path(sys.argv[1])
+
+        def task(x):
+            if x == 0 and not marker.exists():
+                marker.touch()
+                os._exit(1)  # the worker dies; the nanny starts a new one
+            time.sleep(0.3)
+            quiet = any(isinstance(f, _TaskFailureFilter) for f in logging.getLogger("distributed.worker").filters)
+            return os.getpid(), quiet
+
+        if __name__ == "__main__":
+            results = set(map_in_order(task, range(8), workers=2))
+            print(len({pid for pid, _ in results}), all(quiet for _, quiet in results))
+            print("driver keeps no filter:", not logging.getLogger("distributed.worker").filters)
+        """, str(tmp_path / "killed"))
+    assert done.returncode == 0, done.stderr
+    workers, quiet = done.stdout.splitlines()[0].split()
+    assert quiet == "True" and int(workers) >= 2, done.stdout
+    assert "driver keeps no filter: True" in done.stdout
