@@ -358,7 +358,9 @@ def worker_memory(cluster) -> tuple[list[float], list[float]]:
     worker's own."""
     from dask.distributed import Client
     with Client(cluster) as client:
-        return sorted(client.run(_peak_rss_mb).values()), sorted(client.run(_unique_mb).values())
+        peaks, unique = client.run(_peak_rss_mb), client.run(_unique_mb)
+    workers = sorted(peaks, key=peaks.get)  # by peak RSS; both lists in that order
+    return [peaks[w] for w in workers], [unique[w] for w in workers]
 
 
 def _process_chunk(tasks, options) -> int:

@@ -45,7 +45,7 @@ def _default_policy(out: str):
               help="Take the character name from the clip's folder, or from the file name (one file per character).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes of a local Dask cluster; 1 runs in this process. From the command "
-                   "line the cluster costs about 0.4 s (importing Dask 0.24 s, start 0.1 s, close "
+                   "line the cluster costs about 0.5 s (importing Dask 0.24 s, start 0.1 s, close "
                    "0.04 s, the workers' first files): on 2 cores, 2 workers ingest 2 Mixamo "
                    "characters (216 files) 1.2x faster than 1, 6 characters 1.4x, and the work "
                    "itself 1.5-1.6x (what a large library approaches).")

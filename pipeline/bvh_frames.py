@@ -73,9 +73,11 @@ def _cast_tokens(tokens, num_values: int) -> np.ndarray | None:
 
 def _as_numpy(doubles) -> np.ndarray:
     """A pyarrow float64 array without nulls (a cast's result: a bad token raises instead) as a
-    read-only numpy view of its buffer. Not ``Array.to_numpy()``: its first call imports pandas
-    (0.17 s of a fresh process, paid by every ingest and each of its workers)."""
-    return np.frombuffer(doubles.buffers()[1], dtype=np.float64, count=len(doubles), offset=doubles.offset * 8)
+    read-only numpy view of its buffer (which the view keeps alive), as ``Array.to_numpy()`` gave;
+    not that: its first call imports pandas (0.17 s of a fresh process)."""
+    values = np.frombuffer(doubles.buffers()[1], dtype=np.float64, count=len(doubles), offset=doubles.offset * 8)
+    values.flags.writeable = False
+    return values
 
 
 def _plain_layout_values(body: str, declared: int, num_values: int) -> np.ndarray | None:

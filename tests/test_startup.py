@@ -59,7 +59,7 @@ print(json.dumps(report))
 def test_reading_a_bvh_file_imports_no_pandas(tmp_path):
     """`palum-batch rig FILE.bvh` and every other reader of one file: the frame parser hands
     pyarrow's float64 buffer to numpy itself, as ``Array.to_numpy()`` imports pandas on its first
-    call (0.17 s; `rig` took 0.49-0.53 s with it, 0.26-0.27 s without)."""
+    call (0.17 s; `rig` took 0.46 s with it, 0.24 s without: benchmarks/RESULTS-startup.md)."""
     from pipeline.bvh import write_bvh
     from pipeline.synthetic import humanoid_skeleton, procedural_motion
 
