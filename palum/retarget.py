@@ -238,9 +238,9 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
                progress: Callable[[TaskReport | None, RetargetProgress], None] | None):
     """Run ``todo`` (in this process in plan order, or on a cluster largest task first), consuming
     reports in that order: (progress state, model loads per worker pid, tasks per worker pid)."""
-    state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo),
-                             work_total=sum(task_cost(t) for t in todo))
     cost = {t.index: task_cost(t) for t in todo}
+    state = RetargetProgress(tasks_total=len(todo), clips_total=sum(len(t.clips) for t in todo),
+                             work_total=sum(cost.values()))
     model_loads: dict[int, int] = {}
     tasks_per_worker: dict[int, int] = collections.Counter()
     # Tasks handed out and not yet reported: reports are consumed in hand-out order, so a long task
