@@ -14,7 +14,12 @@ import click
 @click.option("--rename", default=None, metavar="ue5|rigify|FILE.json",
               help="Rename the joints: Mixamo -> UE4/UE5 Mannequin (ue5), Mixamo -> Blender Rigify DEF- bones "
                    "(rigify), or a JSON object of old -> new names (every old name must exist).")
-def repose_command(source, out, a_pose, rename):
+@click.option("--world-rotate", "world_rotate", multiple=True, metavar="AXIS:DEGREES",
+              help="Turn the rig's whole world (rest pose, motion, every position) about AXIS (X, Y, Z, -Z, or "
+                   "x,y,z) by DEGREES, after the re-pose; repeat to compose in order. X:90 makes a Y-up rig "
+                   "Z-up, Y:90 makes a rig that faces +Z face +X. Global positions become the rotation of what "
+                   "they were, so the original clip stays exact ground truth.")
+def repose_command(source, out, a_pose, rename, world_rotate):
     """Rewrite IN.bvh onto another rest pose and/or into another joint-naming convention, keeping every global position.
 
     The rest offsets are rotated and the local rotations conjugated, so every joint and
@@ -28,14 +33,16 @@ def repose_command(source, out, a_pose, rename):
     Examples:
       palum-batch repose Aj/Walk.bvh Aj_A/Walk.bvh --a-pose 45
       palum-batch repose Aj/Walk.bvh Aj_ue5/Walk.bvh --rename ue5 --a-pose 30
+      palum-batch repose Aj/Walk.bvh Aj_zup/Walk.bvh --world-rotate X:90
     """
     from pipeline.bvh import BvhError
     from pipeline.repose import ReposeError, repose_bvh_file
 
-    if a_pose is None and rename is None:
-        raise click.UsageError("nothing to do: give --a-pose DEGREES and/or --rename ue5|rigify|FILE.json")
+    if a_pose is None and rename is None and not world_rotate:
+        raise click.UsageError("nothing to do: give --a-pose DEGREES, --rename ue5|rigify|FILE.json and/or "
+                               "--world-rotate AXIS:DEGREES")
     try:
-        summary = repose_bvh_file(source, out, a_pose=a_pose, rename=rename)
+        summary = repose_bvh_file(source, out, a_pose=a_pose, rename=rename, world_rotate=world_rotate)
     except (BvhError, ReposeError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:
@@ -45,9 +52,12 @@ def repose_command(source, out, a_pose, rename):
         before, after = summary["arm_elevation_before"], summary["arm_elevation_after"]
         lines.append(f"  rest pose: {', '.join(summary['rest_rotations'])} turned {a_pose:g} deg; arm elevation "
                      f"{before[0]:.1f} / {before[1]:.1f} -> {after[0]:.1f} / {after[1]:.1f} deg (left / right)")
+    if world_rotate:
+        lines.append(f"  world turned by {' then '.join(world_rotate)}")
     if rename is not None:
         lines.append(f"  renamed {len(summary['renamed'])} of {summary['joints']} joints ({rename})")
     change, extent = summary["max_position_change"], summary["extent"]
-    lines.append(f"  largest change of a global position after reading {out} back: {change:.2g} "
+    lines.append(f"  largest change of a global position{' (from its rotation)' if world_rotate else ''} after "
+                 f"reading {out} back: {change:.2g} "
                  f"({change / extent if extent else 0:.1e} of the rest extent {extent:.4g})")
     click.echo("\n".join(lines))

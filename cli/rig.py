@@ -16,8 +16,11 @@ def rig_command(path, as_json):
     Roles (hips, spine, neck, head; per side clavicle, upper arm, forearm, hand, thigh,
     shin, foot, toe) are found from names, the hierarchy and the rest pose, for Mixamo,
     UE4/UE5, Rigify DEF-, CMU, 3ds Max Biped, Daz Genesis and SMPL names
-    (pipeline/roles.py). Heights are in the file's units (Y up): SAN's height and the
-    root's rest height above the lowest joint, of the rig the auto policy keeps.
+    (pipeline/roles.py). Heights are in the file's units: SAN's height and the
+    root's rest height above the lowest joint along the rig's up axis, of the rig the auto
+    policy keeps. The world line gives the up and forward axes found from the body (pelvis to
+    spine top; right to left hip and shoulder), read from the rest pose when it stands, else
+    from the frames (a rest pose that is no pose, as MotionBuilder exports write).
     A rig whose roles cannot all be found is an error (exit 1) naming the missing ones;
     such a rig needs a joint policy file (ingest --policy FILE.toml); once ingested, it is a
     retarget --to target by its character name.
@@ -32,8 +35,8 @@ def rig_command(path, as_json):
     from pipeline.roles import RoleError
 
     try:
-        skeleton, _ = read_bvh(path)
-        report = describe_rig(skeleton)
+        skeleton, motion = read_bvh(path)
+        report = describe_rig(skeleton, motion)
     except (BvhError, RoleError) as error:
         message = str(error)
         raise click.ClickException(message if message.startswith(str(path)) else f"{path}: {message}") from None
@@ -54,6 +57,13 @@ def rig_command(path, as_json):
     click.echo(f"SAN height {report['san_height']:.4g}; root rest height "
                + (f"{report['root_rest_height']:.4g}" if report["root_rest_height"] is not None
                   else f"unknown ({report['height_error']})"))
+    world = report["world"]
+    if "error" in world:
+        click.echo(f"world: cannot be told ({world['error']})")
+    else:
+        click.echo(f"world: up {world['up']}, forward {world['forward']} (from the {world['from']}; rest pose: "
+                   f"{world['rest']}; left and right from the {world['sides']})"
+                   + ("" if world["axis_aligned"] else "; no coordinate axis is near, so the body's own axes are used"))
     grouping = report["name_grouping"]
     if not grouping["ok"]:
         click.echo(f"note: names alone do not give the body-part groups ({grouping['error']}); ingest and "

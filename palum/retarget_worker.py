@@ -8,6 +8,7 @@ row with the reason where a clip cannot be retargeted."""
 from __future__ import annotations
 
 import collections
+import dataclasses
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ import pyarrow.parquet as pq
 from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
 from pipeline.names import NameEmbeddingCache, NameEmbeddingError, cache_path
 from pipeline.rig import Rig
+from pipeline.world import BodyFrame, from_canonical_world, to_canonical_world, world_frame
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .metrics import fk_positions
@@ -143,23 +145,48 @@ def _clip_problem(clip) -> str | None:
 
 @dataclass
 class _Source:
-    """A source character as a task needs it: its rig, and for palum its model input (and that
-    input on a T-pose, :class:`palum.rest_pose.TPosed`, made on first use)."""
+    """A source character as a task needs it: its rig in the canonical world (Y up, +Z forward;
+    pipeline.world) and its body frame there, and for palum its model input (and that input on a
+    T-pose, :class:`palum.rest_pose.TPosed`, made on first use)."""
 
     rig: Rig
+    frame: BodyFrame
     input: SkeletonInput | None = None
     t_posed: TPosed | None = None
 
+    def canonical_clip(self, clip):
+        """``clip`` (on the source's own rig and world) in the canonical world; itself when the rig's
+        world is canonical already."""
+        if self.frame.is_canonical:
+            return clip
+        root, rot = to_canonical_world(self.frame, clip.root_position, clip.rotation_6d)
+        return dataclasses.replace(clip, root_position=root, rotation_6d=rot)
+
+
+@dataclass
+class _Target:
+    """A target as a task needs it: the rig in the canonical world and its body frame."""
+
+    rig: Rig
+    frame: BodyFrame
+
+
+def _canonical(rig: Rig) -> tuple[Rig, BodyFrame]:
+    """(``rig`` in the canonical world, its body frame) (pipeline.world.world_frame)."""
+    frame = world_frame(rig.skeleton, what=rig.name)
+    return rig.in_canonical_world(frame), frame
+
 
 def _source(dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False) -> _Source:
-    """The source character ``name``; with ``encoder_id`` (palum) its model input too."""
+    """The source character ``name`` in the canonical world; with ``encoder_id`` (palum) its model
+    input too."""
     from .skeleton_batch import SkeletonInput
 
-    rig = dataset.character(name)
+    rig, frame = _canonical(dataset.character(name))
     if encoder_id is None:
-        return _Source(rig)
+        return _Source(rig, frame)
     embeddings = _source_embeddings(_name_cache(str(dataset.root)), encoder_id, rig.skeleton, use_role_names)
-    return _Source(rig, SkeletonInput.from_rig(rig, embeddings))
+    return _Source(rig, frame, SkeletonInput.from_rig(rig, embeddings))
 
 
 def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use_role_names: bool) -> np.ndarray:
@@ -189,6 +216,7 @@ def _target_input(task: RetargetTask, target: Rig):
 
 
 def _model_rigs(source: _Source, target: Rig, task: RetargetTask, cache: dict):
+    # ``target``: the target rig in the canonical world (named as the task's target)
     """(source, target) as :class:`palum.rest_pose.TPosed`: on a T-pose with ``task.t_pose``, else as
     they rest (``cache``: target name -> its TPosed)."""
     from .rest_pose import TPosed, t_posed
@@ -226,7 +254,7 @@ def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
     from .foot_lock import lock_retargeted_feet
 
     source_positions = {}
-    for key, (source, clip, target, _) in zip(keys, contexts):
+    for key, (source, clip, target, *_) in zip(keys, contexts):
         out = outputs.get(key)
         if isinstance(out, str):
             continue
@@ -254,10 +282,16 @@ def compute_rows(task: RetargetTask) -> list[dict]:
         if isinstance(source, str):
             outputs.update({(*key, target): source for target in item.targets})
             continue
+        try:
+            clip = source.canonical_clip(clips[key])
+        except Exception as error:
+            outputs.update({(*key, target): _reason(error) for target in item.targets})
+            continue
         for target_name in item.targets:
             row_key = (*key, target_name)
             try:
-                _copy_or_queue(task, source, clips[key], task.targets[target_name], row_key, outputs, pending)
+                target = _target(task, target_name, pending)
+                _copy_or_queue(task, source, clip, target, row_key, outputs, pending)
             except Exception as error:
                 outputs[row_key] = _reason(error)
     # ---- the model over every queued job at once, back onto the targets' rest poses, feet locked
@@ -285,6 +319,22 @@ class _ModelJobs:
     contexts: list = field(default_factory=list)
     copy_plans: dict = field(default_factory=dict)  # (character, target) -> palum.baselines.CopyPlan
     t_posed_targets: dict = field(default_factory=dict)  # target name -> palum.rest_pose.TPosed
+    targets: dict = field(default_factory=dict)  # target name -> _Target (the rig in the canonical world)
+
+
+def _target(task: RetargetTask, name: str, pending: _ModelJobs) -> _Target:
+    """The task's target ``name`` in the canonical world (made once per task)."""
+    if name not in pending.targets:
+        rig, frame = _canonical(task.targets[name])
+        pending.targets[name] = _Target(rig, frame)
+    return pending.targets[name]
+
+
+def _back_in_world(output: tuple | str, target: _Target) -> tuple | str:
+    """A canonical-world output (root, rot6d) back in the target's own world."""
+    if isinstance(output, str) or target.frame.is_canonical:
+        return output
+    return from_canonical_world(target.frame, output[0], output[1])
 
 
 def _source_or_reason(dataset: Dataset, task: RetargetTask, item: ClipItem, clips: dict, problems: dict,
@@ -306,25 +356,27 @@ def _source_or_reason(dataset: Dataset, task: RetargetTask, item: ClipItem, clip
     return sources[item.character]
 
 
-def _copy_or_queue(task: RetargetTask, source: _Source, clip, target: Rig, row_key: tuple, outputs: dict,
+def _copy_or_queue(task: RetargetTask, source: _Source, clip, target: _Target, row_key: tuple, outputs: dict,
                    pending: _ModelJobs) -> None:
-    """copy: the row's output now (one copy plan per source and target); palum: the row's job queued."""
+    """copy: the row's output now (one copy plan per source and target); palum: the row's job
+    queued. ``clip`` and both rigs are in the canonical world; outputs go back to the target's."""
     from .baselines import copy_rotation_plan, copy_rotation_retarget
     from .infer import RetargetJob
 
+    rig = target.rig
     if task.method == "copy":
         plan_key = (row_key[0], row_key[2])  # (source character, target)
         if plan_key not in pending.copy_plans:
-            pending.copy_plans[plan_key] = copy_rotation_plan(source.rig.skeleton, target.skeleton)
-        outputs[row_key] = copy_rotation_retarget(
-            source.rig.skeleton, target.skeleton, clip.root_position, clip.rotation_6d,
-            source.rig.root_height, target.root_height, plan=pending.copy_plans[plan_key])
+            pending.copy_plans[plan_key] = copy_rotation_plan(source.rig.skeleton, rig.skeleton)
+        outputs[row_key] = _back_in_world(copy_rotation_retarget(
+            source.rig.skeleton, rig.skeleton, clip.root_position, clip.rotation_6d,
+            source.rig.root_height, rig.root_height, plan=pending.copy_plans[plan_key]), target)
         return
-    source_pose, target_pose = _model_rigs(source, target, task, pending.t_posed_targets)
+    source_pose, target_pose = _model_rigs(source, rig, task, pending.t_posed_targets)
     pending.jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,
                                     source_pose.to_model(clip.rotation_6d)))
     pending.keys.append(row_key)
-    pending.contexts.append((source, clip, target, target_pose))
+    pending.contexts.append((source, clip, rig, target_pose, target))
 
 
 def _run_model(task: RetargetTask, pending: _ModelJobs, outputs: dict) -> None:
@@ -332,11 +384,13 @@ def _run_model(task: RetargetTask, pending: _ModelJobs, outputs: dict) -> None:
     pose, then (``task.foot_lock``) the feet locked; in place in ``outputs``."""
     model, _ = cached_model(task.checkpoint, task.device)
     outputs.update(_infer(model, pending.jobs, pending.keys, task))
-    for key, (_, _, _, target_pose) in zip(pending.keys, pending.contexts):  # back onto the target's rest pose
+    for key, (_, _, _, target_pose, _) in zip(pending.keys, pending.contexts):  # back onto the target's rest pose
         if not isinstance(outputs[key], str):
             outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
     if task.foot_lock:
         _lock_feet(outputs, pending.keys, pending.contexts)
+    for key, context in zip(pending.keys, pending.contexts):  # back into the target's own world
+        outputs[key] = _back_in_world(outputs[key], context[4])
 
 
 def _stored(out: tuple | str, target: Rig) -> tuple | str:

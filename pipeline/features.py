@@ -43,17 +43,25 @@ def tpose_positions(skeleton: Skeleton) -> np.ndarray:
     return skeleton.rest_positions()
 
 
-def root_rest_height(skeleton: Skeleton) -> float:
-    """Height of the root above the lowest joint (or End Site) of the rest pose.
+def root_rest_height(skeleton: Skeleton, up: np.ndarray | None = None) -> float:
+    """Height of the root above the lowest joint (or End Site) of the rest pose, along ``up``
+    ((3,) unit vector of the rig's world; None: +Y, the Y-up convention, computed exactly as
+    before there was a choice).
 
     The paper normalises root translation by the source's and de-normalises by
-    the target's; this is that scale, in BVH units (Y up)."""
+    the target's; this is that scale, in BVH units. :meth:`pipeline.rig.Rig.from_skeletons`
+    passes the up axis found from the body (:func:`pipeline.world.body_frame`)."""
     rest = skeleton.rest_positions()
     tips = [rest[j] + off for j, off in skeleton.end_sites.items()]
-    lowest = min(np.min(rest[:, 1]), min((t[1] for t in tips), default=np.inf))
+    if up is None:
+        lowest = min(np.min(rest[:, 1]), min((t[1] for t in tips), default=np.inf))
+    else:
+        up = np.asarray(up, dtype=np.float64)
+        lowest = min(float(np.min(rest @ up)), min((float(t @ up) for t in tips), default=np.inf))
     height = float(-lowest)
     if not height > 0:
-        raise ValueError("rest pose has no joint below the root (is the rig Y-up?)")
+        raise ValueError("rest pose has no joint below the root along its up axis "
+                         f"({'+Y' if up is None else np.round(up, 3).tolist()})")
     return height
 
 

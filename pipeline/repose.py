@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -386,6 +386,68 @@ def random_rest_rotations(skeleton: Skeleton, rng: np.random.Generator, max_degr
 
 
 # ---------------------------------------------------------------------------------------------
+# The world
+
+
+def parse_world_rotation(spec: str) -> np.ndarray:
+    """(3, 3) rotation of a ``--world-rotate`` spec ``AXIS:DEGREES``: AXIS is ``X``, ``Y``, ``Z``
+    (optionally signed, ``-Z``) or three numbers ``x,y,z``; DEGREES right-handed. ``X:90`` turns a
+    Y-up rig Z-up (+Y goes to +Z), ``Y:90`` turns a rig facing +Z to face +X. Multiples of 90
+    degrees about a coordinate axis are exact (entries 0 and +-1)."""
+    text = str(spec).strip()
+    axis_text, sep, degrees_text = text.rpartition(":")
+    if not sep:
+        raise ReposeError(f"world rotation {spec!r}: expected AXIS:DEGREES, e.g. X:90 or 0,1,0:-45")
+    try:
+        degrees = float(degrees_text)
+    except ValueError:
+        raise ReposeError(f"world rotation {spec!r}: {degrees_text!r} is not a number of degrees") from None
+    if not np.isfinite(degrees):
+        raise ReposeError(f"world rotation {spec!r}: the angle must be finite")
+    name = axis_text.strip().upper()
+    sign = -1.0 if name.startswith("-") else 1.0
+    if name.lstrip("+-") in ("X", "Y", "Z"):
+        axis = np.zeros(3)
+        axis["XYZ".index(name.lstrip("+-"))] = sign
+    else:
+        try:
+            axis = np.array([float(v) for v in axis_text.split(",")], dtype=np.float64)
+        except ValueError:
+            axis = np.zeros(0)
+        if axis.shape != (3,):
+            raise ReposeError(f"world rotation {spec!r}: the axis must be X, Y, Z or three numbers x,y,z")
+    quarter = degrees / 90.0
+    if np.count_nonzero(axis) == 1 and quarter == round(quarter):  # exact: no cos(90) = 6e-17
+        k, turns = int(np.flatnonzero(axis)[0]), int(round(quarter * np.sign(axis.sum()))) % 4
+        matrix = np.eye(3)
+        step = np.eye(3)
+        a, b = [(1, 2), (2, 0), (0, 1)][k]
+        step[a, a] = step[b, b] = 0.0
+        step[b, a], step[a, b] = 1.0, -1.0
+        for _ in range(turns):
+            matrix = step @ matrix
+        return matrix
+    return axis_angle_matrix(axis, degrees)
+
+
+def rotate_world(skeleton: Skeleton, motion: Motion | None, world: np.ndarray) -> tuple[Skeleton, Motion | None]:
+    """``skeleton`` and ``motion`` with their whole world turned by ``world`` (3, 3): the same rig
+    in another world convention (a Z-up or +X-facing rig). Every offset (the root's too), End Site
+    and translation channel is turned, every local rotation conjugated, ``L' = W L W^T``, so every
+    global joint and End Site position becomes ``W`` times what it was, in every frame; the rest
+    pose turns with it. Names, parents and channel layouts are unchanged."""
+    world = np.asarray(world, dtype=np.float64)
+    if world.shape != (3, 3) or np.abs(world.T @ world - np.eye(3)).max() > 1e-9 or np.linalg.det(world) < 0:
+        raise ReposeError("a world rotation must be a 3x3 rotation matrix")
+    new = skeleton.copy()
+    new.offsets = skeleton.offsets @ world.T
+    new.end_sites = {j: world @ off for j, off in skeleton.end_sites.items()}
+    if motion is None:
+        return new, None
+    return new, Motion(world @ motion.rotations @ world.T, motion.translations @ world.T, motion.frame_time)
+
+
+# ---------------------------------------------------------------------------------------------
 # Files
 
 
@@ -406,10 +468,13 @@ def rest_extent(skeleton: Skeleton) -> float:
 
 
 def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: float | None = None,
-                    rename: str | os.PathLike | None = None, decimals: int = 6) -> dict:
+                    rename: str | os.PathLike | None = None, decimals: int = 6,
+                    world_rotate: Sequence[str] = ()) -> dict:
     """Read the BVH ``source``, lower its arms by ``a_pose`` degrees (:func:`a_pose_rotations`),
     rename its joints by ``rename`` (``ue5``, ``rigify`` or a JSON file, :func:`load_rename_mapping`),
-    write ``out`` and read it back to measure how far any joint or End Site moved.
+    turn its world by each ``world_rotate`` spec in turn (:func:`parse_world_rotation`,
+    :func:`rotate_world`; after the re-pose), write ``out`` and read it back to measure how far any
+    joint or End Site moved from where it was (times the world rotation).
 
     Returns a summary: joints, frames, ``rest_rotations`` (joint -> degrees), arm elevations
     before and after, ``renamed`` (old -> new), ``max_position_change`` (BVH units, over all
@@ -423,6 +488,9 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
     if not folder.is_dir():
         raise ReposeError(f"{out}: cannot write there, the folder {folder} does not exist")
     renaming = load_rename_mapping(rename) if rename is not None else None
+    world = np.eye(3)
+    for spec in world_rotate:
+        world = parse_world_rotation(spec) @ world
     skeleton, motion = read_bvh(source)
     new_skeleton, new_motion = skeleton, motion
     summary: dict = {"source": source, "out": str(out), "joints": skeleton.num_joints, "frames": motion.num_frames,
@@ -437,6 +505,9 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
         summary["arm_elevation_after"] = [limb_elevation(new_skeleton, s) for s in ("left_arm", "right_arm")]
         summary["rest_rotations"] = {name: float(np.rad2deg(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
                                      for name, m in rest_rotations.items()}
+    if world_rotate:
+        new_skeleton, new_motion = rotate_world(new_skeleton, new_motion, world)
+        summary["world_rotation"] = world.tolist()
     if renaming is not None:
         try:
             renamed = renaming.apply(new_skeleton)
@@ -448,6 +519,6 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
     write_bvh(out, new_skeleton, new_motion, decimals)
     check_skeleton, check_motion = parse_bvh_text(Path(out).read_text(encoding="utf-8"), str(out))
     summary["max_position_change"] = float(np.abs(global_positions(check_skeleton, check_motion)
-                                                  - global_positions(skeleton, motion)).max())
+                                                  - global_positions(skeleton, motion) @ world.T).max())
     summary["extent"] = rest_extent(skeleton)
     return summary

@@ -12,12 +12,37 @@ kept skeleton's joints are J, the original's J_original.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .features import root_rest_height, skeleton_height
 from .skeleton import Skeleton
+from .world import BodyFrame, BodyFrameError, body_frame, body_landmarks, rest_stands, rotated_skeleton, world_frame
+
+
+def rest_root_height(skeleton: Skeleton) -> float:
+    """The root's rest height (:func:`pipeline.features.root_rest_height`) along the rig's own up
+    axis (:func:`pipeline.world.body_frame`): +Y for a Y-up rig (computed exactly as before), +Z for a
+    Z-up one. A rig whose rest pose does not stand is an error that says so; a rig whose limbs
+    cannot be found keeps the Y-up reading (its groups are checked, with their own message, first),
+    and so does one whose offsets overflow float32 (ingest rejects it for that, naming the joint)."""
+    with np.errstate(over="ignore"):
+        if not np.isfinite(skeleton.offsets.astype(np.float32)).all():
+            return root_rest_height(skeleton)
+    try:
+        frame = body_frame(skeleton)
+    except BodyFrameError as error:
+        try:
+            marks = body_landmarks(skeleton)
+        except BodyFrameError:
+            return root_rest_height(skeleton)
+        if not rest_stands(skeleton, marks):
+            raise ValueError(f"the rest pose is no pose (its legs do not point away from the spine, as in "
+                             f"MotionBuilder exports whose bones lie along their parents' X axes), so its "
+                             f"root height cannot be read from it: {error}") from None
+        raise ValueError(str(error)) from None
+    return root_rest_height(skeleton, None if np.array_equal(frame.up, [0.0, 1.0, 0.0]) else frame.up)
 
 
 def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
@@ -86,6 +111,23 @@ class Rig:
     def joint_names(self) -> list[str]:
         return self.skeleton.names
 
+    def body_frame(self) -> BodyFrame:
+        """The kept skeleton's body frame in its own world (:func:`pipeline.world.world_frame`,
+        from the rest pose). Raises :class:`pipeline.world.BodyFrameError`."""
+        return world_frame(self.skeleton, what=self.name)
+
+    def in_canonical_world(self, frame: BodyFrame | None = None) -> "Rig":
+        """This rig with its world turned onto the canonical one (Y up, +Z forward; ``frame``
+        defaults to :meth:`body_frame`): the kept and original skeletons rotated, the T-pose too;
+        heights unchanged. A rig in the canonical world already is returned itself."""
+        frame = frame or self.body_frame()
+        if frame.is_canonical:
+            return self
+        world = frame.world
+        return replace(self, skeleton=rotated_skeleton(self.skeleton, world),
+                       original=rotated_skeleton(self.original, world),
+                       tpose=np.asarray(self.tpose, dtype=np.float64) @ world.T)
+
     @classmethod
     def from_skeletons(cls, name: str, skeleton: Skeleton, kept_index, original: Skeleton, groups, *,
                        variant: str = "", base_character: str = "", source_path: str = "", source_sha256: str = "",
@@ -95,7 +137,7 @@ class Rig:
         return cls(name=name, skeleton=skeleton, original=original,
                    kept_index=np.array([int(j) for j in kept_index], dtype=np.int64),
                    groups=[[int(j) for j in g] for g in groups], tpose=skeleton.rest_positions(),
-                   height=skeleton_height(skeleton, groups), root_height=root_rest_height(skeleton),
+                   height=skeleton_height(skeleton, groups), root_height=rest_root_height(skeleton),
                    topology=skeleton.topology_signature(), variant=variant, base_character=base_character,
                    source_path=source_path, source_sha256=source_sha256, origin=origin)
 

@@ -4,19 +4,34 @@ from __future__ import annotations
 
 import numpy as np
 
-from .features import root_rest_height, skeleton_height
+from .features import skeleton_height
 from .groups import GroupingError, name_groups
 from .joint_words import GROUP_NAMES
 from .policy import reduce_skeleton
 from .roles import find_roles
-from .skeleton import Skeleton
+from .rig import rest_root_height
+from .skeleton import Motion, Skeleton
+from .world import BodyFrameError, body_frame
 
 
-def describe_rig(skeleton: Skeleton) -> dict:
+def world_report(skeleton: Skeleton, motion: Motion | None = None) -> dict:
+    """The rig's world convention (:func:`pipeline.world.body_frame`: up, forward and left axes, the
+    rest-pose verdict, where each came from), or ``{"error": ...}`` saying why it cannot be told."""
+    try:
+        frame = body_frame(skeleton, None if motion is None else motion.rotations,
+                           None if motion is None else motion.translations)
+    except BodyFrameError as error:
+        return {"error": str(error)}
+    return frame.describe()
+
+
+def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     """What the ``auto`` policy makes of ``skeleton``: per joint its role, its body-part groups (kept
     joints; shared joints are in several) or why it is dropped; the heights of the kept rig (BVH
-    units, Y up: SAN's height, :func:`pipeline.features.skeleton_height`, and the root's rest height
-    above the lowest joint, :func:`pipeline.features.root_rest_height`, both as ingest records them);
+    units: SAN's height, :func:`pipeline.features.skeleton_height`, and the root's rest height
+    above the lowest joint along the rig's up axis, :func:`pipeline.rig.rest_root_height`, both as
+    ingest records them); the world convention (:func:`world_report`, from ``motion``'s frames where
+    the rest pose is no pose);
     and whether grouping by names alone (:func:`pipeline.groups.name_groups`; where it fails,
     :func:`pipeline.groups.body_part_groups`, which ingest and retarget use, takes the roles' groups)
     finds the same groups. Raises :class:`pipeline.roles.RoleError` naming missing roles."""
@@ -44,7 +59,7 @@ def describe_rig(skeleton: Skeleton) -> dict:
     except GroupingError as error:
         name_grouping = {"ok": False, "agrees": False, "error": str(error)}
     try:
-        root_height = root_rest_height(reduced)
+        root_height = rest_root_height(reduced)
     except ValueError as error:
         root_height, height_error = None, str(error)
     else:
@@ -54,5 +69,5 @@ def describe_rig(skeleton: Skeleton) -> dict:
         "roles": {role: skeleton.names[j] for role, j in found.roles.items()},
         "joint_table": joints,
         "san_height": skeleton_height(reduced, reduced_groups), "root_rest_height": root_height,
-        "height_error": height_error, "name_grouping": name_grouping,
+        "height_error": height_error, "name_grouping": name_grouping, "world": world_report(skeleton, motion),
     }

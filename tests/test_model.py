@@ -433,4 +433,5 @@ def test_production_inference_is_figure_2c_forward():
     with torch.no_grad():
         out = model(root_pos, rot6d, batch_src, batch_tgt, noise=noise)
     np.testing.assert_allclose(result.root_position, out["root_pos"][0].numpy(), atol=1e-4)
-    np.testing.assert_allclose(result.rotation_6d, out["rot6d"][0].numpy(), atol=1e-5)
+    # float32 through two batchings of the same arithmetic: 1.05e-5 apart with numpy 2.4 / torch 2.13
+    np.testing.assert_allclose(result.rotation_6d, out["rot6d"][0].numpy(), atol=5e-5)

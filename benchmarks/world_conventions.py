@@ -1,0 +1,148 @@
+"""Rigs in other world conventions, with exact ground truth (issue 17): the table of the issue,
+measured on real Mixamo clips.
+
+The source and the target character are rewritten with ``palum-batch repose --world-rotate``
+(pipeline.repose.rotate_world: the rest pose, every offset and the motion turned, every global
+position rotated, so the original clips stay exact ground truth). Then, through the library
+functions behind the commands:
+
+    palum-batch ingest LIB --out WORK/dataset --policy mixamo      (source + its variants + target)
+    palum-batch embed-names WORK/dataset
+    palum-batch retarget --motions WORK/dataset --characters SOURCE --to TARGET.bvh --to TARGET@v.bvh ...
+    palum-batch retarget --motions WORK/dataset --characters SOURCE@v --to TARGET.bvh ...
+
+for ``--method palum`` (every default) and ``--method copy``. Each row's error is the evaluation's
+(palum.metrics.clip_error: mean squared global-position error over frames, joints and xyz, in
+target heights) against the target's own take of the clip, rotated into the variant's world for a
+rotated target. A variant's ratio is its error over the unmodified pair's, on the same clips.
+
+    python benchmarks/world_conventions.py --library ../mixamo-unpacked --clips 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+#: name -> world rotations applied in order (pipeline.repose.parse_world_rotation specs).
+VARIANTS = {
+    "zup": ["X:90"],
+    "facing+x": ["Y:90"],
+    "zup+facing+x": ["Y:90", "X:90"],
+    "upside-down-z": ["X:-90"],
+    "tilted-37": ["1,2,3:37"],
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--library", required=True, help="unpacked shared/data/mixamo archives (CHARACTER/CLIP.bvh)")
+    parser.add_argument("--source", default="Aj")
+    parser.add_argument("--target", default="BigVegas")
+    parser.add_argument("--clips", type=int, default=8, help="clips (sorted by name, std_bvh skipped)")
+    parser.add_argument("--checkpoint", default=str(ROOT / "models" / "palum-small" / "checkpoint.pt"))
+    parser.add_argument("--variant", action="append", default=None, choices=sorted(VARIANTS),
+                        help="variants to measure (default: all)")
+    parser.add_argument("--work", default=None, help="scratch folder (default: a temporary one, removed)")
+    args = parser.parse_args()
+
+    from palum.metrics import clip_error
+    from palum.retarget import retarget_library
+    from pipeline.bvh import read_bvh, write_bvh
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.names import embed_dataset_names
+    from pipeline.policy import load_policy
+    from pipeline.repose import parse_world_rotation, rotate_world
+    from pipeline.results import read_results, result_arrays
+
+    library = Path(args.library)
+    variants = {name: VARIANTS[name] for name in (args.variant or VARIANTS)}
+    clips = sorted(p.stem for p in (library / args.source).glob("*.bvh") if p.stem != "std_bvh"
+                   and (library / args.target / p.name).exists())[: args.clips]
+    if not clips:
+        sys.exit(f"no clips shared by {library / args.source} and {library / args.target}")
+    work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="world-conventions-"))
+    lib, targets = work / "library", work / "targets"
+    worlds = {}
+    for name, specs in variants.items():
+        world = np.eye(3)
+        for spec in specs:
+            world = parse_world_rotation(spec) @ world
+        worlds[name] = world
+    for character in (args.source, args.target):
+        (lib / character).mkdir(parents=True, exist_ok=True)
+        for clip in clips:
+            shutil.copyfile(library / character / f"{clip}.bvh", lib / character / f"{clip}.bvh")
+    targets.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(library / args.target / f"{clips[0]}.bvh", targets / f"{args.target}.bvh")
+    skeleton, motion = read_bvh(library / args.target / f"{clips[0]}.bvh")
+    for name, world in worlds.items():
+        write_bvh(targets / f"{args.target}@{name}.bvh", *rotate_world(skeleton, motion, world))
+        (lib / f"{args.source}@{name}").mkdir(exist_ok=True)
+        for clip in clips:
+            s, m = read_bvh(library / args.source / f"{clip}.bvh")
+            write_bvh(lib / f"{args.source}@{name}" / f"{clip}.bvh", *rotate_world(s, m, world))
+    dataset_dir = work / "dataset"
+    if not (dataset_dir / "manifest.json").exists():
+        ingest([lib], dataset_dir, load_policy("mixamo"), workers=1)
+        embed_dataset_names(dataset_dir, "builtin")
+    dataset = open_dataset(dataset_dir)
+    truth = {c.clip: c.positions.astype(np.float64)
+             for c in dataset.iter_clips([args.target], None, columns=["positions"])}
+    height = dataset.character(args.target).height
+
+    def errors(folder: Path, world: np.ndarray | None = None) -> dict:
+        out = {}
+        for row in read_results(folder):
+            if row["status"] != "ok":
+                out[(row["target"], row["clip"])] = float("nan")
+                print(f"  error row {row['target']} {row['clip']}: {row['error']}")
+                continue
+            positions = result_arrays(row)[2].astype(np.float64)
+            w = worlds[row["target"].split("@")[1]] if "@" in row["target"] else np.eye(3)
+            out[(row["target"], row["clip"])] = clip_error(positions, truth[row["clip"]] @ w.T, height)
+        return out
+
+    table = {}
+    for method in ("palum", "copy"):
+        options = dict(method=method, checkpoint=args.checkpoint) if method == "palum" else dict(method="copy")
+        folder = work / f"results-{method}-targets"
+        target_files = [str(targets / f"{args.target}.bvh")] + [str(targets / f"{args.target}@{n}.bvh")
+                                                                 for n in variants]
+        retarget_library(dataset_dir, target_files, folder, characters=[args.source], **options)
+        by_target = errors(folder)
+        base = np.nanmean([v for (t, _), v in by_target.items() if t == args.target])
+        table[(method, "unmodified")] = (base, 1.0)
+        for name in variants:
+            value = np.nanmean([v for (t, _), v in by_target.items() if t == f"{args.target}@{name}"])
+            table[(method, f"target {name}")] = (value, value / base)
+        for name in variants:
+            folder = work / f"results-{method}-source-{name}"
+            retarget_library(dataset_dir, [str(targets / f"{args.target}.bvh")], folder,
+                             characters=[f"{args.source}@{name}"], **options)
+            value = np.nanmean(list(errors(folder).values()))
+            table[(method, f"source {name}")] = (value, value / base)
+
+    print(f"\n{args.source} -> {args.target}, {len(clips)} clips; error (target heights^2) and x unmodified\n")
+    rows = sorted({key[1] for key in table}, key=lambda r: (r != "unmodified", r))
+    print("| rig | palum | palum / unmodified | copy | copy / unmodified |")
+    print("|---|---:|---:|---:|---:|")
+    for row in rows:
+        p, c = table[("palum", row)], table[("copy", row)]
+        print(f"| {row} ({' then '.join(variants.get(row.split()[-1], []))}) | {p[0]:.6f} | {p[1]:.3f}x | "
+              f"{c[0]:.6f} | {c[1]:.3f}x |")
+    if not args.work:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
