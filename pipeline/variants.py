@@ -54,12 +54,25 @@ class VariantError(ValueError):
 
 @dataclass(frozen=True)
 class Variant:
-    """One variant: ``rename`` (``mixamo``: names unchanged, ``ue5``, ``rigify``) and ``a_pose``
-    (degrees the upper arms are lowered in the rest pose; 0 leaves the rest pose)."""
+    """One variant: ``rename`` (``mixamo``: names unchanged, ``ue5``, ``rigify``), ``a_pose``
+    (degrees the upper arms are lowered in the rest pose; 0 leaves the rest pose) and
+    ``world_rotate`` (``AXIS:DEGREES`` specs, :func:`pipeline.repose.parse_world_rotation`,
+    composed in order: the whole rig and motion turned into another world convention, so its
+    ground truth is the original positions turned the same way)."""
 
     name: str
     rename: str = "mixamo"
     a_pose: float = 0.0
+    world_rotate: tuple[str, ...] = ()
+
+    def world(self) -> np.ndarray:
+        """(3, 3) the world rotation of ``world_rotate`` (the identity when empty)."""
+        from .repose import parse_world_rotation
+
+        world = np.eye(3)
+        for spec in self.world_rotate:
+            world = parse_world_rotation(spec) @ world
+        return world
 
     def character(self, base: str) -> str:
         """The variant's name for test character ``base``: ``<base>@<name>``."""
@@ -82,9 +95,9 @@ def parse_variant_spec(data, where: str = "variant spec") -> list[Variant]:
         at = f"{where}: variant[{i}]"
         if not isinstance(entry, dict):
             raise VariantError(f"{at}: expected a table")
-        extra = sorted(set(entry) - {"name", "rename", "a_pose"})
+        extra = sorted(set(entry) - {"name", "rename", "a_pose", "world_rotate"})
         if extra:
-            raise VariantError(f"{at}: unknown key {extra[0]!r} (keys: name, rename, a_pose)")
+            raise VariantError(f"{at}: unknown key {extra[0]!r} (keys: name, rename, a_pose, world_rotate)")
         name = entry.get("name")
         if not isinstance(name, str) or not _NAME.match(name):
             raise VariantError(f"{at}.name: {name!r} is not a variant name (letters, digits, '-', '_')")
@@ -98,10 +111,21 @@ def parse_variant_spec(data, where: str = "variant spec") -> list[Variant]:
         a_pose = entry.get("a_pose", 0)
         if isinstance(a_pose, bool) or not isinstance(a_pose, (int, float)) or not -90 <= a_pose <= 90:
             raise VariantError(f"{at}.a_pose: {a_pose!r} must be a number of degrees in [-90, 90]")
-        if rename == "mixamo" and a_pose == 0:
-            raise VariantError(f"{at}: variant {name!r} changes nothing (give rename = \"ue5\"/\"rigify\" "
-                               "and/or a non-zero a_pose)")
-        variants.append(Variant(name, rename, float(a_pose)))
+        world_rotate = entry.get("world_rotate", [])
+        if isinstance(world_rotate, str):
+            world_rotate = [world_rotate]
+        if not isinstance(world_rotate, list) or not all(isinstance(w, str) for w in world_rotate):
+            raise VariantError(f"{at}.world_rotate: expected a list of \"AXIS:DEGREES\" strings, got {world_rotate!r}")
+        from .repose import ReposeError, parse_world_rotation
+        for spec in world_rotate:
+            try:
+                parse_world_rotation(spec)
+            except ReposeError as error:
+                raise VariantError(f"{at}.world_rotate: {error}") from None
+        if rename == "mixamo" and a_pose == 0 and not world_rotate:
+            raise VariantError(f"{at}: variant {name!r} changes nothing (give rename = \"ue5\"/\"rigify\", "
+                               "a non-zero a_pose and/or world_rotate)")
+        variants.append(Variant(name, rename, float(a_pose), tuple(world_rotate)))
     return variants
 
 
@@ -140,11 +164,14 @@ def stored_motion(skeleton, clip):
 
 def apply_variant(skeleton, motion, variant: Variant):
     """``(skeleton, motion)`` on ``variant``: arms lowered by ``a_pose`` degrees
-    (:func:`pipeline.repose.a_pose_rotations`, exact), then the joints renamed."""
-    from .repose import a_pose_rotations, load_rename_mapping, repose
+    (:func:`pipeline.repose.a_pose_rotations`, exact), the world turned by ``world_rotate``
+    (:func:`pipeline.repose.rotate_world`, exact), then the joints renamed."""
+    from .repose import a_pose_rotations, load_rename_mapping, repose, rotate_world
 
     if variant.a_pose:
         skeleton, motion = repose(skeleton, motion, a_pose_rotations(skeleton, variant.a_pose))
+    if variant.world_rotate:
+        skeleton, motion = rotate_world(skeleton, motion, variant.world())
     if variant.rename != "mixamo":
         skeleton = load_rename_mapping(variant.rename).apply(skeleton)
     return skeleton, motion
@@ -260,7 +287,7 @@ def build_variants(dataset: str | os.PathLike, spec: str | os.PathLike, splits: 
     say(f"ingesting {written} clips into {built} (auto policy, native frame rate)")
     ingest([library], built, load_policy("auto"), fps=0, workers=workers)
     rebuilt = open_dataset(built)
-    errors = _checked_ground_truth(source, rebuilt, origin, built, say)
+    errors = _checked_ground_truth(source, rebuilt, origin, built, say, {v.name: v.world() for v in variants})
     # ---- manifests: unmodified.json and one per variant; the summary
     manifests = _write_manifests(manifest, pairs, targets, variants, rebuilt, built, out, splits, spec)
     summary = {"dataset": str(built), "source_dataset": os.fspath(dataset), "splits": os.fspath(splits),
@@ -329,10 +356,10 @@ def _write_library(source, needed: dict[str, set[str]], targets: list[str], vari
 
 
 def _checked_ground_truth(source, rebuilt, origin: dict[str, tuple[str, str]], built: Path,
-                          say: Callable[[str], None]) -> dict[str, float]:
+                          say: Callable[[str], None], worlds: dict[str, np.ndarray] | None = None) -> dict[str, float]:
     """:func:`ground_truth_errors`; raises :class:`VariantError` when a character's clips moved
     by more than :data:`GROUND_TRUTH_TOLERANCE` of its height."""
-    errors = ground_truth_errors(source, rebuilt, origin)
+    errors = ground_truth_errors(source, rebuilt, origin, worlds)
     worst = max(errors.values())
     if worst > GROUND_TRUTH_TOLERANCE:
         bad = max(errors, key=errors.get)
@@ -354,7 +381,8 @@ def _write_manifests(manifest, pairs: list[tuple[str, dict]], targets: list[str]
         name = variant.name if variant else "unmodified"
         mapping = {t: (variant.character(t) if variant else t) for t in targets}
         note = {"name": name, "source_manifest": os.fspath(splits), "spec": os.fspath(spec),
-                **({"rename": variant.rename, "a_pose": variant.a_pose} if variant else {})}
+                **({"rename": variant.rename, "a_pose": variant.a_pose, "world_rotate": list(variant.world_rotate)}
+                   if variant else {})}
         raw = variant_manifest(manifest, pairs, mapping, rebuilt.dataset_id, os.fspath(built), note)
         path = out / f"{name}.json"
         write_manifest(raw, path)
@@ -362,13 +390,16 @@ def _write_manifests(manifest, pairs: list[tuple[str, dict]], targets: list[str]
     return manifests
 
 
-def ground_truth_errors(source, rebuilt, origin: dict[str, tuple[str, str]]) -> dict[str, float]:
+def ground_truth_errors(source, rebuilt, origin: dict[str, tuple[str, str]],
+                        worlds: dict[str, np.ndarray] | None = None) -> dict[str, float]:
     """Per rebuilt character: the largest |position - stored position of the clip it came from|
-    over its clips, frames and joints, divided by the original character's height. Raises
+    over its clips, frames and joints (the stored one turned by the variant's world rotation,
+    ``worlds``: variant name -> (3, 3)), divided by the original character's height. Raises
     :class:`VariantError` when a character or clip did not make it into ``rebuilt``."""
     errors: dict[str, float] = {}
     stored: dict[str, dict[str, np.ndarray]] = {}
-    for name, (character, _) in sorted(origin.items()):
+    for name, (character, variant_name) in sorted(origin.items()):
+        world = (worlds or {}).get(variant_name)
         if character not in stored:
             stored[character] = {c.clip: c.positions for c in source.iter_clips(characters=[character],
                                                                                  columns=("positions",))}
@@ -380,6 +411,8 @@ def ground_truth_errors(source, rebuilt, origin: dict[str, tuple[str, str]]) -> 
         worst = 0.0
         for clip, positions in got.items():
             truth = stored[character][clip]
+            if world is not None and not np.array_equal(world, np.eye(3)):
+                truth = truth.astype(np.float64) @ world.T
             if positions.shape != truth.shape:
                 raise VariantError(f"{rebuilt.root}: {name} {clip!r} has positions of shape {positions.shape}, "
                                    f"{character}'s stored clip {truth.shape}")

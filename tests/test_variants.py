@@ -38,6 +38,10 @@ a_pose = 45
 [[variant]]
 name = "rigify"
 rename = "rigify"
+
+[[variant]]
+name = "zup-x"
+world_rotate = ["Y:90", "X:90"]
 """
 
 
@@ -70,6 +74,33 @@ def test_variant_targets_keep_the_original_positions(example):
     assert limb_elevation(rebuilt.character("Stretch_m").skeleton) == pytest.approx(0, abs=1)
     assert limb_elevation(ue5) == pytest.approx(-45, abs=1)
     assert "DEF-upper_arm.L" in rebuilt.character("Stretch_m@rigify").skeleton.names
+
+
+def test_a_world_variant_is_the_positions_turned(example):
+    """world_rotate turns the whole rig: its clips are the stored positions turned (Y:90 then X:90:
+    +Y -> +Z up, facing +Z -> +X -> ... ), and its rest pose stands Z-up."""
+    from pipeline.repose import parse_world_rotation
+    from pipeline.world import body_frame
+
+    original, rebuilt = open_dataset(example["dataset"]), open_dataset(example["summary"]["dataset"])
+    world = parse_world_rotation("X:90") @ parse_world_rotation("Y:90")
+    height = original.character("Stretch_m").height
+    truth = {c.clip: c.positions for c in original.iter_clips(characters=["Stretch_m"], columns=("positions",))}
+    clips = {c.clip: c.positions for c in rebuilt.iter_clips(characters=["Stretch_m@zup-x"], columns=("positions",))}
+    assert clips
+    for clip, positions in clips.items():
+        assert np.abs(positions - truth[clip].astype(np.float64) @ world.T).max() <= 1e-5 * height, clip
+    frame = body_frame(rebuilt.character("Stretch_m@zup-x").skeleton)
+    assert (frame.up_axis, frame.forward_axis) == ("+Z", "+X")
+    assert example["summary"]["max_position_error"]["Stretch_m@zup-x"] <= 1e-5
+
+
+def test_a_bad_world_rotation_names_the_variant(tmp_path):
+    from pipeline.variants import parse_variant_spec
+
+    with pytest.raises(VariantError, match=r"variant\[0\].world_rotate: .*the axis must be"):
+        parse_variant_spec({"variant": [{"name": "w", "world_rotate": ["Q:90"]}]}, "spec.toml")
+    assert parse_variant_spec({"variant": [{"name": "w", "world_rotate": "X:90"}]})[0].world_rotate == ("X:90",)
 
 
 def test_variant_manifests_only_swap_targets(example):
