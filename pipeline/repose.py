@@ -439,9 +439,9 @@ def rotate_world(skeleton: Skeleton, motion: Motion | None, world: np.ndarray) -
     world = np.asarray(world, dtype=np.float64)
     if world.shape != (3, 3) or np.abs(world.T @ world - np.eye(3)).max() > 1e-9 or np.linalg.det(world) < 0:
         raise ReposeError("a world rotation must be a 3x3 rotation matrix")
-    new = skeleton.copy()
-    new.offsets = skeleton.offsets @ world.T
-    new.end_sites = {j: world @ off for j, off in skeleton.end_sites.items()}
+    from .world import rotated_skeleton
+
+    new = rotated_skeleton(skeleton, world)
     if motion is None:
         return new, None
     return new, Motion(world @ motion.rotations @ world.T, motion.translations @ world.T, motion.frame_time)

@@ -38,9 +38,9 @@ def rest_root_height(skeleton: Skeleton) -> float:
         except BodyFrameError:
             return root_rest_height(skeleton)
         if not rest_stands(skeleton, marks):
-            raise ValueError(f"the rest pose is no pose (its legs do not point away from the spine, as in "
-                             f"MotionBuilder exports whose bones lie along their parents' X axes), so its "
-                             f"root height cannot be read from it: {error}") from None
+            raise ValueError("the rest pose is no pose (its legs do not point away from the spine, as in "
+                             "MotionBuilder exports whose bones lie along their parents' X axes): such a rig needs "
+                             "a bind pose read from its frames, which palum-batch does not build yet") from None
         raise ValueError(str(error)) from None
     return root_rest_height(skeleton, None if np.array_equal(frame.up, [0.0, 1.0, 0.0]) else frame.up)
 

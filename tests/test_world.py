@@ -221,6 +221,17 @@ def worlds(tmp_path_factory, single_thread):
     return {"root": root, "dataset": dataset, "targets": targets, "turns": turns}
 
 
+def test_rotated_sources_ingest_with_their_heights(worlds):
+    from pipeline.dataset import open_dataset
+
+    dataset = open_dataset(worlds["dataset"])
+    plain = dataset.character("Robo")
+    for turn in worlds["turns"]:
+        rig = dataset.character(f"Robo@{turn}")
+        assert rig.root_height == pytest.approx(plain.root_height, rel=1e-6), turn
+        assert rig.height == pytest.approx(plain.height, rel=1e-6), turn
+
+
 def _outputs(results) -> dict:
     from pipeline.results import read_results, result_arrays
 
