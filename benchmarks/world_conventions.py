@@ -1,12 +1,14 @@
 """Rigs in other world conventions, with exact ground truth (issue 17): the table of the issue,
 measured on real Mixamo clips.
 
-The source and the target character are rewritten with ``palum-batch repose --world-rotate``
-(pipeline.repose.rotate_world: the rest pose, every offset and the motion turned, every global
-position rotated, so the original clips stay exact ground truth). Then, through the library
-functions behind the commands:
+The source and the target character are ingested (``--policy mixamo``), then rebuilt from the
+stored kept rigs and motions as BVH (as ``palum-batch variants`` does) and rewritten as
+``palum-batch repose --world-rotate`` (pipeline.repose.rotate_world: the rest pose, every offset
+and the motion turned, every global position rotated) and ``--rest none`` (pipeline.no_pose: the
+MotionBuilder layout, a rest pose that is no pose) would; every original clip stays exact ground
+truth. Then, through the library functions behind the commands:
 
-    palum-batch ingest LIB --out WORK/dataset --policy mixamo      (source + its variants + target)
+    palum-batch ingest LIB --out WORK/dataset --policy auto        (source + its variants + target)
     palum-batch embed-names WORK/dataset
     palum-batch retarget --motions WORK/dataset --characters SOURCE --to TARGET.bvh --to TARGET@v.bvh ...
     palum-batch retarget --motions WORK/dataset --characters SOURCE@v --to TARGET.bvh ...
@@ -32,13 +34,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: name -> world rotations applied in order (pipeline.repose.parse_world_rotation specs).
+#: name -> (world rotations applied in order (pipeline.repose.parse_world_rotation specs), rest layout:
+#: None keeps the rest pose, "still" / "moving" the MotionBuilder layout with that floor root).
 VARIANTS = {
-    "zup": ["X:90"],
-    "facing+x": ["Y:90"],
-    "zup+facing+x": ["Y:90", "X:90"],
-    "upside-down-z": ["X:-90"],
-    "tilted-37": ["1,2,3:37"],
+    "zup": (["X:90"], None),
+    "facing+x": (["Y:90"], None),
+    "zup+facing+x": (["Y:90", "X:90"], None),
+    "upside-down-z": (["X:-90"], None),
+    "tilted-37": (["1,2,3:37"], None),
+    "rest-none": ([], "still"),
+    "rest-none-moving-zup": (["X:90"], "moving"),
 }
 
 
@@ -56,13 +61,15 @@ def main() -> None:
 
     from palum.metrics import clip_error
     from palum.retarget import retarget_library
-    from pipeline.bvh import read_bvh, write_bvh
+    from pipeline.bvh import write_bvh
     from pipeline.dataset import open_dataset
     from pipeline.ingest import ingest
     from pipeline.names import embed_dataset_names
     from pipeline.policy import load_policy
+    from pipeline.no_pose import no_pose_layout
     from pipeline.repose import parse_world_rotation, rotate_world
     from pipeline.results import read_results, result_arrays
+    from pipeline.variants import stored_motion
 
     library = Path(args.library)
     variants = {name: VARIANTS[name] for name in (args.variant or VARIANTS)}
@@ -73,27 +80,44 @@ def main() -> None:
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="world-conventions-"))
     lib, targets = work / "library", work / "targets"
     worlds = {}
-    for name, specs in variants.items():
+    for name, (specs, _) in variants.items():
         world = np.eye(3)
         for spec in specs:
             world = parse_world_rotation(spec) @ world
         worlds[name] = world
+
+    def variant(skeleton, motion, name):
+        specs, rest = variants[name]
+        if rest is not None:
+            skeleton, motion = no_pose_layout(skeleton, motion, floor=rest, twist_seed=7)
+        return rotate_world(skeleton, motion, worlds[name])
+
+    raw = work / "raw"
     for character in (args.source, args.target):
-        (lib / character).mkdir(parents=True, exist_ok=True)
+        (raw / character).mkdir(parents=True, exist_ok=True)
         for clip in clips:
-            shutil.copyfile(library / character / f"{clip}.bvh", lib / character / f"{clip}.bvh")
+            shutil.copyfile(library / character / f"{clip}.bvh", raw / character / f"{clip}.bvh")
+    if not (work / "raw-dataset" / "manifest.json").exists():
+        ingest([raw], work / "raw-dataset", load_policy("mixamo"), workers=1)
+    stored = open_dataset(work / "raw-dataset")
     targets.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(library / args.target / f"{clips[0]}.bvh", targets / f"{args.target}.bvh")
-    skeleton, motion = read_bvh(library / args.target / f"{clips[0]}.bvh")
-    for name, world in worlds.items():
-        write_bvh(targets / f"{args.target}@{name}.bvh", *rotate_world(skeleton, motion, world))
-        (lib / f"{args.source}@{name}").mkdir(exist_ok=True)
-        for clip in clips:
-            s, m = read_bvh(library / args.source / f"{clip}.bvh")
-            write_bvh(lib / f"{args.source}@{name}" / f"{clip}.bvh", *rotate_world(s, m, world))
+    for character in (args.source, args.target):
+        rig = stored.character(character)
+        for clip in stored.iter_clips([character], None, columns=["root_position", "rotation_6d"]):
+            motion = stored_motion(rig.skeleton, clip)
+            (lib / character).mkdir(parents=True, exist_ok=True)
+            write_bvh(lib / character / f"{clip.clip}.bvh", rig.skeleton, motion)
+            if character == args.target and clip.clip == clips[0]:
+                write_bvh(targets / f"{args.target}.bvh", rig.skeleton, motion)
+            for name in variants:
+                if character == args.source:
+                    (lib / f"{args.source}@{name}").mkdir(exist_ok=True)
+                    write_bvh(lib / f"{args.source}@{name}" / f"{clip.clip}.bvh", *variant(rig.skeleton, motion, name))
+                elif clip.clip == clips[0]:
+                    write_bvh(targets / f"{args.target}@{name}.bvh", *variant(rig.skeleton, motion, name))
     dataset_dir = work / "dataset"
     if not (dataset_dir / "manifest.json").exists():
-        ingest([lib], dataset_dir, load_policy("mixamo"), workers=1)
+        ingest([lib], dataset_dir, load_policy("auto"), workers=1)
         embed_dataset_names(dataset_dir, "builtin")
     dataset = open_dataset(dataset_dir)
     truth = {c.clip: c.positions.astype(np.float64)
@@ -138,7 +162,9 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|")
     for row in rows:
         p, c = table[("palum", row)], table[("copy", row)]
-        print(f"| {row} ({' then '.join(variants.get(row.split()[-1], []))}) | {p[0]:.6f} | {p[1]:.3f}x | "
+        specs, rest = variants.get(row.split()[-1], ([], None))
+        how = " then ".join(specs + ([f"rest none, floor {rest}"] if rest else []))
+        print(f"| {row} ({how}) | {p[0]:.6f} | {p[1]:.3f}x | "
               f"{c[0]:.6f} | {c[1]:.3f}x |")
     if not args.work:
         shutil.rmtree(work, ignore_errors=True)

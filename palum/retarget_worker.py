@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 from pipeline.dataset import Dataset, DatasetError, clip_from_row, open_dataset
 from pipeline.names import NameEmbeddingCache, NameEmbeddingError, cache_path
 from pipeline.rig import Rig
-from pipeline.world import BodyFrame, from_canonical_world, to_canonical_world, world_frame
+from pipeline.bind import Canonical
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .metrics import fk_positions
@@ -150,31 +150,30 @@ class _Source:
     T-pose, :class:`palum.rest_pose.TPosed`, made on first use)."""
 
     rig: Rig
-    frame: BodyFrame
+    canon: Canonical
     input: SkeletonInput | None = None
     t_posed: TPosed | None = None
 
     def canonical_clip(self, clip):
-        """``clip`` (on the source's own rig and world) in the canonical world; itself when the rig's
-        world is canonical already."""
-        if self.frame.is_canonical:
+        """``clip`` (on the source's own rig and world) on the canonical bind and world; itself when
+        the rig is canonical already."""
+        if self.canon.is_identity:
             return clip
-        root, rot = to_canonical_world(self.frame, clip.root_position, clip.rotation_6d)
+        root, rot = self.canon.to_canonical(clip.root_position, clip.rotation_6d)
         return dataclasses.replace(clip, root_position=root, rotation_6d=rot)
 
 
 @dataclass
 class _Target:
-    """A target as a task needs it: the rig in the canonical world and its body frame."""
+    """A target as a task needs it: the rig on the canonical bind and world, and the way back."""
 
     rig: Rig
-    frame: BodyFrame
+    canon: Canonical
 
 
-def _canonical(rig: Rig) -> tuple[Rig, BodyFrame]:
-    """(``rig`` in the canonical world, its body frame) (pipeline.world.world_frame)."""
-    frame = world_frame(rig.skeleton, what=rig.name)
-    return rig.in_canonical_world(frame), frame
+def _canonical(rig: Rig) -> tuple[Rig, Canonical]:
+    """(``rig`` on the canonical bind and world, its pipeline.bind.Canonical): Rig.canonical."""
+    return rig.canonical()
 
 
 def _source(dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False) -> _Source:
@@ -182,11 +181,11 @@ def _source(dataset: Dataset, name: str, encoder_id: str | None, use_role_names:
     input too."""
     from .skeleton_batch import SkeletonInput
 
-    rig, frame = _canonical(dataset.character(name))
+    rig, canon = _canonical(dataset.character(name))
     if encoder_id is None:
-        return _Source(rig, frame)
+        return _Source(rig, canon)
     embeddings = _source_embeddings(_name_cache(str(dataset.root)), encoder_id, rig.skeleton, use_role_names)
-    return _Source(rig, frame, SkeletonInput.from_rig(rig, embeddings))
+    return _Source(rig, canon, SkeletonInput.from_rig(rig, embeddings))
 
 
 def _source_embeddings(cache: NameEmbeddingCache, encoder_id: str, skeleton, use_role_names: bool) -> np.ndarray:
@@ -325,16 +324,16 @@ class _ModelJobs:
 def _target(task: RetargetTask, name: str, pending: _ModelJobs) -> _Target:
     """The task's target ``name`` in the canonical world (made once per task)."""
     if name not in pending.targets:
-        rig, frame = _canonical(task.targets[name])
-        pending.targets[name] = _Target(rig, frame)
+        rig, canon = _canonical(task.targets[name])
+        pending.targets[name] = _Target(rig, canon)
     return pending.targets[name]
 
 
 def _back_in_world(output: tuple | str, target: _Target) -> tuple | str:
-    """A canonical-world output (root, rot6d) back in the target's own world."""
-    if isinstance(output, str) or target.frame.is_canonical:
+    """A canonical output (root, rot6d) back on the target's own rest frames and world."""
+    if isinstance(output, str) or target.canon.is_identity:
         return output
-    return from_canonical_world(target.frame, output[0], output[1])
+    return target.canon.from_canonical(output[0], output[1])
 
 
 def _source_or_reason(dataset: Dataset, task: RetargetTask, item: ClipItem, clips: dict, problems: dict,

@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .rig import Rig
+from .rig import Rig, stands_at_rest
 from .shards import shard_paths
 
 _ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions", "features")
@@ -53,6 +53,19 @@ class Clip:
     @property
     def frames(self) -> int:
         return int(self.root_position.shape[0])
+
+
+def clip_motion(skeleton, clip: Clip):
+    """The :class:`pipeline.skeleton.Motion` of a stored clip on its kept ``skeleton``: local
+    rotations from the 6D columns, the root's position channels, every other joint at its offset."""
+    from .rotations import rotation_6d_to_matrix
+    from .skeleton import Motion
+
+    frames = clip.frames
+    rotations = rotation_6d_to_matrix(clip.rotation_6d.astype(np.float64))
+    translations = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
+    translations[:, 0] = clip.root_position.astype(np.float64)
+    return Motion(rotations, translations, float(clip.frame_time))
 
 
 def clip_from_row(row: dict) -> Clip:
@@ -105,13 +118,34 @@ class Dataset:
         return {name: dict(row) for name, row in self._skeleton_rows.items()}
 
     def character(self, name: str) -> Rig:
-        """The character's rig (its ``skeletons.parquet`` row)."""
+        """The character's rig (its ``skeletons.parquet`` row). A rig whose rest pose is no pose gets
+        its bind pose (``Rig.bind``, pipeline.bind) from the clip that defined it, as ingest took it."""
         try:
             row = self._skeleton_rows[name]
         except KeyError:
             raise DatasetError(
                 f"{self.root}: no character {name!r} (have: {', '.join(self.characters) or 'none'})") from None
-        return Rig.from_row(row)
+        rig = Rig.from_row(row)
+        if name not in self._binds:
+            self._binds[name] = None if stands_at_rest(rig.skeleton) else self._bind_of(rig)
+        rig.bind = self._binds[name]
+        return rig
+
+    @cached_property
+    def _binds(self) -> dict:
+        return {}
+
+    def _bind_of(self, rig: Rig):
+        """The bind rotations of a no-pose rig, from its defining clip (None when that clip is gone)."""
+        from .bind import bind_rotations
+
+        table = self.clip_table()
+        defining = table[(table["character"] == rig.name) & (table["source_path"] == rig.source_path)]
+        if defining.empty:
+            return None
+        clip = self.load_clip(rig.name, str(defining["clip"].iloc[0]), columns=("root_position", "rotation_6d"))
+        motion = clip_motion(rig.skeleton, clip)
+        return bind_rotations(rig.skeleton, motion.rotations, motion.translations, what=rig.name)
 
     def clip_table(self) -> pd.DataFrame:
         """One row per clip: character, clip, variant, frames, joints, fps, source, shard."""

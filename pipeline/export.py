@@ -11,7 +11,9 @@ adds its rest offset to theirs (pipeline.policy). With every removed joint at id
 joint's original local rotation is its kept local rotation, and FK through the removed joints'
 original offsets adds up to the kept offset, so FK of the exported file gives the result's
 positions (to the six decimals BVH text keeps). Non-root joints with position channels get
-their rest offsets; the root's position channels get ``root_position``.
+their rest offsets; the root's position channels get ``root_position``. Where the body's root is a
+pelvis below a floor joint (MotionBuilder's ``joint_Root``), the floor joint stays at rest and the
+pelvis's own position channels get the path (or, without any, the file root's).
 
 Error rows have no motion: they are skipped and reported.
 
@@ -86,7 +88,15 @@ def result_to_bvh(row: dict, target: Rig) -> tuple[Skeleton, Motion]:
     rotations = identity((frames, original.num_joints))
     rotations[:, kept_index] = rotation_6d_to_matrix(rot6d)
     translations = np.broadcast_to(original.offsets, (frames, original.num_joints, 3)).copy()
-    translations[:, 0] = root
+    body_root = int(kept_index[0])
+    if body_root == 0:
+        translations[:, 0] = root
+    else:  # the body's root is a pelvis below floor joints, which stay at rest (pipeline.world.floor_joints)
+        above = original.offsets[0] + original.rest_positions()[int(original.parents[body_root])]
+        if original.has_position_channels(body_root):  # its own channels carry the path, as in the file
+            translations[:, body_root] = root - above
+        else:  # the file's root carries it
+            translations[:, 0] = root - original.rest_positions()[body_root]
     if not (np.isfinite(rotations).all() and np.isfinite(translations).all()):
         raise ExportError(f"result row {row['source_character']}/{row['clip']} -> {row['target']}: NaN in the motion")
     return original, Motion(rotations, translations, frame_time)

@@ -104,11 +104,14 @@ class FileResult:
 # ---------------------------------------------------------------- one file
 
 def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                 groups) -> dict:
+                 groups, motion=None) -> dict:
     """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
-    skeleton, its ``kept_index`` into the original one, the groups, where it was read from)."""
+    skeleton, its ``kept_index`` into the original one, the groups, where it was read from);
+    ``motion``, the kept joints' motion, gives a rig whose rest pose is no pose its bind pose and so
+    its root height (pipeline.bind)."""
     return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
-                              base_character=base, source_path=source_path, source_sha256=sha).row()
+                              base_character=base, source_path=source_path, source_sha256=sha,
+                              motion=motion).row()
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
@@ -162,7 +165,11 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         out_motion = resample(source_motion, options.fps)
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
-        result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
+        if plan.row is None:  # a rest pose that is no pose: the bind pose comes from this file's frames
+            result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index,
+                                                 skeleton, plan.groups, motion=out_motion))
+        else:
+            result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
                                       source_motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
         if options.split == "san" and can_san_split(kept_skel):
@@ -373,9 +380,11 @@ def _skeletons_match(a: dict, b: dict) -> str | None:
     """None when two skeleton rows describe the same rig, else what differs."""
     if a["joint_names"] != b["joint_names"] or a["parents"] != b["parents"]:
         return "joint names or hierarchy"
-    diff = np.abs(np.array(a["offsets"]) - np.array(b["offsets"]))
+    # The root's own offset only places the rest pose in the world (its position channels, or the
+    # dropped floor joints above a pelvis, give its place in every frame): not part of the rig's shape.
+    diff = np.abs(np.array(a["offsets"]) - np.array(b["offsets"]))[3:]
     if diff.size and diff.max() > SKELETON_TOLERANCE:
-        j = int(np.argmax(diff)) // 3
+        j = 1 + int(np.argmax(diff)) // 3
         return f"rest offset of joint {a['joint_names'][j]!r} (by {diff.max():.4g})"
     return None
 

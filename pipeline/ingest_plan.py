@@ -25,8 +25,9 @@ import numpy as np
 from . import rotations
 from .bvh import channel_layout, motion_of_joints
 from .groups import body_part_groups
-from .policy import apply_policy, below_removed, removal_fk_error, with_ancestors
+from .policy import apply_policy, below_removed, reduce_skeleton, removal_fk_error, with_ancestors
 from .skeleton import Motion, Skeleton, fk_positions
+from .world import NoPoseError
 
 _PLANS: dict = {}  # (policy, skeleton key) -> RigPlan
 _PLANS_KEPT = 32
@@ -36,7 +37,8 @@ _PLANS_KEPT = 32
 class RigPlan:
     """What ingest needs of one rig under one policy. Indices: ``needed`` (sorted) into the file's
     skeleton; ``kept_sub`` into ``sub_skel`` (the skeleton of ``needed``); ``kept_index`` into the
-    file's skeleton. ``row``: the skeleton row's fields after its five per-file ones."""
+    file's skeleton. ``row``: the skeleton row's fields after its five per-file ones (None for a rig
+    whose rest pose is no pose: its row takes a bind pose from each file's frames, pipeline.bind)."""
     needed: np.ndarray
     sub_skel: Skeleton
     kept_skel: Skeleton
@@ -56,6 +58,11 @@ class RigPlan:
     error_parents: np.ndarray   # parents within error_needed
     error_before: np.ndarray    # positions in error_needed of the compared kept joints
     error_after: np.ndarray     # their kept positions
+    # A floor root dropped above the pelvis (pipeline.world.floor_joints): the new root's removed
+    # ancestors, nearest first, as (sub index, X/Y/Z value columns or None, rest offset (3,)), and its
+    # own position columns (or None). Empty for every rig whose root is its pelvis.
+    root_chain: tuple = ()
+    root_columns: np.ndarray | None = None
 
 
 def skeleton_key(skeleton: Skeleton) -> tuple:
@@ -88,13 +95,22 @@ def rig_plan(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, group
 
 
 def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_of) -> RigPlan:
+    from .world import floor_joints
+
     sub_skel = skeleton.subset(needed)
     kept_skel, _, kept_sub = apply_policy(sub_skel, None, policy)
+    floor = floor_joints(kept_skel)
+    if floor:  # the body's root is the pelvis: the floor joints above it go, composed into it exactly
+        kept_sub = kept_sub[floor:]
+        kept_skel = reduce_skeleton(sub_skel, kept_sub)
     kept_index = needed[kept_sub]
     groups = groups_of(kept_skel)
-    row = skeleton_row("", "", "", "", "", kept_skel, kept_index, skeleton, groups)
-    row = {k: v for k, v in row.items()
-           if k not in ("character", "variant", "base_character", "source_path", "source_sha256")}
+    try:
+        row = skeleton_row("", "", "", "", "", kept_skel, kept_index, skeleton, groups)
+        row = {k: v for k, v in row.items()
+               if k not in ("character", "variant", "base_character", "source_path", "source_sha256")}
+    except NoPoseError:  # the rest pose is no pose: each file's row needs its frames (pipeline.bind)
+        row = None
 
     first = np.cumsum([0] + [len(c) for c in skeleton.channels[:-1]]).astype(np.int64)
     kept_list = [int(j) for j in kept_sub]
@@ -130,6 +146,15 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
             chains.append((k, tuple(chain)))
     # One Euler conversion for the kept joints and the removed ones between them (elementwise, so
     # the same numbers as a conversion of each alone).
+    root_chain, root_columns = (), None
+    if kept_list[0] != 0:
+        def value_columns(sub_index):
+            _, _, pos_k = channel_layout(sub_skel.channels[sub_index])
+            first_column = int(first[int(needed[sub_index])])
+            return np.array([first_column + c for c in pos_k], dtype=np.int64) if pos_k else None
+
+        root_columns = value_columns(kept_list[0])
+        root_chain = tuple((a, value_columns(a), sub_skel.offsets[a].copy()) for a in dict(chains)[0])
     rot_joints = tuple(kept_list + sorted({a for _, chain in chains for a in chain}))
     rot_groups = columns(rot_joints)
     full_rotations = len(rot_groups) == 1 and np.array_equal(rot_groups[0][1], np.arange(len(rot_joints)))
@@ -148,7 +173,7 @@ def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_
         pos_delta=np.array(pos_delta, dtype=np.float64).reshape(-1, 3), first_columns=first, chains=tuple(chains),
         error_needed=error_needed, error_parents=error_parents,
         error_before=np.array([position[kept_list[k]] for k in below], dtype=np.int64),
-        error_after=np.array(below, dtype=np.int64))
+        error_after=np.array(below, dtype=np.int64), root_chain=root_chain, root_columns=root_columns)
 
 
 def skeleton_row_of(plan: RigPlan, character: str, variant: str, base: str, source_path: str, sha: str) -> dict:
@@ -193,6 +218,16 @@ def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMot
     trans = np.broadcast_to(plan.kept_skel.offsets, (num_frames, kept_count, 3)).copy()
     if len(plan.pos_kept):
         trans[:, plan.pos_kept] = values[:, plan.pos_cols] + plan.pos_delta
+    if plan.root_chain:  # the pelvis under dropped floor joints: P = P_a + R_a @ (... t), nearest first
+        own = (values[:, plan.root_columns] if plan.root_columns is not None
+               else np.broadcast_to(plan.sub_skel.offsets[plan.kept_sub[0]], (num_frames, 3)))
+        placed = np.array(own, dtype=np.float64)
+        for a, columns, offset in plan.root_chain:
+            turn = removed.get(a)
+            if turn is not None:
+                placed = np.einsum("fab,fb->fa", turn, placed)
+            placed = placed + (values[:, columns] if columns is not None else offset)
+        trans[:, 0] = placed
     before_rot = before_trans = None
     if plan.chains:
         identity = rotations.identity((num_frames,))  # a removed joint without rotation channels

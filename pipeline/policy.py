@@ -176,6 +176,11 @@ def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced:
             a = skeleton.parents[a]
         for removed in chain:  # nearest first: L' = L_far @ ... @ L_near @ L_j
             rot[:, k] = motion.rotations[:, removed] @ rot[:, k]
+        if k == 0 and chain:  # a new root below removed joints (a floor root): P = P_a + R_a @ (... t), exactly
+            placed = motion.translations[:, j].copy()
+            for removed in chain:
+                placed = np.einsum("fab,fb->fa", motion.rotations[:, removed], placed) + motion.translations[:, removed]
+            trans[:, 0] = placed
     return Motion(rot, trans, motion.frame_time)
 
 

@@ -52,10 +52,8 @@ Blender Rigify deform bones (``rigify``); a JSON file can give any other mapping
 
 from __future__ import annotations
 
-import os
 import re
-from collections.abc import Mapping, Sequence
-from pathlib import Path
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -439,9 +437,9 @@ def rotate_world(skeleton: Skeleton, motion: Motion | None, world: np.ndarray) -
     world = np.asarray(world, dtype=np.float64)
     if world.shape != (3, 3) or np.abs(world.T @ world - np.eye(3)).max() > 1e-9 or np.linalg.det(world) < 0:
         raise ReposeError("a world rotation must be a 3x3 rotation matrix")
-    from .world import rotated_skeleton
-
-    new = rotated_skeleton(skeleton, world)
+    new = skeleton.copy()
+    new.offsets = skeleton.offsets @ world.T
+    new.end_sites = {j: world @ off for j, off in skeleton.end_sites.items()}
     if motion is None:
         return new, None
     return new, Motion(world @ motion.rotations @ world.T, motion.translations @ world.T, motion.frame_time)
@@ -465,60 +463,3 @@ def rest_extent(skeleton: Skeleton) -> float:
     ends = [rest[j] + off for j, off in skeleton.end_sites.items()]
     points = np.concatenate([rest, np.reshape(ends, (-1, 3))])
     return float((points.max(0) - points.min(0)).max())
-
-
-def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: float | None = None,
-                    rename: str | os.PathLike | None = None, decimals: int = 6,
-                    world_rotate: Sequence[str] = ()) -> dict:
-    """Read the BVH ``source``, lower its arms by ``a_pose`` degrees (:func:`a_pose_rotations`),
-    rename its joints by ``rename`` (``ue5``, ``rigify`` or a JSON file, :func:`load_rename_mapping`),
-    turn its world by each ``world_rotate`` spec in turn (:func:`parse_world_rotation`,
-    :func:`rotate_world`; after the re-pose), write ``out`` and read it back to measure how far any
-    joint or End Site moved from where it was (times the world rotation).
-
-    Returns a summary: joints, frames, ``rest_rotations`` (joint -> degrees), arm elevations
-    before and after, ``renamed`` (old -> new), ``max_position_change`` (BVH units, over all
-    frames, joints and End Sites, after the write / read round trip) and ``extent`` (BVH units,
-    :func:`rest_extent`). Raises :class:`pipeline.bvh.BvhError` or :class:`ReposeError` whose
-    message starts with the file it is about."""
-    from .bvh import parse_bvh_text, read_bvh, write_bvh
-
-    source = str(source)
-    folder = Path(out).resolve().parent
-    if not folder.is_dir():
-        raise ReposeError(f"{out}: cannot write there, the folder {folder} does not exist")
-    renaming = load_rename_mapping(rename) if rename is not None else None
-    world = np.eye(3)
-    for spec in world_rotate:
-        world = parse_world_rotation(spec) @ world
-    skeleton, motion = read_bvh(source)
-    new_skeleton, new_motion = skeleton, motion
-    summary: dict = {"source": source, "out": str(out), "joints": skeleton.num_joints, "frames": motion.num_frames,
-                     "rest_rotations": {}, "renamed": {}}
-    if a_pose is not None:
-        try:
-            rest_rotations = a_pose_rotations(skeleton, a_pose)
-        except ReposeError as error:
-            raise ReposeError(f"{source}: cannot lower the arms: {error}") from None
-        summary["arm_elevation_before"] = [limb_elevation(skeleton, s) for s in ("left_arm", "right_arm")]
-        new_skeleton, new_motion = repose(skeleton, motion, rest_rotations)
-        summary["arm_elevation_after"] = [limb_elevation(new_skeleton, s) for s in ("left_arm", "right_arm")]
-        summary["rest_rotations"] = {name: float(np.rad2deg(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
-                                     for name, m in rest_rotations.items()}
-    if world_rotate:
-        new_skeleton, new_motion = rotate_world(new_skeleton, new_motion, world)
-        summary["world_rotation"] = world.tolist()
-    if renaming is not None:
-        try:
-            renamed = renaming.apply(new_skeleton)
-        except ReposeError as error:
-            where = f"{source} (mapping {rename})" if renaming.strict else source
-            raise ReposeError(f"{where}: {error}") from None
-        summary["renamed"] = {old: new for old, new in zip(new_skeleton.names, renamed.names) if old != new}
-        new_skeleton = renamed
-    write_bvh(out, new_skeleton, new_motion, decimals)
-    check_skeleton, check_motion = parse_bvh_text(Path(out).read_text(encoding="utf-8"), str(out))
-    summary["max_position_change"] = float(np.abs(global_positions(check_skeleton, check_motion)
-                                                  - global_positions(skeleton, motion) @ world.T).max())
-    summary["extent"] = rest_extent(skeleton)
-    return summary

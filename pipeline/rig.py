@@ -18,7 +18,18 @@ import numpy as np
 
 from .features import root_rest_height, skeleton_height
 from .skeleton import Skeleton
-from .world import BodyFrame, BodyFrameError, body_frame, body_landmarks, rest_stands, rotated_skeleton, world_frame
+from .world import (
+    BodyFrame, BodyFrameError, NoPoseError, body_frame, body_landmarks, rest_stands, rotated_skeleton, world_frame,
+)
+
+
+def stands_at_rest(skeleton: Skeleton) -> bool:
+    """True unless ``skeleton``'s rest pose is found to be no pose (a rig whose limbs cannot be found
+    counts as standing: nothing about it can be told from them)."""
+    try:
+        return rest_stands(skeleton)
+    except BodyFrameError:
+        return True
 
 
 def rest_root_height(skeleton: Skeleton) -> float:
@@ -38,9 +49,9 @@ def rest_root_height(skeleton: Skeleton) -> float:
         except BodyFrameError:
             return root_rest_height(skeleton)
         if not rest_stands(skeleton, marks):
-            raise ValueError("the rest pose is no pose (its legs do not point away from the spine, as in "
-                             "MotionBuilder exports whose bones lie along their parents' X axes): such a rig needs "
-                             "a bind pose read from its frames, which palum-batch does not build yet") from None
+            raise NoPoseError("the rest pose is no pose (its legs do not point away from the spine, as in "
+                              "MotionBuilder exports whose bones lie along their parents' X axes), and no frames "
+                              "were given to take a bind pose from") from None
         raise ValueError(str(error)) from None
     return root_rest_height(skeleton, None if np.array_equal(frame.up, [0.0, 1.0, 0.0]) else frame.up)
 
@@ -90,6 +101,9 @@ class Rig:
     source_path:     the file whose hierarchy defined the rig
     source_sha256:   that file's content hash
     origin:          where this rig was read from: "dataset" (a dataset row) or the BVH file's path
+    bind:            (J, 3, 3) for a rig whose rest pose is no pose: the global rotations of the frame
+                     its bind pose was taken from (pipeline.bind); None for a rig whose rest stands.
+                     Not a column: recomputed from the defining clip (pipeline.dataset) or file.
     """
 
     name: str
@@ -106,6 +120,7 @@ class Rig:
     source_path: str = ""
     source_sha256: str = ""
     origin: str = "dataset"
+    bind: np.ndarray | None = None
 
     @property
     def joint_names(self) -> list[str]:
@@ -115,6 +130,20 @@ class Rig:
         """The kept skeleton's body frame in its own world (:func:`pipeline.world.world_frame`,
         from the rest pose). Raises :class:`pipeline.world.BodyFrameError`."""
         return world_frame(self.skeleton, what=self.name)
+
+    def canonical(self):
+        """(this rig in the canonical bind and world, its :class:`pipeline.bind.Canonical`): the bind
+        pose applied (a rig whose rest is no pose), then the world turned onto Y up, +Z forward
+        (:mod:`pipeline.world`). A rig canonical already comes back itself. Raises
+        :class:`pipeline.world.BodyFrameError` (e.g. a no-pose rig without a bind)."""
+        from .bind import Canonical, bound_skeleton
+
+        rig = self
+        if self.bind is not None:
+            skeleton = bound_skeleton(self.skeleton, self.bind)
+            rig = replace(self, skeleton=skeleton, tpose=skeleton.rest_positions(), bind=None)
+        frame = world_frame(rig.skeleton, what=self.name)
+        return rig.in_canonical_world(frame), Canonical(self.skeleton.parents, frame, self.bind)
 
     def in_canonical_world(self, frame: BodyFrame | None = None) -> "Rig":
         """This rig with its world turned onto the canonical one (Y up, +Z forward; ``frame``
@@ -131,13 +160,24 @@ class Rig:
     @classmethod
     def from_skeletons(cls, name: str, skeleton: Skeleton, kept_index, original: Skeleton, groups, *,
                        variant: str = "", base_character: str = "", source_path: str = "", source_sha256: str = "",
-                       origin: str = "dataset") -> "Rig":
+                       origin: str = "dataset", motion=None, bind_frame: int | None = None) -> "Rig":
         """A rig from its kept and original skeletons and groups; the T-pose, heights and topology
-        are computed here (as ingest records them)."""
-        return cls(name=name, skeleton=skeleton, original=original,
+        are computed here (as ingest records them). ``motion`` (a :class:`pipeline.skeleton.Motion`
+        of the kept joints): where the rest pose is no pose, the bind pose is taken from it
+        (:mod:`pipeline.bind`; ``bind_frame``, else the first standing frame) and the root height
+        read there; without it such a rig raises :class:`pipeline.world.NoPoseError`."""
+        bind = None
+        if motion is not None and (bind_frame is not None or not stands_at_rest(skeleton)):
+            from .bind import bind_rotations, bound_skeleton
+
+            bind = bind_rotations(skeleton, motion.rotations, motion.translations, bind_frame, what=name)
+            root_height = rest_root_height(bound_skeleton(skeleton, bind))
+        else:
+            root_height = rest_root_height(skeleton)
+        return cls(name=name, skeleton=skeleton, original=original, bind=bind,
                    kept_index=np.array([int(j) for j in kept_index], dtype=np.int64),
                    groups=[[int(j) for j in g] for g in groups], tpose=skeleton.rest_positions(),
-                   height=skeleton_height(skeleton, groups), root_height=rest_root_height(skeleton),
+                   height=skeleton_height(skeleton, groups), root_height=root_height,
                    topology=skeleton.topology_signature(), variant=variant, base_character=base_character,
                    source_path=source_path, source_sha256=source_sha256, origin=origin)
 

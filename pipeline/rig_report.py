@@ -7,11 +7,11 @@ import numpy as np
 from .features import skeleton_height
 from .groups import GroupingError, name_groups
 from .joint_words import GROUP_NAMES
-from .policy import reduce_skeleton
+from .policy import reduce_motion, reduce_skeleton
+from .rig import rest_root_height, stands_at_rest
 from .roles import find_roles
-from .rig import rest_root_height
 from .skeleton import Motion, Skeleton
-from .world import BodyFrameError, body_frame
+from .world import BodyFrameError, body_frame, floor_joints
 
 
 def world_report(skeleton: Skeleton, motion: Motion | None = None) -> dict:
@@ -38,11 +38,18 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     found = find_roles(skeleton)
     role_of = found.role_of()
     groups = found.groups(skeleton)
+    kept = np.array(found.kept, dtype=np.int64)
+    dropped = dict(found.dropped)
+    floor = floor_joints(reduce_skeleton(skeleton, kept))
+    if floor:  # as ingest and retarget keep the rig: the body's root is the pelvis
+        for j in kept[:floor]:
+            dropped[int(j)] = "a floor joint above the pelvis: the body's root, path and heights are the pelvis's"
+        kept = kept[floor:]
+        groups = [[j for j in group if j in set(kept.tolist())] for group in groups]
     member: dict[int, list[str]] = {}
     for name, group in zip(GROUP_NAMES, groups):
         for j in group:
             member.setdefault(j, []).append(name)
-    kept = np.array(found.kept, dtype=np.int64)
     reduced = reduce_skeleton(skeleton, kept)
     position = {int(j): k for k, j in enumerate(kept)}
     reduced_groups = [[position[j] for j in group] for group in groups]
@@ -50,7 +57,7 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     for j, name in enumerate(skeleton.names):
         parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
         entry = {"index": j, "name": name, "parent": parent, "role": role_of.get(j),
-                 "kept": j in position, "groups": member.get(j, []), "dropped": found.dropped.get(j)}
+                 "kept": j in position, "groups": member.get(j, []), "dropped": dropped.get(j)}
         entry["between"] = entry["kept"] and entry["role"] is None  # kept: it lies between role joints
         joints.append(entry)
     try:
@@ -59,7 +66,14 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     except GroupingError as error:
         name_grouping = {"ok": False, "agrees": False, "error": str(error)}
     try:
-        root_height = rest_root_height(reduced)
+        if motion is not None and not stands_at_rest(reduced):  # the bind pose from the frames, as ingest
+            from .bind import bind_rotations, bound_skeleton
+
+            reduced_motion = reduce_motion(skeleton, motion, kept, reduced)
+            bind = bind_rotations(reduced, reduced_motion.rotations, reduced_motion.translations)
+            root_height = rest_root_height(bound_skeleton(reduced, bind))
+        else:
+            root_height = rest_root_height(reduced)
     except ValueError as error:
         root_height, height_error = None, str(error)
     else:

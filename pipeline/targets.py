@@ -25,7 +25,8 @@ from typing import Iterable
 from .bvh import BvhError, parse_bvh_bytes
 from .dataset import Dataset, DatasetError, open_dataset
 from .groups import GroupingError, body_part_groups
-from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict
+from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict, reduce_motion, reduce_skeleton
+from .world import floor_joints
 from .rig import Rig
 from .shards import sha256_bytes
 
@@ -60,14 +61,21 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
         raise TargetError(f"{path}: cannot read: {error.strerror or error}") from None
     source = str(path.resolve())
     try:
-        skeleton, _ = parse_bvh_bytes(data, str(path))
+        skeleton, motion = parse_bvh_bytes(data, str(path))
     except (BvhError, ValueError) as error:
         raise TargetError(f"target {_target_error(path, error)}") from None
 
     def rig_with(chosen: JointPolicy) -> Rig:
-        kept, _, kept_index = apply_policy(skeleton, None, chosen)
+        kept, kept_motion, kept_index = apply_policy(skeleton, motion, chosen)
+        floor = floor_joints(kept)
+        if floor:  # the body's root is the pelvis, as ingest keeps it (pipeline.ingest_plan)
+            kept_index = kept_index[floor:]
+            kept = reduce_skeleton(skeleton, kept_index)
+            kept_motion = None if kept_motion is None else reduce_motion(skeleton, motion, kept_index, kept)
+        # the frames give a rig whose rest pose is no pose its bind pose (pipeline.bind)
         return Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
-                                  source_path=source, source_sha256=sha256_bytes(data), origin=source)
+                                  source_path=source, source_sha256=sha256_bytes(data), origin=source,
+                                  motion=kept_motion)
 
     try:
         return rig_with(policy)

@@ -150,16 +150,11 @@ def load_variant_spec(path: str | os.PathLike) -> list[Variant]:
 
 
 def stored_motion(skeleton, clip):
-    """The :class:`pipeline.skeleton.Motion` of a stored clip on its kept ``skeleton``: local
-    rotations from the 6D columns, the root's position channels, every other joint at its offset."""
-    from .rotations import rotation_6d_to_matrix
-    from .skeleton import Motion
+    """The :class:`pipeline.skeleton.Motion` of a stored clip on its kept ``skeleton``
+    (:func:`pipeline.dataset.clip_motion`)."""
+    from .dataset import clip_motion
 
-    frames = clip.frames
-    rotations = rotation_6d_to_matrix(clip.rotation_6d.astype(np.float64))
-    translations = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
-    translations[:, 0] = clip.root_position.astype(np.float64)
-    return Motion(rotations, translations, float(clip.frame_time))
+    return clip_motion(skeleton, clip)
 
 
 def apply_variant(skeleton, motion, variant: Variant):

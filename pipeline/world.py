@@ -16,8 +16,10 @@ the body itself:
 Where the rest pose is a stance (both legs point away from the spine, the hips and shoulders lie
 across it: a T-pose, an A-pose, anything upright) the directions are read from it. Where it is not
 (the MotionBuilder layout, every bone along its parent's X axis, so the rest is a straight line:
-"no pose"), they are read from the motion's frames: up averaged over the frames in which the body
-stands, left (so the facing) from the first of them, since a clip may turn. A direction within :data:`SNAP_DEGREES` of a coordinate axis is snapped to it: a spine
+"no pose"), up is read from the motion's frames, averaged over the frames in which the body
+stands; such a rig has no rest facing (a clip may start facing anywhere and turn), so its forward
+is what the up axis's convention makes it (:func:`upright_rotation`: +Z for Y-up, -Y for Z-up),
+and a clip keeps its own heading in that world. A direction within :data:`SNAP_DEGREES` of a coordinate axis is snapped to it: a spine
 that leans forward at rest (up to 10 degrees on the shared Mixamo characters) still means +Y, so
 an axis-aligned rig keeps its world exactly. A frame far from every axis (a world rotated by an
 arbitrary angle) is taken as it is.
@@ -55,6 +57,10 @@ _AXIS_NAMES = ("X", "Y", "Z")
 
 class BodyFrameError(ValueError):
     """A rig whose up or left cannot be told from its anatomy; the message says what is missing."""
+
+
+class NoPoseError(ValueError):
+    """A rig whose rest pose is no pose, met where no frames are at hand to take a bind pose from."""
 
 
 @dataclass(frozen=True)
@@ -240,9 +246,57 @@ def body_frame(skeleton: Skeleton, rotations: np.ndarray | None = None, translat
     if count == 0:
         raise BodyFrameError(f"{what}: the body stands upright in none of its {len(positions)} frames (the legs "
                              "never point away from the spine), so its up and facing cannot be told")
-    first = int(np.argmax(standing))
-    origin = f"frames ({count} of {len(positions)} stand; facing of frame {first})"
-    return _frame(ups[standing].mean(axis=0), lefts[first], "no pose", origin, what)
+    origin = f"frames ({count} of {len(positions)} stand; facing by the up axis's convention)"
+    up = _unit(ups[standing].mean(axis=0))
+    if up is None:
+        raise BodyFrameError(f"{what}: the body's up averages to nothing over its standing frames")
+    snapped = _snap(up)
+    up = snapped if snapped is not None else up
+    world = upright_rotation(up)
+    return BodyFrame(left=world[0], up=world[1], forward=world[2], rest="no pose", origin=origin,
+                     snapped=snapped is not None)
+
+
+def upright_rotation(up: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit ``up`` onto +Y (about X when ``up`` is -Y): the world
+    of a rig with no rest facing, whose forward is what its up axis's convention makes it (+Z for a
+    Y-up world, -Y for a Z-up one, as Blender's), so a clip keeps its heading in its world. Exact
+    (entries 0 and +-1) for an axis ``up``."""
+    up = np.asarray(up, dtype=np.float64)
+    target = np.array([0.0, 1.0, 0.0])
+    c = float(np.clip(up @ target, -1.0, 1.0))
+    axis = np.cross(up, target)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    axis /= s
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    matrix = np.eye(3) + s * k + (1 - c) * (k @ k)
+    return np.round(matrix) if _snap(up) is not None and np.array_equal(np.abs(up), np.abs(_snap(up))) else matrix
+
+
+def floor_joints(skeleton: Skeleton) -> int:
+    """How many joints at the top of ``skeleton`` stand above its pelvis (the joint the two thighs
+    branch from): a floor root (MotionBuilder's ``joint_Root``, UE's ``root``) above ``Hips``. They
+    are the joints before the pelvis, each the parent of the next, with every later joint below the
+    pelvis; anything else (or limbs that cannot be found) gives 0. Such joints are no part of the
+    body: the body's root, its path and its heights are the pelvis's (issue 17, item 4)."""
+    try:
+        pelvis = body_landmarks(skeleton).pelvis
+    except BodyFrameError:
+        return 0
+    if pelvis == 0:
+        return 0
+    parents = skeleton.parents
+    if any(int(parents[j]) != j - 1 for j in range(1, pelvis + 1)):
+        return 0
+    for j in range(pelvis + 1, skeleton.num_joints):
+        a = j
+        while a > pelvis:
+            a = int(parents[a])
+        if a != pelvis:
+            return 0
+    return pelvis
 
 
 #: The frame of a rig in the canonical world already (Y up, +Z forward, +X left).
@@ -266,11 +320,11 @@ def world_frame(skeleton: Skeleton, rotations: np.ndarray | None = None, transla
 
 def rotated_skeleton(skeleton: Skeleton, world: np.ndarray) -> Skeleton:
     """``skeleton`` with its whole world rotated by ``world`` (3, 3): every offset (the root's too)
-    and End Site offset turned, names, parents and channel layouts unchanged."""
-    out = skeleton.copy()
-    out.offsets = skeleton.offsets @ world.T
-    out.end_sites = {j: world @ off for j, off in skeleton.end_sites.items()}
-    return out
+    and End Site offset turned, names, parents and channel layouts unchanged
+    (:func:`pipeline.repose.rotate_world` without a motion)."""
+    from .repose import rotate_world
+
+    return rotate_world(skeleton, None, world)[0]
 
 
 def rotate_motion(world: np.ndarray, root_position: np.ndarray, rotation_6d: np.ndarray):

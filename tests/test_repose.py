@@ -396,7 +396,7 @@ def test_command_on_a_rig_without_arms_names_the_file(tmp_path):
 
 def test_bvh_error_is_a_bvh_error(tmp_path):
     """The library raises BvhError (a ValueError naming the file) for a non-BVH input file."""
-    from pipeline.repose import repose_bvh_file
+    from pipeline.repose_file import repose_bvh_file
 
     bad = tmp_path / "x.bvh"
     bad.write_bytes(b"\x00\x01binary")

@@ -403,7 +403,7 @@ def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
     (palum.rest_pose): the same global positions as onto the T-pose file; --no-t-pose differs."""
     import json
 
-    from pipeline.repose import repose_bvh_file
+    from pipeline.repose_file import repose_bvh_file
 
     a_posed = tmp_path / "rigs" / "MiniA.bvh"
     a_posed.parent.mkdir()
@@ -425,7 +425,7 @@ def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
 def test_role_names_bring_a_renamed_target_nearer_its_mixamo_original(fixture, tmp_path):
     """With --role-names (the default) a UE5-named copy of a target is read under Mixamo names for
     its role joints: its output is nearer the original's than with --raw-names."""
-    from pipeline.repose import repose_bvh_file
+    from pipeline.repose_file import repose_bvh_file
 
     renamed = tmp_path / "rigs" / "MiniUe5.bvh"
     renamed.parent.mkdir()

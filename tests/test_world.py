@@ -312,6 +312,6 @@ def test_real_motionbuilder_files_are_y_up_from_their_frames(tmp_path):
         frame = body_frame(skeleton, motion.rotations, motion.translations)
         assert frame.rest == "no pose" and frame.up_axis == "+Y" and frame.snapped, (path.name, frame.describe())
         facing[path.name] = frame.forward_axis
-    # the facing is the first standing frame's: every clip starts facing +Z but the turn, which starts towards +X
-    assert sorted(facing.values()) == ["+X"] + ["+Z"] * 5, facing
+    # no rest facing: a Y-up world faces +Z by convention, whichever way a clip starts (the turn starts towards +X)
+    assert set(facing.values()) == {"+Z"}, facing
     shutil.rmtree(tmp_path, ignore_errors=True)

@@ -1,0 +1,220 @@
+"""A bind pose for rigs whose rest pose is no pose (issue 17, items 2 and 5).
+
+MotionBuilder / Vicon-style exports lay every bone along its parent's X axis at rest, so the rest
+pose is a straight line and each joint frame carries whatever twist the exporter gave it; the body
+exists only in the frames. Such a rig is re-expressed, exactly, onto a **bind pose taken from one
+of its frames**: the first frame in which the body stands (:func:`pipeline.world.body_frame`'s
+stance test), or a frame given (``bind_frame``, for libraries whose files start with a T-pose
+calibration frame).
+
+With ``B[j]`` the global rotation of joint j in that frame, the re-expression is the re-pose of
+:mod:`pipeline.repose` with global rest rotations ``A[j] = B[j]``:
+
+    o'[c] = B[p] @ o[c]          (offsets; End Sites e'[j] = B[j] @ e[j])
+    L'[j] = B[p] @ L[j] @ B[j]^T (local rotations; the root's L'[0] = L[0] @ B[0]^T)
+
+so every global position is unchanged, and in the bind frame every L' is the identity: the new
+rest pose *is* that frame's pose, with every joint frame aligned with the world axes, as a BVH
+T-pose's are. That makes each bone's twist canonical whatever the exporter's was: the knee's hinge
+axis in the bind is the axis the knee really bends about in that frame (across the body), not an
+exporter's choice. The elbows and knees are then straightened and the limbs turned onto the T-pose
+(both re-poses too, so still exact), so the bind reads like the T-pose of a Mixamo rig and the root
+height is that of straight legs.
+
+A rig's bind comes from one clip: the file that defined the character (its skeleton row's
+``source_path``) for a dataset character, the file itself for a ``--to FILE.bvh`` target; the same
+rotations re-express every clip of the rig.
+
+Conventions: column vectors, ``G[j] = G[p] @ L[j]``; rotations (..., J, 3, 3) or 6D (first two
+columns); positions in BVH units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .skeleton import Skeleton, forward_kinematics
+from .world import BodyFrameError, _pose_directions, body_landmarks
+
+#: Frames looked at first when searching for a standing frame (the rest only when none stands).
+_FIRST_LOOK = 16
+
+
+def bind_frame_index(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
+                     what: str = "rig", positions: np.ndarray | None = None) -> int:
+    """The frame of the motion (local ``rotations`` (F, J, 3, 3), ``translations`` (F, J, 3); its FK
+    ``positions`` (F, J, 3) when the caller has them) in which the body stands straightest: the sum
+    over both legs of hip-to-ankle reach over thigh plus shin, plus twice the cosine between the
+    spine (pelvis to spine top) and the body's mean up over the standing frames (the first such
+    frame on ties). Raises
+    :class:`pipeline.world.BodyFrameError` when the body stands in none."""
+    marks = body_landmarks(skeleton)
+    frames = len(rotations)
+    if positions is None:
+        positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
+    ups, _, standing = _pose_directions(positions, marks)
+    if not standing.any():
+        raise BodyFrameError(f"{what}: the body stands upright in none of its {frames} frames (the legs never "
+                             "point away from the spine), so no bind pose can be taken from them")
+    up = ups[standing].mean(axis=0)
+    up /= np.linalg.norm(up)
+    spine = positions[:, marks.chest] - positions[:, marks.pelvis]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        straight = 2.0 * np.nan_to_num((spine @ up) / np.linalg.norm(spine, axis=-1))
+    for thigh, foot in ((marks.left_thigh, marks.left_foot), (marks.right_thigh, marks.right_foot)):
+        chain, j = 0.0, foot
+        while j != thigh and j > 0:
+            chain += float(np.linalg.norm(skeleton.offsets[j]))
+            j = int(skeleton.parents[j])
+        reach = np.linalg.norm(positions[:, foot] - positions[:, thigh], axis=-1)
+        straight += reach / chain if chain > 0 else 0.0
+    return int(np.argmax(np.where(standing, straight, -np.inf)))
+
+
+def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
+                   frame: int | None = None, what: str = "rig", positions: np.ndarray | None = None) -> np.ndarray:
+    """(J, 3, 3) the bind's global rest rotations: those of the bind frame (``frame``, else
+    :func:`bind_frame_index`; ``positions``: the motion's FK, when the caller has it), then each
+    bind turned to face the world's forward (:func:`facing_forward`), each elbow and knee straightened
+    (:func:`straightened`) and the limbs onto the T-pose (:func:`t_posed`). Raises :class:`pipeline.world.BodyFrameError`
+    for a frame outside the motion or a motion in which the body never stands."""
+    frames = len(rotations)
+    if frame is None:
+        frame = bind_frame_index(skeleton, rotations, translations, what, positions)
+    elif not -frames <= frame < frames:
+        raise BodyFrameError(f"{what}: bind frame {frame} is outside the motion's {frames} frames")
+    _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
+    return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], rotations, translations)))
+
+
+def facing_forward(skeleton: Skeleton, bind: np.ndarray, rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+    """``bind`` (J, 3, 3) turned about the body's up so that its rest pose faces the forward of the
+    rig's world (:func:`pipeline.world.body_frame` from the frames: a rig with no rest facing faces
+    what its up axis's convention says), as every T-pose rest does; the frame's own facing would
+    turn every clip of the rig by its yaw. Exact like any bind; a rig whose frame cannot be told
+    keeps ``bind``."""
+    from .repose import axis_angle_matrix
+    from .world import body_frame
+
+    try:
+        world = body_frame(skeleton, rotations, translations)
+        rest = body_frame(bound_skeleton(skeleton, bind))
+    except BodyFrameError:
+        return bind
+    up = world.up
+    have = rest.forward - (rest.forward @ up) * up
+    want = world.forward - (world.forward @ up) * up
+    if np.linalg.norm(have) < 1e-9 or np.linalg.norm(want) < 1e-9:
+        return bind
+    have, want = have / np.linalg.norm(have), want / np.linalg.norm(want)
+    angle = np.degrees(np.arctan2(np.cross(have, want) @ up, have @ want))
+    return axis_angle_matrix(up, angle) @ bind if abs(angle) > 1e-9 else bind
+
+
+def t_posed(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
+    """``bind`` (J, 3, 3) with each limb turned onto the T-pose, as any rig's are on the way into the
+    model (:func:`pipeline.repose.t_pose_rotations`: arms out to the sides, legs straight down, the
+    smallest rotation of each limb root resting over 15 degrees off), so the root height is read
+    off straight legs standing straight down. A rig whose limbs cannot be found is left as it is."""
+    from .repose import ReposeError, global_rest_rotations, t_pose_rotations
+
+    bound = bound_skeleton(skeleton, bind)
+    try:
+        turns = t_pose_rotations(bound)
+    except ReposeError:
+        return bind
+    return global_rest_rotations(bound, turns) @ bind if turns else bind
+
+
+def straightened(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
+    """``bind`` (J, 3, 3) with each limb's middle joint (the elbow below the upper arm, the knee
+    below the thigh, on the way to the hand or foot) turned by the smallest rotation that lines its
+    bone up with the bone above: the bind of a frame whose elbows and knees bend, straightened, as
+    a T-pose's are (the root height follows the straight legs). The bend is in the hinge's plane,
+    so the joint frames keep their twist. A limb that cannot be found is left as it is."""
+    from .repose import ReposeError, accumulate_rest_rotations, axis_angle_matrix, limb_chains
+
+    bound = bound_skeleton(skeleton, bind)
+    rest = bound.rest_positions()
+    try:
+        chains = limb_chains(bound)
+    except ReposeError:
+        return bind
+    local = np.broadcast_to(np.eye(3), (skeleton.num_joints, 3, 3)).copy()
+    for upper, end in chains.values():
+        middle = end
+        while middle > 0 and int(skeleton.parents[middle]) != upper:
+            middle = int(skeleton.parents[middle])
+        if middle <= 0 or middle == end:
+            continue
+        above, below = rest[middle] - rest[upper], rest[end] - rest[middle]
+        if np.linalg.norm(above) < 1e-9 or np.linalg.norm(below) < 1e-9:
+            continue
+        above, below = above / np.linalg.norm(above), below / np.linalg.norm(below)
+        axis = np.cross(below, above)
+        s, c = float(np.linalg.norm(axis)), float(np.clip(below @ above, -1.0, 1.0))
+        if s > 1e-9:
+            local[middle] = axis_angle_matrix(axis / s, np.degrees(np.arctan2(s, c)))
+    return accumulate_rest_rotations(skeleton.parents, local) @ bind
+
+
+def bound_skeleton(skeleton: Skeleton, bind: np.ndarray) -> Skeleton:
+    """``skeleton`` on its bind pose (module docstring): offsets ``B[p] @ o``, End Sites ``B[j] @ e``;
+    names, parents and channel layouts unchanged."""
+    out = skeleton.copy()
+    parent_rest = np.concatenate([np.eye(3)[None], bind[skeleton.parents[1:]]])
+    out.offsets = skeleton.offsets.copy()
+    out.offsets[1:] = np.einsum("jab,jb->ja", parent_rest[1:], skeleton.offsets[1:])
+    out.end_sites = {j: bind[j] @ off for j, off in skeleton.end_sites.items()}
+    return out
+
+
+def to_bind(parents: np.ndarray, bind: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Local rotations (..., J, 3, 3) on the rig's own rest -> on its bind: ``B[p] L B[j]^T``."""
+    parent_rest = np.concatenate([np.eye(3)[None], bind[np.asarray(parents)[1:]]])
+    return parent_rest @ local @ np.swapaxes(bind, -1, -2)
+
+
+def from_bind(parents: np.ndarray, bind: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`to_bind`: ``B[p]^T L' B[j]``."""
+    parent_rest = np.concatenate([np.eye(3)[None], bind[np.asarray(parents)[1:]]])
+    return np.swapaxes(parent_rest, -1, -2) @ local @ bind
+
+
+class Canonical:
+    """How one rig's motions go into the canonical bind and world (Y up, +Z forward, every joint
+    frame world-aligned at rest) and back: the bind re-expression (None: the rig's rest stands
+    already), then the world rotation of ``frame`` (:mod:`pipeline.world`). Exact both ways."""
+
+    def __init__(self, parents: np.ndarray, frame, bind: np.ndarray | None = None):
+        self.parents = np.asarray(parents)
+        self.frame = frame
+        self.bind = bind
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the rig is canonical already (its motions pass through untouched)."""
+        return self.bind is None and self.frame.is_canonical
+
+    def to_canonical(self, root_position: np.ndarray, rotation_6d: np.ndarray):
+        """A motion (root (F, 3), local rot6d (F, J, 6)) on the rig -> on its canonical form."""
+        from .rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+        from .world import to_canonical_world
+
+        if self.bind is not None:
+            dtype = np.asarray(rotation_6d).dtype
+            local = to_bind(self.parents, self.bind, rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)))
+            rotation_6d = matrix_to_rotation_6d(local).astype(dtype)
+        return to_canonical_world(self.frame, root_position, rotation_6d)
+
+    def from_canonical(self, root_position: np.ndarray, rotation_6d: np.ndarray):
+        """The inverse of :meth:`to_canonical`."""
+        from .rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+        from .world import from_canonical_world
+
+        root_position, rotation_6d = from_canonical_world(self.frame, root_position, rotation_6d)
+        if self.bind is not None:
+            dtype = np.asarray(rotation_6d).dtype
+            local = from_bind(self.parents, self.bind, rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)))
+            rotation_6d = matrix_to_rotation_6d(local).astype(dtype)
+        return root_position, rotation_6d

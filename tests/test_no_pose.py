@@ -1,0 +1,189 @@
+"""Rigs whose rest pose is no pose: the MotionBuilder / Vicon layout (issue 17, items 2, 4, 6, 7).
+
+- pipeline.no_pose writes the layout exactly (floor root still or moving, 6 channels a joint,
+  every bone along its parent's X axis, a random twist per joint): every global position kept;
+- ingest drops the floor root (the body's root is the pelvis), keeps the whole path exactly and
+  takes the root height from a bind pose read off the frames (pipeline.bind), the same for every
+  clip of the rig; a body that never stands is a reject row naming the file;
+- retarget works from and onto such rigs (both methods), and export-bvh writes them back in their
+  own layout: the exported file's FK is the result's positions, the path in the pelvis's channels.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+from pipeline.bvh import read_bvh, write_bvh
+from pipeline.joint_words import joint_side
+from pipeline.no_pose import FLOOR_NAME, SIX_CHANNELS, no_pose_layout
+from pipeline.repose import global_positions
+from pipeline.skeleton import Motion
+from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.world import body_frame
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINT = ROOT / "models" / "palum-small" / "checkpoint.pt"
+
+
+def walk(frames: int = 48, seed: int = 0, **params):
+    skeleton = humanoid_skeleton(fingers=False, accessories=False, **params)
+    return skeleton, procedural_motion(skeleton, frames=frames, seed=seed, turn=15.0 * seed)
+
+
+@pytest.mark.parametrize("floor", ["still", "moving"])
+def test_the_layout_keeps_every_global_position(floor):
+    skeleton, motion = walk()
+    lined, lined_motion = no_pose_layout(skeleton, motion, floor=floor, twist_seed=3)
+    assert lined.names[0] == FLOOR_NAME and lined.names[1:] == skeleton.names
+    assert all(c == SIX_CHANNELS for c in lined.channels)
+    np.testing.assert_allclose(global_positions(lined, lined_motion)[:, 1:], global_positions(skeleton, motion),
+                               atol=1e-9)
+    children = lined.children()
+    for j in range(1, lined.num_joints):  # every bone along its parent's X axis, -X on the right
+        if children[j]:
+            offset = lined.offsets[children[j][0]]
+            sign = -1.0 if joint_side(lined.names[j]) == "right" else 1.0
+            np.testing.assert_allclose(offset[1:], 0.0, atol=1e-9)
+            assert offset[0] * sign > 0
+    floor_path = lined_motion.translations[:, 0]
+    if floor == "still":
+        assert np.abs(floor_path).max() == 0.0
+    else:
+        assert np.ptp(floor_path[:, 0]) + np.ptp(floor_path[:, 2]) > 1.0 and np.abs(floor_path[:, 1]).max() < 1e-9
+    with pytest.raises(ValueError, match="does not stand"):
+        body_frame(lined)
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory, single_thread):
+    """Robo and Stretch as they are, Robo also in the layout with a still floor root and Stretch with
+    a moving one (Z-up too); the targets as files; the library ingested with the auto policy."""
+    from pipeline.ingest import ingest
+    from pipeline.names import embed_dataset_names
+    from pipeline.policy import load_policy
+    from pipeline.repose import parse_world_rotation, rotate_world
+
+    root = tmp_path_factory.mktemp("no-pose")
+    lib, targets = root / "library", root / "targets"
+    targets.mkdir()
+    for name, params in {"Robo": dict(), "Stretch": dict(scale=1.15, limb_scale=1.25)}.items():
+        for k, clip in enumerate(("Walk", "Turn Walk")):
+            skeleton, motion = walk(seed=k, **params)
+            for folder, rig in ((name, (skeleton, motion)),
+                                (f"{name}@mb", no_pose_layout(skeleton, motion, "still", twist_seed=1)),
+                                (f"{name}@mbz", rotate_world(*no_pose_layout(skeleton, motion, "moving", twist_seed=2),
+                                                             parse_world_rotation("X:90")))):
+                (lib / folder).mkdir(parents=True, exist_ok=True)
+                write_bvh(lib / folder / f"{clip}.bvh", *rig)
+                if name == "Stretch" and k == 0:
+                    write_bvh(targets / f"{folder}.bvh", *rig)
+    dataset = root / "dataset"
+    summary = ingest([lib], dataset, load_policy("auto"))
+    embed_dataset_names(dataset, "builtin")
+    return {"root": root, "dataset": dataset, "targets": targets, "summary": summary}
+
+
+def test_ingest_keeps_the_path_and_reads_the_heights_from_a_bind(library):
+    from pipeline.dataset import open_dataset
+    from pipeline.repose import parse_world_rotation
+
+    assert library["summary"].rejects_written == 0
+    dataset = open_dataset(library["dataset"])
+    turn = parse_world_rotation("X:90")
+    for name in ("Robo", "Stretch"):
+        plain = dataset.character(name)
+        truth = {c.clip: c.positions for c in dataset.iter_clips([name], None, columns=["positions"])}
+        for variant, world in ((f"{name}@mb", np.eye(3)), (f"{name}@mbz", turn)):
+            rig = dataset.character(variant)
+            assert rig.skeleton.names == plain.skeleton.names  # the floor root is gone: the root is the pelvis
+            assert rig.bind is not None
+            assert rig.height == pytest.approx(plain.height, rel=1e-6)
+            # straight legs read off a walking frame: 1.5-2.5% above the T-pose's root height here
+            # (the foot's angle is the frame's, not the T-pose's)
+            assert rig.root_height == pytest.approx(plain.root_height, rel=0.04)
+            for clip in dataset.iter_clips([variant], None, columns=["positions"]):
+                np.testing.assert_allclose(clip.positions, truth[clip.clip].astype(np.float64) @ world.T,
+                                           atol=1e-5 * plain.height, err_msg=f"{variant} {clip.clip}")
+            canonical, canon = rig.canonical()
+            assert canon.frame.rest == "stance" and canonical.skeleton.num_joints == rig.skeleton.num_joints
+
+
+@pytest.mark.parametrize("method", ["copy", "palum"])
+def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
+    from palum.metrics import clip_error
+    from palum.retarget import retarget_library
+    from pipeline.dataset import open_dataset
+    from pipeline.results import read_results, result_arrays
+
+    if method == "palum" and not CHECKPOINT.exists():
+        pytest.skip(f"{CHECKPOINT} is not there")
+    options = dict(method=method, checkpoint=str(CHECKPOINT)) if method == "palum" else dict(method="copy")
+    targets = [str(library["targets"] / f"Stretch{v}.bvh") for v in ("", "@mb")]
+    retarget_library(library["dataset"], targets, tmp_path / "out", characters=["Robo", "Robo@mb"], **options)
+    dataset = open_dataset(library["dataset"])
+    truth = {c.clip: c.positions.astype(np.float64) for c in dataset.iter_clips(["Stretch"], None,
+                                                                                  columns=["positions"])}
+    height = dataset.character("Stretch").height
+    errors = {}
+    for row in read_results(tmp_path / "out"):
+        assert row["status"] == "ok", row["error"]
+        positions = result_arrays(row)[2].astype(np.float64)
+        errors.setdefault((row["source_character"], row["target"]), []).append(
+            clip_error(positions, truth[row["clip"]], height))
+    base = np.mean(errors[("Robo", "Stretch")])
+    for key, values in errors.items():
+        # the bind is a walking frame straightened, not the T-pose the ground truth was made on:
+        # close to the unmodified pair, not equal (measured on real clips: benchmarks/world_conventions.py)
+        assert np.mean(values) <= max(5 * base, 2e-4), (key, np.mean(values), base)
+    # export writes the no-pose target back in its own layout: FK of the file = the result's positions
+    from pipeline.export import export_results
+
+    written = export_results(tmp_path / "out", tmp_path / "bvh")
+    mb_files = [p for p in written if p.parent.name == "Stretch@mb"]
+    assert mb_files
+    rows = {(r["source_character"], r["clip"]): r for r in read_results(tmp_path / "out") if r["target"] == "Stretch@mb"}
+    for path in mb_files:
+        skeleton, motion = read_bvh(path)
+        assert skeleton.names[0] == FLOOR_NAME and np.abs(motion.translations[:, 0]).max() == 0.0
+        source, clip = path.stem.split("__")
+        kept = result_arrays(rows[(source, clip)])[2].astype(np.float64)
+        exported = global_positions(skeleton, motion)[:, 1:kept.shape[1] + 1]
+        np.testing.assert_allclose(exported, kept, atol=1e-3)
+
+
+def test_a_body_that_never_stands_is_a_reject_naming_the_file(tmp_path):
+    from pipeline.ingest import ingest
+    from pipeline.policy import load_policy
+
+    skeleton, motion = walk(frames=10)
+    lined, lined_motion = no_pose_layout(skeleton, motion, "still", twist_seed=0)
+    lying = Motion(np.broadcast_to(np.eye(3), lined_motion.rotations.shape).copy(),
+                   np.broadcast_to(lined.offsets, lined_motion.translations.shape).copy(), motion.frame_time)
+    (tmp_path / "lib" / "Flat").mkdir(parents=True)
+    write_bvh(tmp_path / "lib" / "Flat" / "Lying.bvh", lined, lying)
+    summary = ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("auto"))
+    assert summary.rejects_written == 1
+    from pipeline.dataset import open_dataset
+
+    reason = open_dataset(tmp_path / "ds").rejects()["reason"].iloc[0]
+    assert "Lying.bvh" in reason and "stands upright in none of its 5 frames" in reason  # 10 at 60 fps -> 5 at 30
+
+
+def test_repose_rest_none_command(tmp_path):
+    skeleton, motion = walk(frames=12)
+    write_bvh(tmp_path / "walk.bvh", skeleton, motion)
+    result = CliRunner().invoke(cli, ["repose", str(tmp_path / "walk.bvh"), str(tmp_path / "mb.bvh"), "--rest", "none",
+                                      "--floor-root", "moving"])
+    assert result.exit_code == 0, result.output
+    assert "rest pose: none (MotionBuilder layout: floor root moving" in result.output
+    change = float(result.output.split("after reading")[1].split(":")[1].split()[0])
+    assert change < 1e-3
+    result = CliRunner().invoke(cli, ["rig", str(tmp_path / "mb.bvh")])
+    assert result.exit_code == 0, result.output
+    assert "joint_Root" in result.output and "a floor joint above the pelvis" in result.output
+    assert "rest pose: no pose" in result.output
