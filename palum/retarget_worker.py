@@ -171,9 +171,24 @@ class _Target:
     canon: Canonical
 
 
+_CANONICAL: "collections.OrderedDict[tuple, tuple[Rig, Canonical]]" = collections.OrderedDict()
+
+
 def _canonical(rig: Rig) -> tuple[Rig, Canonical]:
-    """(``rig`` on the canonical bind and world, its pipeline.bind.Canonical): Rig.canonical."""
-    return rig.canonical()
+    """(``rig`` on the canonical bind and world, its pipeline.bind.Canonical): Rig.canonical, once
+    per process for a given rig (its name, kept skeleton and bind)."""
+    key = (rig.name, rig.skeleton.parents.tobytes(), rig.skeleton.offsets.tobytes(), tuple(rig.skeleton.names),
+           None if rig.bind is None else rig.bind.tobytes(), float(rig.root_height), float(rig.height))
+    with _MODEL_LOCK:
+        if key in _CANONICAL:
+            _CANONICAL.move_to_end(key)
+            return _CANONICAL[key]
+    value = rig.canonical()
+    with _MODEL_LOCK:
+        _CANONICAL[key] = value
+        while len(_CANONICAL) > 64:
+            _CANONICAL.popitem(last=False)
+    return value
 
 
 def _source(dataset: Dataset, name: str, encoder_id: str | None, use_role_names: bool = False) -> _Source:

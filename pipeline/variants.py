@@ -58,12 +58,16 @@ class Variant:
     (degrees the upper arms are lowered in the rest pose; 0 leaves the rest pose) and
     ``world_rotate`` (``AXIS:DEGREES`` specs, :func:`pipeline.repose.parse_world_rotation`,
     composed in order: the whole rig and motion turned into another world convention, so its
-    ground truth is the original positions turned the same way)."""
+    ground truth is the original positions turned the same way), ``rest`` ("none": the rest pose
+    that is no pose, :func:`pipeline.no_pose.no_pose_layout`, with a ``floor_root`` "still" or
+    "moving"; the global positions kept)."""
 
     name: str
     rename: str = "mixamo"
     a_pose: float = 0.0
     world_rotate: tuple[str, ...] = ()
+    rest: str = ""          # "none": the MotionBuilder layout (pipeline.no_pose), after the A-pose
+    floor_root: str = "still"  # with rest = "none": the floor root stands still or carries the path
 
     def world(self) -> np.ndarray:
         """(3, 3) the world rotation of ``world_rotate`` (the identity when empty)."""
@@ -95,9 +99,15 @@ def parse_variant_spec(data, where: str = "variant spec") -> list[Variant]:
         at = f"{where}: variant[{i}]"
         if not isinstance(entry, dict):
             raise VariantError(f"{at}: expected a table")
-        extra = sorted(set(entry) - {"name", "rename", "a_pose", "world_rotate"})
+        extra = sorted(set(entry) - {"name", "rename", "a_pose", "world_rotate", "rest", "floor_root"})
         if extra:
-            raise VariantError(f"{at}: unknown key {extra[0]!r} (keys: name, rename, a_pose, world_rotate)")
+            raise VariantError(f"{at}: unknown key {extra[0]!r} (keys: name, rename, a_pose, world_rotate, rest, "
+                               "floor_root)")
+        rest, floor_root = entry.get("rest", ""), entry.get("floor_root", "still")
+        if rest not in ("", "none"):
+            raise VariantError(f"{at}.rest: {rest!r} must be \"none\" (the MotionBuilder layout) or left out")
+        if floor_root not in ("still", "moving"):
+            raise VariantError(f"{at}.floor_root: {floor_root!r} must be \"still\" or \"moving\"")
         name = entry.get("name")
         if not isinstance(name, str) or not _NAME.match(name):
             raise VariantError(f"{at}.name: {name!r} is not a variant name (letters, digits, '-', '_')")
@@ -122,10 +132,10 @@ def parse_variant_spec(data, where: str = "variant spec") -> list[Variant]:
                 parse_world_rotation(spec)
             except ReposeError as error:
                 raise VariantError(f"{at}.world_rotate: {error}") from None
-        if rename == "mixamo" and a_pose == 0 and not world_rotate:
+        if rename == "mixamo" and a_pose == 0 and not world_rotate and not rest:
             raise VariantError(f"{at}: variant {name!r} changes nothing (give rename = \"ue5\"/\"rigify\", "
-                               "a non-zero a_pose and/or world_rotate)")
-        variants.append(Variant(name, rename, float(a_pose), tuple(world_rotate)))
+                               "a non-zero a_pose, world_rotate and/or rest = \"none\")")
+        variants.append(Variant(name, rename, float(a_pose), tuple(world_rotate), rest, floor_root))
     return variants
 
 
@@ -159,12 +169,17 @@ def stored_motion(skeleton, clip):
 
 def apply_variant(skeleton, motion, variant: Variant):
     """``(skeleton, motion)`` on ``variant``: arms lowered by ``a_pose`` degrees
-    (:func:`pipeline.repose.a_pose_rotations`, exact), the world turned by ``world_rotate``
+    (:func:`pipeline.repose.a_pose_rotations`, exact), with ``rest = "none"`` the MotionBuilder
+    layout (:func:`pipeline.no_pose.no_pose_layout`, exact), the world turned by ``world_rotate``
     (:func:`pipeline.repose.rotate_world`, exact), then the joints renamed."""
     from .repose import a_pose_rotations, load_rename_mapping, repose, rotate_world
 
     if variant.a_pose:
         skeleton, motion = repose(skeleton, motion, a_pose_rotations(skeleton, variant.a_pose))
+    if variant.rest == "none":
+        from .no_pose import no_pose_layout
+
+        skeleton, motion = no_pose_layout(skeleton, motion, floor=variant.floor_root, twist_seed=0)
     if variant.world_rotate:
         skeleton, motion = rotate_world(skeleton, motion, variant.world())
     if variant.rename != "mixamo":
@@ -376,8 +391,8 @@ def _write_manifests(manifest, pairs: list[tuple[str, dict]], targets: list[str]
         name = variant.name if variant else "unmodified"
         mapping = {t: (variant.character(t) if variant else t) for t in targets}
         note = {"name": name, "source_manifest": os.fspath(splits), "spec": os.fspath(spec),
-                **({"rename": variant.rename, "a_pose": variant.a_pose, "world_rotate": list(variant.world_rotate)}
-                   if variant else {})}
+                **({"rename": variant.rename, "a_pose": variant.a_pose, "world_rotate": list(variant.world_rotate),
+                    "rest": variant.rest, "floor_root": variant.floor_root} if variant else {})}
         raw = variant_manifest(manifest, pairs, mapping, rebuilt.dataset_id, os.fspath(built), note)
         path = out / f"{name}.json"
         write_manifest(raw, path)

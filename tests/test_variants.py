@@ -42,6 +42,11 @@ rename = "rigify"
 [[variant]]
 name = "zup-x"
 world_rotate = ["Y:90", "X:90"]
+
+[[variant]]
+name = "mb"
+rest = "none"
+floor_root = "moving"
 """
 
 
@@ -95,12 +100,24 @@ def test_a_world_variant_is_the_positions_turned(example):
     assert example["summary"]["max_position_error"]["Stretch_m@zup-x"] <= 1e-5
 
 
+def test_a_rest_none_variant_is_exact_and_read_from_a_bind(example):
+    """rest = "none": the MotionBuilder layout, ingested with its floor root dropped, the same global
+    positions (build_variants checks them to 1e-5 of the height) and a bind pose from its frames."""
+    rebuilt = open_dataset(example["summary"]["dataset"])
+    assert example["summary"]["max_position_error"]["Stretch_m@mb"] <= 1e-5
+    rig, plain = rebuilt.character("Stretch_m@mb"), rebuilt.character("Stretch_m")
+    assert rig.skeleton.names == plain.skeleton.names and rig.bind is not None
+    assert "joint_Root" == rig.original.names[0]
+
+
 def test_a_bad_world_rotation_names_the_variant(tmp_path):
     from pipeline.variants import parse_variant_spec
 
     with pytest.raises(VariantError, match=r"variant\[0\].world_rotate: .*the axis must be"):
         parse_variant_spec({"variant": [{"name": "w", "world_rotate": ["Q:90"]}]}, "spec.toml")
     assert parse_variant_spec({"variant": [{"name": "w", "world_rotate": "X:90"}]})[0].world_rotate == ("X:90",)
+    with pytest.raises(VariantError, match=r"variant\[0\].rest: 'some'"):
+        parse_variant_spec({"variant": [{"name": "w", "rest": "some"}]}, "spec.toml")
 
 
 def test_variant_manifests_only_swap_targets(example):
