@@ -57,6 +57,7 @@ from .policy import (
     with_ancestors,
 )
 from .rig import Rig
+from .world import BodyFrameError
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA,
@@ -99,19 +100,22 @@ class FileResult:
     clips: list[dict] = field(default_factory=list)      # clip rows
     skeletons: list[dict] = field(default_factory=list)  # skeleton rows, parallel to clips
     reject: str | None = None
+    # A rig whose rest pose is no pose and whose body stands in none of this file's frames: its row's
+    # root height is NaN. Fine for a character an earlier file defined; a reject if this file would.
+    bind_problem: str | None = None
 
 
 # ---------------------------------------------------------------- one file
 
 def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                 groups, motion=None) -> dict:
+                 groups, motion=None, root_height: float | None = None) -> dict:
     """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
     skeleton, its ``kept_index`` into the original one, the groups, where it was read from);
     ``motion``, the kept joints' motion, gives a rig whose rest pose is no pose its bind pose and so
     its root height (pipeline.bind)."""
     return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
                               base_character=base, source_path=source_path, source_sha256=sha,
-                              motion=motion).row()
+                              motion=motion, root_height=root_height).row()
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
@@ -166,8 +170,14 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
         if plan.row is None:  # a rest pose that is no pose: the bind pose comes from this file's frames
-            result.skeletons.append(skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index,
-                                                 skeleton, plan.groups, motion=out_motion))
+            try:
+                row = skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index, skeleton,
+                                   plan.groups, motion=out_motion)
+            except BodyFrameError as error:  # the body never stands here: another file must define the rig
+                result.bind_problem = str(error)
+                row = skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index, skeleton,
+                                   plan.groups, root_height=float("nan"))
+            result.skeletons.append(row)
         else:
             result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
@@ -239,6 +249,11 @@ class _Recorder:
         if reason is None:
             for clip_row, skel_row in zip(result.clips, result.skeletons):
                 known = skeletons.get(clip_row["character"])
+                if known is None and result.bind_problem is not None:
+                    reason = (f"{result.path}: {result.bind_problem}; it cannot define character "
+                              f"{clip_row['character']!r} (a clip of it in which the body stands can, and this "
+                              "one then joins it)")
+                    break
                 if known is not None:
                     mismatch = _skeletons_match(known, skel_row)
                     if mismatch:

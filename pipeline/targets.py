@@ -7,11 +7,11 @@ A target spec (``palum-batch retarget --to SPEC``) is one of
   is enough; the motion is ignored), named by the file stem;
 * a folder of such BVH files, one target per file (sorted by name).
 
-A BVH target goes through exactly what ingest does to a clip's rig: the
-dataset's joint policy (``manifest.json`` options.policy) via
-:func:`pipeline.policy.apply_policy`, or, for a rig that policy cannot read (a
-UE5 or Rigify rig onto a Mixamo library), the automatic role policy
-(:func:`target_from_any_bvh`); then body-part groups, SAN height and rest
+A BVH target's body is taken by roles (the automatic role policy,
+:func:`target_from_any_bvh`: any naming convention, no accessory chain named like
+a body part), or, for a rig whose roles cannot all be found, by the dataset's
+joint policy (``manifest.json`` options.policy) via
+:func:`pipeline.policy.apply_policy`; then body-part groups, SAN height and rest
 root height, and becomes a :class:`pipeline.rig.Rig` as a dataset character
 is (:meth:`pipeline.rig.Rig.row` gives its ``skeletons.parquet`` row), so
 results and exports treat both kinds alike.
@@ -90,14 +90,16 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
 
 
 def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> Rig:
-    """:func:`target_from_bvh` with ``policy`` (the dataset's), falling back to the automatic role
-    policy (pipeline.roles) for a rig that policy cannot read (another naming convention: UE5,
-    Rigify, CMU, SMPL ... onto a Mixamo library, or the other way round), as ingest does with no
-    policy given."""
+    """:func:`target_from_bvh` taking the body by roles (the automatic role policy, pipeline.roles:
+    any naming convention, and no accessory chain named like a body part, such as a ``HeadHair###``
+    chain under the head that the ``mixamo`` policy's name match would keep), falling back to
+    ``policy`` (the dataset's) for a rig whose roles cannot all be found. On the shared Mixamo and
+    CMU files both give the same rig, joint for joint."""
     from .policy import load_policy
     from .roles import RolePolicy
 
-    return target_from_bvh(path, policy, fallback=None if isinstance(policy, RolePolicy) else load_policy("auto"))
+    auto = load_policy("auto")
+    return target_from_bvh(path, auto, fallback=None if isinstance(policy, RolePolicy) else policy)
 
 
 def _bvh_files(folder: Path) -> list[Path]:

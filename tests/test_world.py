@@ -315,3 +315,30 @@ def test_real_motionbuilder_files_are_y_up_from_their_frames(tmp_path):
     # no rest facing: a Y-up world faces +Z by convention, whichever way a clip starts (the turn starts towards +X)
     assert set(facing.values()) == {"+Z"}, facing
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_a_file_target_takes_its_body_by_roles(tmp_path):
+    """A Mixamo-named target with a long accessory chain under the head named like a body part
+    (HeadHair001 ...): the mixamo policy's name match keeps it, the target takes the body by roles."""
+    from pipeline.policy import load_policy, select_joints
+    from pipeline.skeleton import Skeleton
+    from pipeline.targets import target_from_any_bvh
+
+    skeleton = humanoid_skeleton(fingers=False, accessories=False)
+    names, parents, offsets = list(skeleton.names), list(skeleton.parents), list(skeleton.offsets)
+    channels = list(skeleton.channels)
+    parent = names.index("Head")
+    for k in range(40):
+        names.append(f"HeadHair{k:03d}")
+        parents.append(parent)
+        offsets.append(np.array([0.0, -0.5, -0.5]))
+        channels.append(("Zrotation", "Xrotation", "Yrotation"))
+        parent = len(names) - 1
+    hairy = Skeleton(names, np.array(parents), np.array(offsets), channels)
+    path = tmp_path / "hairy.bvh"
+    motion = procedural_motion(hairy, frames=2)
+    write_bvh(path, hairy, motion)
+    assert len(select_joints(hairy, load_policy("mixamo"))) > skeleton.num_joints  # the name match keeps hair
+    rig = target_from_any_bvh(path, load_policy("mixamo"))
+    assert not any("Hair" in n for n in rig.skeleton.names)
+    assert rig.skeleton.names == target_from_any_bvh(path, load_policy("auto")).skeleton.names
