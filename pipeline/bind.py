@@ -79,25 +79,27 @@ def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.n
     (:func:`straightened`) and the limbs onto the T-pose (:func:`t_posed`). Raises :class:`pipeline.world.BodyFrameError`
     for a frame outside the motion or a motion in which the body never stands."""
     frames = len(rotations)
+    if positions is None:
+        positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
     if frame is None:
         frame = bind_frame_index(skeleton, rotations, translations, what, positions)
     elif not -frames <= frame < frames:
         raise BodyFrameError(f"{what}: bind frame {frame} is outside the motion's {frames} frames")
     _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
-    return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], rotations, translations)))
+    return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], positions)))
 
 
-def facing_forward(skeleton: Skeleton, bind: np.ndarray, rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+def facing_forward(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """``bind`` (J, 3, 3) turned about the body's up so that its rest pose faces the forward of the
     rig's world (:func:`pipeline.world.body_frame` from the frames: a rig with no rest facing faces
     what its up axis's convention says), as every T-pose rest does; the frame's own facing would
-    turn every clip of the rig by its yaw. Exact like any bind; a rig whose frame cannot be told
-    keeps ``bind``."""
+    turn every clip of the rig by its yaw. ``positions`` (F, J, 3): the motion's global joint
+    positions. Exact like any bind; a rig whose frame cannot be told keeps ``bind``."""
     from .repose import axis_angle_matrix
-    from .world import body_frame
+    from .world import body_frame, frame_from_positions
 
     try:
-        world = body_frame(skeleton, rotations, translations)
+        world = frame_from_positions(skeleton, positions)
         rest = body_frame(bound_skeleton(skeleton, bind))
     except BodyFrameError:
         return bind

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import json
 import os
 import platform
@@ -108,14 +109,14 @@ class FileResult:
 # ---------------------------------------------------------------- one file
 
 def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                 groups, motion=None, root_height: float | None = None) -> dict:
+                 groups, motion=None, root_height: float | None = None, positions=None) -> dict:
     """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
     skeleton, its ``kept_index`` into the original one, the groups, where it was read from);
     ``motion``, the kept joints' motion, gives a rig whose rest pose is no pose its bind pose and so
     its root height (pipeline.bind)."""
     return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
                               base_character=base, source_path=source_path, source_sha256=sha,
-                              motion=motion, root_height=root_height).row()
+                              motion=motion, root_height=root_height, positions=positions).row()
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
@@ -138,8 +139,10 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
     }
 
 
-def process_file(task: FileTask, options: IngestOptions) -> FileResult:
-    """Read one BVH file into clip rows (and skeleton rows), or a reject."""
+def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None = None) -> FileResult:
+    """Read one BVH file into clip rows (and skeleton rows), or a reject. ``bound_rows``: a dict one
+    run's files share, so a rig whose rest pose is no pose takes its bind pose once per character
+    there (:func:`_bound_row`); None takes it for every file."""
     try:
         data = Path(task.file).read_bytes()
     except OSError as error:
@@ -170,14 +173,8 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
         if plan.row is None:  # a rest pose that is no pose: the bind pose comes from this file's frames
-            try:
-                row = skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index, skeleton,
-                                   plan.groups, motion=out_motion)
-            except BodyFrameError as error:  # the body never stands here: another file must define the rig
-                result.bind_problem = str(error)
-                row = skeleton_row(task.character, "", "", task.path, sha, kept_skel, plan.kept_index, skeleton,
-                                   plan.groups, root_height=float("nan"))
-            result.skeletons.append(row)
+            result.skeletons.append(_bound_row(plan, task, sha, skeleton, out_motion, out_positions, result,
+                                               bound_rows))
         else:
             result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
@@ -202,6 +199,31 @@ def process_file(task: FileTask, options: IngestOptions) -> FileResult:
         return FileResult(task.path, sha, reject=f"{task.path}: internal error while ingesting "
                                                  f"({type(error).__name__}: {error}); please report it")
     return result
+
+
+def _bound_row(plan, task: FileTask, sha: str, skeleton: Skeleton, motion, positions, result: FileResult,
+               bound_rows: dict | None) -> dict:
+    """The skeleton row of a file whose rig's rest pose is no pose: the bind pose (and so the root
+    height) from its frames (pipeline.bind). Only the row of a character's first file counts (the
+    driver keeps it; later files' rows are checked on their offsets alone), so within one run's
+    ``bound_rows`` (a chunk's, or the serial run's) the bind is taken once per rig and character and
+    later files get that row with their own path and hash. A file in which the body never stands
+    gets a NaN root height and ``result.bind_problem``."""
+    key = (id(plan), task.character)
+    known = bound_rows.get(key) if bound_rows is not None else None
+    if known is not None and known[0] is plan:
+        return {**{k: list(v) if isinstance(v, list) else v for k, v in known[1].items()},
+                "source_path": task.path, "source_sha256": sha}
+    try:
+        row = skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
+                           plan.groups, motion=motion, positions=positions)
+    except BodyFrameError as error:  # the body never stands here: another file must define the rig
+        result.bind_problem = str(error)
+        return skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
+                            plan.groups, root_height=float("nan"))
+    if bound_rows is not None:
+        bound_rows[key] = (plan, row)
+    return {k: list(v) if isinstance(v, list) else v for k, v in row.items()}
 
 
 def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:
@@ -327,7 +349,8 @@ def process_chunk(item: tuple[str | None, list[FileTask]], options: IngestOption
     staged shard ``item[0]`` (a hidden temporary in the dataset's ``clips/``): only the rows' keys
     travel back to the driver, which checks them and lands or drops the shard."""
     stage, tasks = item
-    results = [process_file(task, options) for task in tasks]
+    bound_rows: dict = {}
+    results = [process_file(task, options, bound_rows) for task in tasks]
     rows = [row for result in results for row in result.clips]
     if stage is None or not rows:
         return ChunkResult(results)
@@ -521,7 +544,7 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
 
     recorder = _Recorder(dataset, summary, clip_keys, contents, skeletons, shard_size)
     if scheduler is None and workers <= 1:
-        for result in map_in_order(process_file, todo, options):
+        for result in map_in_order(functools.partial(process_file, bound_rows={}), todo, options):
             if recorder.record(result, progress, strict):
                 break
             if len(recorder.clip_buffer) >= shard_size or len(recorder.reject_buffer) >= shard_size:

@@ -52,6 +52,7 @@ Blender Rigify deform bones (``rigify``); a JSON file can give any other mapping
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping
 
@@ -233,7 +234,18 @@ def limb_roots(skeleton: Skeleton) -> dict[str, int]:
 
 
 def limb_chains(skeleton: Skeleton) -> dict[str, tuple[int, int]]:
-    """:func:`limb_roots` with each limb's end: limb -> (upper arm, hand) or (thigh, foot)."""
+    """:func:`limb_roots` with each limb's end: limb -> (upper arm, hand) or (thigh, foot). (Cached
+    on the names and parents, which are all it reads.)"""
+    return dict(_limb_chains(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents)))
+
+
+@functools.lru_cache(maxsize=256)
+def _limb_chains(names: tuple[str, ...], parents: tuple[int, ...]) -> tuple:
+    skeleton = Skeleton(list(names), np.array(parents), np.zeros((len(names), 3)), [()] * len(names))
+    return tuple(_find_limb_chains(skeleton).items())
+
+
+def _find_limb_chains(skeleton: Skeleton) -> dict[str, tuple[int, int]]:
     try:
         groups = dict(zip(("torso", "left_leg", "right_leg", "left_arm", "right_arm", "head"),
                           body_part_groups(skeleton)))

@@ -161,20 +161,22 @@ class Rig:
     def from_skeletons(cls, name: str, skeleton: Skeleton, kept_index, original: Skeleton, groups, *,
                        variant: str = "", base_character: str = "", source_path: str = "", source_sha256: str = "",
                        origin: str = "dataset", motion=None, bind_frame: int | None = None,
-                       root_height: float | None = None) -> "Rig":
+                       root_height: float | None = None, positions: np.ndarray | None = None) -> "Rig":
         """A rig from its kept and original skeletons and groups; the T-pose, heights and topology
         are computed here (as ingest records them). ``motion`` (a :class:`pipeline.skeleton.Motion`
         of the kept joints): where the rest pose is no pose, the bind pose is taken from it
         (:mod:`pipeline.bind`; ``bind_frame``, else the first standing frame) and the root height
         read there; without it such a rig raises :class:`pipeline.world.NoPoseError`. ``root_height``
-        given is taken as it is (ingest's NaN for a no-pose file in which the body never stands)."""
+        given is taken as it is (ingest's NaN for a no-pose file in which the body never stands);
+        ``positions`` (F, J, 3): the motion's FK, when the caller has it."""
         bind = None
         if root_height is not None:
             pass
         elif motion is not None and (bind_frame is not None or not stands_at_rest(skeleton)):
             from .bind import bind_rotations, bound_skeleton
 
-            bind = bind_rotations(skeleton, motion.rotations, motion.translations, bind_frame, what=name)
+            bind = bind_rotations(skeleton, motion.rotations, motion.translations, bind_frame, what=name,
+                                  positions=positions)
             root_height = rest_root_height(bound_skeleton(skeleton, bind))
         else:
             root_height = rest_root_height(skeleton)

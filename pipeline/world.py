@@ -241,6 +241,14 @@ def body_frame(skeleton: Skeleton, rotations: np.ndarray | None = None, translat
                              "a rest pose that is no pose, as MotionBuilder exports write) and there are no "
                              "frames to read the body's up and facing from")
     positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
+    return frame_from_positions(skeleton, positions, what, marks)
+
+
+def frame_from_positions(skeleton: Skeleton, positions: np.ndarray, what: str = "rig",
+                         marks: BodyLandmarks | None = None) -> BodyFrame:
+    """:func:`body_frame` read from the frames' global joint ``positions`` (F, J, 3) (the "no pose"
+    reading: up averaged over the standing frames, forward by the up axis's convention)."""
+    marks = marks or body_landmarks(skeleton)
     ups, lefts, standing = _pose_directions(positions, marks)
     count = int(standing.sum())
     if count == 0:
