@@ -156,6 +156,18 @@ def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
         np.testing.assert_allclose(exported, kept, atol=1e-3)
 
 
+def lying_rig(path: Path):
+    """Write ``path``: a no-pose rig whose every frame is its rest, a straight line (the body never
+    stands). Returns (that rig, a walk of it, the lying motion)."""
+    skeleton, motion = walk(frames=10)
+    lined, lined_motion = no_pose_layout(skeleton, motion, "still", twist_seed=0)
+    lying = Motion(np.broadcast_to(np.eye(3), lined_motion.rotations.shape).copy(),
+                   np.broadcast_to(lined.offsets, lined_motion.translations.shape).copy(), motion.frame_time)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_bvh(path, lined, lying)
+    return lined, lined_motion, lying
+
+
 def test_a_clip_that_never_stands_joins_a_character_another_clip_defined(tmp_path):
     """A sitting or lying clip of a no-pose rig gives no bind, but the character's first clip did:
     it is ingested; on its own (defining the character) it would be a reject."""
@@ -163,13 +175,8 @@ def test_a_clip_that_never_stands_joins_a_character_another_clip_defined(tmp_pat
     from pipeline.ingest import ingest
     from pipeline.policy import load_policy
 
-    skeleton, motion = walk(frames=10)
-    lined, lined_motion = no_pose_layout(skeleton, motion, "still", twist_seed=0)
-    lying = Motion(np.broadcast_to(np.eye(3), lined_motion.rotations.shape).copy(),
-                   np.broadcast_to(lined.offsets, lined_motion.translations.shape).copy(), motion.frame_time)
-    (tmp_path / "lib" / "Flat").mkdir(parents=True)
+    lined, lined_motion, lying = lying_rig(tmp_path / "lib" / "Flat" / "B Lying.bvh")
     write_bvh(tmp_path / "lib" / "Flat" / "A Walk.bvh", lined, lined_motion)
-    write_bvh(tmp_path / "lib" / "Flat" / "B Lying.bvh", lined, lying)
     summary = ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("auto"))
     assert (summary.clips_written, summary.rejects_written) == (2, 0)
     rig = open_dataset(tmp_path / "ds").character("Flat")
@@ -180,12 +187,7 @@ def test_a_body_that_never_stands_is_a_reject_naming_the_file(tmp_path):
     from pipeline.ingest import ingest
     from pipeline.policy import load_policy
 
-    skeleton, motion = walk(frames=10)
-    lined, lined_motion = no_pose_layout(skeleton, motion, "still", twist_seed=0)
-    lying = Motion(np.broadcast_to(np.eye(3), lined_motion.rotations.shape).copy(),
-                   np.broadcast_to(lined.offsets, lined_motion.translations.shape).copy(), motion.frame_time)
-    (tmp_path / "lib" / "Flat").mkdir(parents=True)
-    write_bvh(tmp_path / "lib" / "Flat" / "Lying.bvh", lined, lying)
+    lying_rig(tmp_path / "lib" / "Flat" / "Lying.bvh")
     summary = ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("auto"))
     assert summary.rejects_written == 1
     from pipeline.dataset import open_dataset
