@@ -55,7 +55,12 @@ def _default_policy(out: str):
 @click.option("--shard-size", type=click.IntRange(min=1), default=64, show_default=True,
               help="Clips per Parquet shard.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def ingest_command(libraries, out, policy, split, fps, character_from, workers, scheduler, strict, shard_size, quiet):
+@click.option("--bind-frame", type=click.IntRange(min=0), default=None, metavar="N",
+              help="Take every rig's bind pose from ingested frame N of the clip that defines its character "
+                   "(0 for libraries whose files start with a calibration T-pose). Default: only rigs whose rest "
+                   "pose is no pose (MotionBuilder layout) get one, from their straightest standing frame.")
+def ingest_command(libraries, out, policy, split, fps, character_from, workers, scheduler, strict, shard_size, quiet,
+                   bind_frame):
     """Ingest Mixamo-style BVH LIBRARIES (folders of <Character>/<Clip>.bvh, or files) into a
     Parquet dataset.
 
@@ -99,7 +104,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     try:
         summary = ingest(libraries, out, joint_policy, fps=fps, split=split, character_from=character_from,
                          workers=workers, scheduler=scheduler, strict=strict, shard_size=shard_size,
-                         progress=progress)
+                         progress=progress, bind_frame=bind_frame)
     except (IngestError, DatasetError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: what was written stays consistent

@@ -127,7 +127,9 @@ class Dataset:
                 f"{self.root}: no character {name!r} (have: {', '.join(self.characters) or 'none'})") from None
         rig = Rig.from_row(row)
         if name not in self._binds:
-            self._binds[name] = None if stands_at_rest(rig.skeleton) else self._bind_of(rig)
+            bind_frame = self.manifest.get("options", {}).get("bind_frame")
+            self._binds[name] = (None if bind_frame is None and stands_at_rest(rig.skeleton)
+                                 else self._bind_of(rig, bind_frame))
         rig.bind = self._binds[name]
         return rig
 
@@ -135,8 +137,9 @@ class Dataset:
     def _binds(self) -> dict:
         return {}
 
-    def _bind_of(self, rig: Rig):
-        """The bind rotations of a no-pose rig, from its defining clip (None when that clip is gone)."""
+    def _bind_of(self, rig: Rig, frame: int | None = None):
+        """The bind rotations of a rig, from its defining clip (that ``frame``, else a standing frame;
+        None when the clip is gone), as ingest took them."""
         from .bind import bind_rotations
 
         table = self.clip_table()
@@ -145,7 +148,7 @@ class Dataset:
             return None
         clip = self.load_clip(rig.name, str(defining["clip"].iloc[0]), columns=("root_position", "rotation_6d"))
         motion = clip_motion(rig.skeleton, clip)
-        return bind_rotations(rig.skeleton, motion.rotations, motion.translations, what=rig.name)
+        return bind_rotations(rig.skeleton, motion.rotations, motion.translations, frame, what=rig.name)
 
     def clip_table(self) -> pd.DataFrame:
         """One row per clip: character, clip, variant, frames, joints, fps, source, shard."""

@@ -89,9 +89,15 @@ class IngestOptions:
     fps: float = 30.0                # 0 keeps the native rate
     split: str = "none"              # "none" or "san"
     character_from: str = "folder"   # "folder": parent folder name; "file": the file name
+    bind_frame: int | None = None    # the ingested frame every rig's bind pose is taken from (pipeline.bind)
 
     def comparable(self) -> dict:
-        return dataclasses.asdict(self)
+        """The options as the manifest records them (``bind_frame`` only when given, so datasets
+        made without it keep their ids)."""
+        out = dataclasses.asdict(self)
+        if out["bind_frame"] is None:
+            del out["bind_frame"]
+        return out
 
 
 @dataclass
@@ -109,14 +115,16 @@ class FileResult:
 # ---------------------------------------------------------------- one file
 
 def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                 groups, motion=None, root_height: float | None = None, positions=None) -> dict:
+                 groups, motion=None, root_height: float | None = None, positions=None,
+                 bind_frame: int | None = None) -> dict:
     """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
     skeleton, its ``kept_index`` into the original one, the groups, where it was read from);
     ``motion``, the kept joints' motion, gives a rig whose rest pose is no pose its bind pose and so
     its root height (pipeline.bind)."""
     return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
                               base_character=base, source_path=source_path, source_sha256=sha,
-                              motion=motion, root_height=root_height, positions=positions).row()
+                              motion=motion, root_height=root_height, positions=positions,
+                              bind_frame=bind_frame).row()
 
 
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
@@ -172,9 +180,9 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         out_motion = resample(source_motion, options.fps)
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
-        if plan.row is None:  # a rest pose that is no pose: the bind pose comes from this file's frames
+        if plan.row is None or options.bind_frame is not None:  # the bind pose comes from this file's frames
             result.skeletons.append(_bound_row(plan, task, sha, skeleton, out_motion, out_positions, result,
-                                               bound_rows))
+                                               bound_rows, options.bind_frame))
         else:
             result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
@@ -202,7 +210,7 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
 
 
 def _bound_row(plan, task: FileTask, sha: str, skeleton: Skeleton, motion, positions, result: FileResult,
-               bound_rows: dict | None) -> dict:
+               bound_rows: dict | None, bind_frame: int | None = None) -> dict:
     """The skeleton row of a file whose rig's rest pose is no pose: the bind pose (and so the root
     height) from its frames (pipeline.bind). Only the row of a character's first file counts (the
     driver keeps it; later files' rows are checked on their offsets alone), so within one run's
@@ -216,7 +224,7 @@ def _bound_row(plan, task: FileTask, sha: str, skeleton: Skeleton, motion, posit
                 "source_path": task.path, "source_sha256": sha}
     try:
         row = skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
-                           plan.groups, motion=motion, positions=positions)
+                           plan.groups, motion=motion, positions=positions, bind_frame=bind_frame)
     except BodyFrameError as error:  # the body never stands here: another file must define the rig
         result.bind_problem = str(error)
         return skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
@@ -478,15 +486,22 @@ def _versions() -> dict:
 def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy, *, fps: float = 30.0,
            split: str = "none", character_from: str = "folder", workers: int = 1, scheduler: str | None = None,
            strict: bool = False, shard_size: int = 64,
-           progress: Callable[[FileResult, IngestSummary], None] | None = None) -> IngestSummary:
-    """Ingest BVH libraries into the dataset at ``out`` (created or extended)."""
+           progress: Callable[[FileResult, IngestSummary], None] | None = None,
+           bind_frame: int | None = None) -> IngestSummary:
+    """Ingest BVH libraries into the dataset at ``out`` (created or extended). ``bind_frame``: take
+    every rig's bind pose from that ingested frame of the clip that defines its character (a
+    library whose files start with a calibration T-pose: 0), rest pose a stance or not
+    (pipeline.bind); None takes one only where the rest pose is no pose, from a standing frame."""
     if split not in ("none", "san"):
         raise IngestError(f"--split must be 'none' or 'san', got {split!r}")
     if not (fps is None or (np.isfinite(fps) and fps >= 0)):
         raise IngestError(f"--fps must be 0 (keep the native rate) or a positive rate, got {fps!r}")
     started = time.perf_counter()
     dataset = Path(out)
-    options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from)
+    if bind_frame is not None and (isinstance(bind_frame, bool) or not isinstance(bind_frame, int) or bind_frame < 0):
+        raise IngestError(f"--bind-frame must be a frame index (0 or more), got {bind_frame!r}")
+    options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from,
+                            bind_frame=bind_frame)
     libraries = list(libraries)
     tasks = discover(libraries, character_from)
     if not tasks:

@@ -210,3 +210,39 @@ def test_repose_rest_none_command(tmp_path):
     assert result.exit_code == 0, result.output
     assert "joint_Root" in result.output and "a floor joint above the pelvis" in result.output
     assert "rest pose: no pose" in result.output
+
+
+def test_a_calibration_frame_gives_the_exact_t_pose(tmp_path):
+    """--bind-frame 0 on a library whose files start with the T-pose: the no-pose rig's bind is the
+    original rest pose, so its root height is the original's and copy retargets it exactly as the
+    original (to float32 rounding)."""
+    from palum.retarget import retarget_library
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.policy import load_policy
+    from pipeline.results import read_results, result_arrays
+
+    lib = tmp_path / "lib"
+    for name, params in {"Robo": dict(), "Stretch": dict(scale=1.15, limb_scale=1.25)}.items():
+        skeleton, motion = walk(**params)
+        rest = Motion(np.broadcast_to(np.eye(3), (1,) + motion.rotations.shape[1:]).copy(),
+                      np.broadcast_to(skeleton.offsets, (1,) + motion.translations.shape[1:]).copy(), motion.frame_time)
+        rest.translations[0, 0] = motion.translations[0, 0]
+        calibrated = Motion(np.concatenate([rest.rotations, motion.rotations]),
+                            np.concatenate([rest.translations, motion.translations]), motion.frame_time)
+        for folder, rig in ((name, (skeleton, calibrated)),
+                            (f"{name}@mb", no_pose_layout(skeleton, calibrated, "moving", twist_seed=5))):
+            (lib / folder).mkdir(parents=True)
+            write_bvh(lib / folder / "Walk.bvh", *rig)
+    ingest([lib], tmp_path / "ds", load_policy("auto"), fps=0, bind_frame=0)
+    dataset = open_dataset(tmp_path / "ds")
+    assert dataset.manifest["options"]["bind_frame"] == 0
+    for name in ("Robo", "Stretch"):
+        assert dataset.character(f"{name}@mb").root_height == pytest.approx(dataset.character(name).root_height,
+                                                                            rel=1e-6)
+    retarget_library(tmp_path / "ds", ["Stretch", "Stretch@mb"], tmp_path / "out", characters=["Robo", "Robo@mb"],
+                     method="copy")
+    out = {(r["source_character"], r["target"]): result_arrays(r)[2] for r in read_results(tmp_path / "out")}
+    height = dataset.character("Stretch").height
+    for key, positions in out.items():
+        np.testing.assert_allclose(positions, out[("Robo", "Stretch")], atol=1e-5 * height, err_msg=str(key))
