@@ -21,9 +21,10 @@ def rig_command(path, as_json):
     policy keeps. The world line gives the up and forward axes found from the body (pelvis to
     spine top; right to left hip and shoulder), read from the rest pose when it stands, else
     from the frames (a rest pose that is no pose, as MotionBuilder exports write).
-    A rig whose roles cannot all be found is an error (exit 1) naming the missing ones;
-    such a rig needs a joint policy file (ingest --policy FILE.toml); once ingested, it is a
-    retarget --to target by its character name.
+    A rig whose roles cannot all be found (no clavicles, no toes, one spine joint) is shown
+    as a --to target reads it: kept and grouped by names (the mixamo policy, else cmu),
+    with the missing roles as a note; only a rig neither reads is an error (exit 1), and
+    needs a joint policy file (ingest --policy FILE.toml).
 
     \b
     Examples:
@@ -31,12 +32,20 @@ def rig_command(path, as_json):
       palum-batch rig rigs/mannequin.bvh --json
     """
     from pipeline.bvh import BvhError, read_bvh
-    from pipeline.rig_report import describe_rig
+    from pipeline.groups import GroupingError
+    from pipeline.policy import PolicyError
+    from pipeline.rig_report import describe_rig, describe_rig_by_names
     from pipeline.roles import RoleError
 
     try:
         skeleton, motion = read_bvh(path)
-        report = describe_rig(skeleton, motion)
+        try:
+            report = describe_rig(skeleton, motion)
+        except RoleError as role_error:  # what a --to target falls back on: a policy by names
+            try:
+                report = describe_rig_by_names(skeleton, motion, str(role_error))
+            except (PolicyError, GroupingError, ValueError):
+                raise role_error from None
     except (BvhError, RoleError) as error:
         message = str(error)
         raise click.ClickException(message if message.startswith(str(path)) else f"{path}: {message}") from None
@@ -46,17 +55,21 @@ def rig_command(path, as_json):
     if as_json:
         click.echo(json.dumps(report, indent=1))
         return
-    click.echo(f"{path}: {report['joints']} joints, root {report['root']!r}; the auto policy keeps {report['kept']}")
+    click.echo(f"{path}: {report['joints']} joints, root {report['root']!r}; the {report['policy']} policy keeps "
+               f"{report['kept']}")
     width = max(len(j["name"]) for j in report["joint_table"])
     for joint in report["joint_table"]:
         if joint["kept"]:
-            what = f"{joint['role'] or '(between roles)':<16} {', '.join(joint['groups'])}"
+            unnamed = "(between roles)" if report["policy"] == "auto" else "(by name)"
+            what = f"{joint['role'] or unnamed:<16} {', '.join(joint['groups'])}"
         else:
             what = f"{'dropped':<16} {joint['dropped']}"
         click.echo(f"  {joint['name']:<{width}}  {what}")
     click.echo(f"SAN height {report['san_height']:.4g}; root rest height "
                + (f"{report['root_rest_height']:.4g}" if report["root_rest_height"] is not None
                   else f"unknown ({report['height_error']})"))
+    for note in report["notes"]:
+        click.echo(f"note: {note}")
     world = report["world"]
     if "error" in world:
         click.echo(f"world: cannot be told ({world['error']})")

@@ -8,7 +8,7 @@ from .features import skeleton_height
 from .groups import GroupingError, name_groups
 from .joint_words import GROUP_NAMES
 from .policy import reduce_motion, reduce_skeleton
-from .rig import rest_root_height, stands_at_rest
+from .rig import Rig, rest_root_height, stands_at_rest
 from .roles import find_roles
 from .skeleton import Motion, Skeleton
 from .world import BodyFrameError, body_frame, floor_joints
@@ -23,6 +23,52 @@ def world_report(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     except BodyFrameError as error:
         return {"error": str(error)}
     return frame.describe()
+
+
+def describe_rig_by_names(skeleton: Skeleton, motion: Motion | None, role_error: str) -> dict:
+    """What retargeting makes of a rig whose roles cannot all be found (no clavicles, no toes, a
+    single spine joint): a ``--to FILE.bvh`` target falls back on a joint policy that keeps joints by
+    name (the built-in ``mixamo``, else ``cmu``) and groups them by names; the report has the same
+    keys as :func:`describe_rig`, no roles, and ``notes`` with the missing roles. Raises the first
+    policy's error (a :class:`pipeline.policy.PolicyError` or :class:`GroupingError`) when neither
+    reads it."""
+    from .groups import body_part_groups
+    from .policy import PolicyError, apply_policy, load_policy
+
+    first_error = None
+    for name in ("mixamo", "cmu"):
+        try:
+            kept_skeleton, kept_motion, kept = apply_policy(skeleton, motion, load_policy(name))
+            groups = body_part_groups(kept_skeleton)
+            break
+        except (PolicyError, GroupingError, ValueError) as error:
+            first_error = first_error or error
+    else:
+        raise first_error
+    member: dict[int, list[str]] = {}
+    for group_name, group in zip(GROUP_NAMES, groups):
+        for k in group:
+            member.setdefault(int(kept[k]), []).append(group_name)
+    position = {int(j): k for k, j in enumerate(kept)}
+    joints = []
+    for j, joint in enumerate(skeleton.names):
+        parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
+        joints.append({"index": j, "name": joint, "parent": parent, "role": None, "kept": j in position,
+                       "groups": member.get(j, []), "between": j in position,
+                       "dropped": None if j in position else f"not kept by the {name} policy's names"})
+    try:
+        root_height, height_error = Rig.from_skeletons("rig", kept_skeleton, kept, skeleton, groups,
+                                                       motion=kept_motion).root_height, None
+    except ValueError as error:
+        root_height, height_error = None, str(error)
+    return {
+        "root": skeleton.names[0], "joints": skeleton.num_joints, "kept": len(kept), "roles": {},
+        "joint_table": joints, "san_height": skeleton_height(kept_skeleton, groups), "root_rest_height": root_height,
+        "height_error": height_error, "name_grouping": {"ok": True, "agrees": True, "error": None},
+        "world": world_report(skeleton, motion), "policy": name,
+        "notes": [f"roles not found, so a --to target reads this rig with the {name} policy's names and "
+                  f"groups, as listed: {role_error.split(' To use this rig anyway')[0]}"],
+    }
 
 
 def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
@@ -84,4 +130,5 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
         "joint_table": joints,
         "san_height": skeleton_height(reduced, reduced_groups), "root_rest_height": root_height,
         "height_error": height_error, "name_grouping": name_grouping, "world": world_report(skeleton, motion),
+        "policy": "auto", "notes": [],
     }

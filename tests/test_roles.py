@@ -4,13 +4,14 @@ policy; real Mixamo and CMU files (skipped where ../shared/data is absent)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.bvh import read_bvh
-from pipeline.policy import apply_policy, load_policy, policy_from_dict, removal_fk_error, select_joints
+from pipeline.policy import apply_policy, load_policy, policy_from_dict, reduce_skeleton, removal_fk_error, select_joints
 from pipeline.repose import RIGIFY_NAMES, UE5_NAMES
 from pipeline.roles import REQUIRED_ROLES, RoleError, RolePolicy, find_roles
 from pipeline.skeleton import Skeleton
@@ -626,3 +627,25 @@ def test_role_names_spell_every_role_joint_the_mixamo_way():
                   "RightArm": "RightShoulder"}.get(n, n) for n in mixamo.names]
     assert role_names(cmu) == list(mixamo.names)
     assert len(set(role_names(cmu))) == len(cmu.names)
+
+
+@pytest.mark.parametrize("missing", [("LeftShoulder", "RightShoulder"), ("LeftToeBase", "RightToeBase")])
+def test_rig_command_shows_what_retarget_uses_when_roles_are_missing(tmp_path, missing):
+    """No clavicles or no toes: the roles cannot all be found, but a --to target still reads the rig
+    by names (the mixamo policy); `rig` shows that reading, with the missing roles as a note."""
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from pipeline.policy import load_policy
+    from pipeline.targets import target_from_any_bvh
+
+    full = humanoid_skeleton(fingers=False, accessories=False)
+    skeleton = reduce_skeleton(full, np.array([j for j, n in enumerate(full.names) if n not in missing]))
+    path = _write(tmp_path, skeleton, "partial.bvh")
+    result = CliRunner().invoke(cli, ["rig", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "the mixamo policy keeps" in result.output and "note: roles not found" in result.output
+    assert "(by name)" in result.output and "To use this rig anyway" not in result.output
+    kept = target_from_any_bvh(path, load_policy("mixamo")).skeleton.names  # what retarget reads
+    report = json.loads(CliRunner().invoke(cli, ["rig", str(path), "--json"]).output)
+    assert [j["name"] for j in report["joint_table"] if j["kept"]] == kept
