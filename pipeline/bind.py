@@ -83,8 +83,8 @@ def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.n
         positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
     if frame is None:
         frame = bind_frame_index(skeleton, rotations, translations, what, positions)
-    elif not -frames <= frame < frames:
-        raise BodyFrameError(f"{what}: bind frame {frame} is outside the motion's {frames} frames")
+    elif not 0 <= frame < frames:
+        raise BodyFrameError(f"{what}: bind frame {frame} is outside the motion's {frames} frames (0 to {frames - 1})")
     _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
     return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], positions)))
 

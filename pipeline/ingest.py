@@ -57,8 +57,7 @@ from .policy import (
     select_joints,
     with_ancestors,
 )
-from .rig import Rig
-from .world import BodyFrameError
+from .skeleton_rows import bound_row, skeleton_row, split_row
 from .rotations import matrix_to_rotation_6d
 from .shards import (
     CLIP_SCHEMA,
@@ -114,19 +113,6 @@ class FileResult:
 
 # ---------------------------------------------------------------- one file
 
-def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton, kept_index, original: Skeleton,
-                 groups, motion=None, root_height: float | None = None, positions=None,
-                 bind_frame: int | None = None) -> dict:
-    """One skeletons.parquet row: the :meth:`pipeline.rig.Rig.row` of the rig these make (the kept
-    skeleton, its ``kept_index`` into the original one, the groups, where it was read from);
-    ``motion``, the kept joints' motion, gives a rig whose rest pose is no pose its bind pose and so
-    its root height (pipeline.bind)."""
-    return Rig.from_skeletons(character, kept_skel, kept_index, original, groups, variant=variant,
-                              base_character=base, source_path=source_path, source_sha256=sha,
-                              motion=motion, root_height=root_height, positions=positions,
-                              bind_frame=bind_frame).row()
-
-
 def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frames, skel, motion, fk_error,
               positions=None) -> dict:
     """One clips.parquet row; ``positions``: the motion's FK positions, when the caller has them."""
@@ -181,8 +167,9 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
         if plan.row is None or options.bind_frame is not None:  # the bind pose comes from this file's frames
-            result.skeletons.append(_bound_row(plan, task, sha, skeleton, out_motion, out_positions, result,
-                                               bound_rows, options.bind_frame))
+            row, result.bind_problem = bound_row(plan, task.character, task.path, sha, skeleton, out_motion,
+                                                 out_positions, bound_rows, options.bind_frame)
+            result.skeletons.append(row)
         else:
             result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
         result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
@@ -191,8 +178,9 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
             split_skel, split_motion = san_split(kept_skel.copy(), out_motion)
             split_groups = body_part_groups(split_skel)
             name = f"{task.character}_m"
-            result.skeletons.append(skeleton_row(name, "san_split", task.character, task.path, sha, split_skel,
-                                                  range(split_skel.num_joints), split_skel, split_groups))
+            result.skeletons.append(split_row(name, task.character, task.path, sha, split_skel, split_motion,
+                                              split_groups, plan.row is None or options.bind_frame is not None,
+                                              options.bind_frame))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, source_motion.fps,
                                           source_motion.num_frames, split_skel, split_motion, fk_error))
         _check_finite(result, skeleton, values)
@@ -207,31 +195,6 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         return FileResult(task.path, sha, reject=f"{task.path}: internal error while ingesting "
                                                  f"({type(error).__name__}: {error}); please report it")
     return result
-
-
-def _bound_row(plan, task: FileTask, sha: str, skeleton: Skeleton, motion, positions, result: FileResult,
-               bound_rows: dict | None, bind_frame: int | None = None) -> dict:
-    """The skeleton row of a file whose rig's rest pose is no pose: the bind pose (and so the root
-    height) from its frames (pipeline.bind). Only the row of a character's first file counts (the
-    driver keeps it; later files' rows are checked on their offsets alone), so within one run's
-    ``bound_rows`` (a chunk's, or the serial run's) the bind is taken once per rig and character and
-    later files get that row with their own path and hash. A file in which the body never stands
-    gets a NaN root height and ``result.bind_problem``."""
-    key = (id(plan), task.character)
-    known = bound_rows.get(key) if bound_rows is not None else None
-    if known is not None and known[0] is plan:
-        return {**{k: list(v) if isinstance(v, list) else v for k, v in known[1].items()},
-                "source_path": task.path, "source_sha256": sha}
-    try:
-        row = skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
-                           plan.groups, motion=motion, positions=positions, bind_frame=bind_frame)
-    except BodyFrameError as error:  # the body never stands here: another file must define the rig
-        result.bind_problem = str(error)
-        return skeleton_row(task.character, "", "", task.path, sha, plan.kept_skel, plan.kept_index, skeleton,
-                            plan.groups, root_height=float("nan"))
-    if bound_rows is not None:
-        bound_rows[key] = (plan, row)
-    return {k: list(v) if isinstance(v, list) else v for k, v in row.items()}
 
 
 def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:

@@ -235,13 +235,16 @@ def limb_roots(skeleton: Skeleton) -> dict[str, int]:
 
 def limb_chains(skeleton: Skeleton) -> dict[str, tuple[int, int]]:
     """:func:`limb_roots` with each limb's end: limb -> (upper arm, hand) or (thigh, foot). (Cached
-    on the names and parents, which are all it reads.)"""
-    return dict(_limb_chains(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents)))
+    on the names, parents and rest offsets: the groups may come from roles, which read the rest
+    geometry, e.g. the side of a joint whose name has none.)"""
+    return dict(_limb_chains(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents),
+                             np.ascontiguousarray(skeleton.offsets, dtype=np.float64).tobytes()))
 
 
 @functools.lru_cache(maxsize=256)
-def _limb_chains(names: tuple[str, ...], parents: tuple[int, ...]) -> tuple:
-    skeleton = Skeleton(list(names), np.array(parents), np.zeros((len(names), 3)), [()] * len(names))
+def _limb_chains(names: tuple[str, ...], parents: tuple[int, ...], offsets: bytes) -> tuple:
+    skeleton = Skeleton(list(names), np.array(parents), np.frombuffer(offsets).reshape(-1, 3).copy(),
+                        [()] * len(names))
     return tuple(_find_limb_chains(skeleton).items())
 
 
@@ -424,7 +427,7 @@ def parse_world_rotation(spec: str) -> np.ndarray:
             axis = np.array([float(v) for v in axis_text.split(",")], dtype=np.float64)
         except ValueError:
             axis = np.zeros(0)
-        if axis.shape != (3,):
+        if axis.shape != (3,) or not np.isfinite(axis).all():
             raise ReposeError(f"world rotation {spec!r}: the axis must be X, Y, Z or three numbers x,y,z")
     quarter = degrees / 90.0
     if np.count_nonzero(axis) == 1 and quarter == round(quarter):  # exact: no cos(90) = 6e-17

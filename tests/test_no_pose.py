@@ -246,3 +246,32 @@ def test_a_calibration_frame_gives_the_exact_t_pose(tmp_path):
     height = dataset.character("Stretch").height
     for key, positions in out.items():
         np.testing.assert_allclose(positions, out[("Robo", "Stretch")], atol=1e-5 * height, err_msg=str(key))
+
+
+def test_a_no_pose_rig_splits_san_style_with_its_bind(tmp_path):
+    """--split san on a no-pose Mixamo-named rig: the _m variant takes its bind pose from the frames
+    too (review: it was built without them, and the whole file was rejected)."""
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.policy import load_policy
+
+    skeleton, motion = walk()
+    (tmp_path / "lib" / "Robo").mkdir(parents=True)
+    write_bvh(tmp_path / "lib" / "Robo" / "Walk.bvh", *no_pose_layout(skeleton, motion, "still", twist_seed=4))
+    summary = ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("auto"), split="san")
+    assert summary.rejects_written == 0 and summary.clips_written == 2
+    dataset = open_dataset(tmp_path / "ds")
+    base, split = dataset.character("Robo"), dataset.character("Robo_m")
+    assert base.bind is not None and split.bind is not None
+    assert np.isfinite(split.root_height) and split.root_height == pytest.approx(base.root_height, rel=1e-6)
+
+
+def test_limbs_found_from_the_rest_geometry_are_not_cached_away():
+    """A rig whose joint names carry no side (A/B for left/right): roles tell the sides from the
+    rest geometry, so the limb chains depend on the offsets, not only the names (review)."""
+    from pipeline.repose import a_pose_rotations, limb_chains
+
+    skeleton = humanoid_skeleton(fingers=False, accessories=False)
+    skeleton.names = [n.replace("Left", "A").replace("Right", "B") for n in skeleton.names]
+    assert set(limb_chains(skeleton)) == {"left_arm", "right_arm", "left_leg", "right_leg"}
+    assert len(a_pose_rotations(skeleton, 30.0)) == 2
