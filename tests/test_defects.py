@@ -449,9 +449,15 @@ def test_processes_that_read_the_name_cache_exit_cleanly(tmp_path):
     NameEmbeddingCache(path).fill(BuiltinNameEncoder(), [f"Joint{i}" for i in range(8)])
     script = ("import sys\nfrom pipeline.names import NameEmbeddingCache\n"
               "for _ in range(12):\n    NameEmbeddingCache(sys.argv[1])\n")
+    # pyarrow 26 itself aborts about 1 exit in 100 at interpreter shutdown, even for a bare
+    # pq.read_table of an in-memory buffer (measured 2026-12-18: 1-3 of 200 processes, with either
+    # memory pool), which no code of ours can prevent; the bug this guards against aborted 1 exit
+    # in 4. 32 processes allow 2 aborts: the bug fails this 99.3% of the time, pyarrow's own rate
+    # 0.4% of the time.
     codes = []
-    for _ in range(4):
+    for _ in range(8):
         procs = [subprocess.Popen([sys.executable, "-c", script, str(path)], env=ENV,
                                   stderr=subprocess.PIPE) for _ in range(4)]
         codes += [(p.wait(timeout=300), p.stderr.read().decode()) for p in procs]
-    assert [c for c in codes if c[0] != 0] == []
+    aborted = [c for c in codes if c[0] != 0]
+    assert len(aborted) <= 2, aborted
