@@ -3,8 +3,8 @@
 MotionBuilder / Vicon-style exports lay every bone along its parent's X axis at rest, so the rest
 pose is a straight line and each joint frame carries whatever twist the exporter gave it; the body
 exists only in the frames. Such a rig is re-expressed, exactly, onto a **bind pose taken from one
-of its frames**: the first frame in which the body stands (:func:`pipeline.world.body_frame`'s
-stance test), or a frame given (``bind_frame``, for libraries whose files start with a T-pose
+of its frames**: the standing frame (:func:`pipeline.world.body_frame`'s stance test) with the
+straightest legs and spine, or a frame given (``bind_frame``, for libraries whose files start with a T-pose
 calibration frame).
 
 With ``B[j]`` the global rotation of joint j in that frame, the re-expression is the re-pose of
@@ -35,10 +35,6 @@ import numpy as np
 
 from .skeleton import Skeleton, forward_kinematics
 from .world import BodyFrameError, _pose_directions, body_landmarks
-
-#: Frames looked at first when searching for a standing frame (the rest only when none stands).
-_FIRST_LOOK = 16
-
 
 def bind_frame_index(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
                      what: str = "rig", positions: np.ndarray | None = None) -> int:
@@ -134,7 +130,7 @@ def straightened(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
     bone up with the bone above: the bind of a frame whose elbows and knees bend, straightened, as
     a T-pose's are (the root height follows the straight legs). The bend is in the hinge's plane,
     so the joint frames keep their twist. A limb that cannot be found is left as it is."""
-    from .repose import ReposeError, accumulate_rest_rotations, axis_angle_matrix, limb_chains
+    from .repose import ReposeError, accumulate_rest_rotations, limb_chains, smallest_rotation
 
     bound = bound_skeleton(skeleton, bind)
     rest = bound.rest_positions()
@@ -153,34 +149,20 @@ def straightened(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
         if np.linalg.norm(above) < 1e-9 or np.linalg.norm(below) < 1e-9:
             continue
         above, below = above / np.linalg.norm(above), below / np.linalg.norm(below)
-        axis = np.cross(below, above)
-        s, c = float(np.linalg.norm(axis)), float(np.clip(below @ above, -1.0, 1.0))
-        if s > 1e-9:
-            local[middle] = axis_angle_matrix(axis / s, np.degrees(np.arctan2(s, c)))
+        if np.linalg.norm(np.cross(below, above)) > 1e-9:  # a limb folded straight back stays as it is
+            local[middle] = smallest_rotation(below, above)
     return accumulate_rest_rotations(skeleton.parents, local) @ bind
 
 
 def bound_skeleton(skeleton: Skeleton, bind: np.ndarray) -> Skeleton:
-    """``skeleton`` on its bind pose (module docstring): offsets ``B[p] @ o``, End Sites ``B[j] @ e``;
-    names, parents and channel layouts unchanged."""
+    """``skeleton`` on its bind pose (module docstring): offsets ``B[p] @ o``, End Sites ``B[j] @ e``
+    (:func:`pipeline.repose.repose_arrays`); names, parents and channel layouts unchanged."""
+    from .repose import repose_arrays
+
     out = skeleton.copy()
-    parent_rest = np.concatenate([np.eye(3)[None], bind[skeleton.parents[1:]]])
-    out.offsets = skeleton.offsets.copy()
-    out.offsets[1:] = np.einsum("jab,jb->ja", parent_rest[1:], skeleton.offsets[1:])
+    out.offsets, _ = repose_arrays(skeleton.parents, skeleton.offsets, None, bind)
     out.end_sites = {j: bind[j] @ off for j, off in skeleton.end_sites.items()}
     return out
-
-
-def to_bind(parents: np.ndarray, bind: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """Local rotations (..., J, 3, 3) on the rig's own rest -> on its bind: ``B[p] L B[j]^T``."""
-    parent_rest = np.concatenate([np.eye(3)[None], bind[np.asarray(parents)[1:]]])
-    return parent_rest @ local @ np.swapaxes(bind, -1, -2)
-
-
-def from_bind(parents: np.ndarray, bind: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`to_bind`: ``B[p]^T L' B[j]``."""
-    parent_rest = np.concatenate([np.eye(3)[None], bind[np.asarray(parents)[1:]]])
-    return np.swapaxes(parent_rest, -1, -2) @ local @ bind
 
 
 class Canonical:
@@ -200,23 +182,27 @@ class Canonical:
 
     def to_canonical(self, root_position: np.ndarray, rotation_6d: np.ndarray):
         """A motion (root (F, 3), local rot6d (F, J, 6)) on the rig -> on its canonical form."""
+        from .repose import repose_arrays
         from .rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
         from .world import to_canonical_world
 
-        if self.bind is not None:
+        if self.bind is not None:  # L' = B[p] L B[j]^T
             dtype = np.asarray(rotation_6d).dtype
-            local = to_bind(self.parents, self.bind, rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)))
+            _, local = repose_arrays(self.parents, np.zeros((len(self.parents), 3)),
+                                     rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)), self.bind)
             rotation_6d = matrix_to_rotation_6d(local).astype(dtype)
         return to_canonical_world(self.frame, root_position, rotation_6d)
 
     def from_canonical(self, root_position: np.ndarray, rotation_6d: np.ndarray):
         """The inverse of :meth:`to_canonical`."""
+        from .repose import restore_rotations
         from .rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
         from .world import from_canonical_world
 
         root_position, rotation_6d = from_canonical_world(self.frame, root_position, rotation_6d)
-        if self.bind is not None:
+        if self.bind is not None:  # L = B[p]^T L' B[j]
             dtype = np.asarray(rotation_6d).dtype
-            local = from_bind(self.parents, self.bind, rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)))
+            local = restore_rotations(self.parents, rotation_6d_to_matrix(np.asarray(rotation_6d, np.float64)),
+                                      self.bind)
             rotation_6d = matrix_to_rotation_6d(local).astype(dtype)
         return root_position, rotation_6d

@@ -97,6 +97,7 @@ class Dataset:
         if not (self.root / "manifest.json").is_file():
             raise DatasetError(f"{self.root}: not a palum-batch dataset (no manifest.json); run `palum-batch ingest`")
         self.manifest = json.loads((self.root / "manifest.json").read_text())
+        self._binds: dict = {}  # character -> its bind rotations (None: its rest pose stands)
 
     @property
     def dataset_id(self) -> str:
@@ -132,10 +133,6 @@ class Dataset:
                                  else self._bind_of(rig, bind_frame))
         rig.bind = self._binds[name]
         return rig
-
-    @cached_property
-    def _binds(self) -> dict:
-        return {}
 
     def _bind_of(self, rig: Rig, frame: int | None = None):
         """The bind rotations of a rig, from its defining clip (that ``frame``, else a standing frame;

@@ -95,14 +95,13 @@ def rig_plan(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, group
 
 
 def _build(skeleton: Skeleton, needed: np.ndarray, policy, skeleton_row, groups_of) -> RigPlan:
-    from .world import floor_joints
+    from .world import without_floor_joints
 
     sub_skel = skeleton.subset(needed)
     kept_skel, _, kept_sub = apply_policy(sub_skel, None, policy)
-    floor = floor_joints(kept_skel)
-    if floor:  # the body's root is the pelvis: the floor joints above it go, composed into it exactly
-        kept_sub = kept_sub[floor:]
-        kept_skel = reduce_skeleton(sub_skel, kept_sub)
+    body = without_floor_joints(sub_skel, kept_sub, kept_skel)
+    if len(body) < len(kept_sub):  # the body's root is the pelvis: floor joints above it go, composed exactly
+        kept_sub, kept_skel = body, reduce_skeleton(sub_skel, body)
     kept_index = needed[kept_sub]
     groups = groups_of(kept_skel)
     try:

@@ -22,21 +22,11 @@ from __future__ import annotations
 import numpy as np
 
 from .joint_words import joint_side
-from .repose import ReposeError, axis_angle_matrix, repose
+from .repose import ReposeError, axis_angle_matrix, repose, smallest_rotation
 from .skeleton import Motion, Skeleton
 
 SIX_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 FLOOR_NAME = "joint_Root"
-
-
-def _onto_x(direction: np.ndarray, sign: float) -> np.ndarray:
-    """The smallest rotation taking unit ``direction`` onto ``sign`` * +X."""
-    target = np.array([sign, 0.0, 0.0])
-    axis = np.cross(direction, target)
-    s, c = float(np.linalg.norm(axis)), float(np.clip(direction @ target, -1.0, 1.0))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else axis_angle_matrix([0.0, 0.0, 1.0], 180.0)
-    return axis_angle_matrix(axis / s, np.degrees(np.arctan2(s, c)))
 
 
 def line_rest_rotations(skeleton: Skeleton, rng: np.random.Generator | None = None,
@@ -54,7 +44,7 @@ def line_rest_rotations(skeleton: Skeleton, rng: np.random.Generator | None = No
             bone = rest[children[j][0]] - rest[j]
             norm = np.linalg.norm(bone)
             if norm > 1e-9:
-                turn[j] = _onto_x(bone / norm, sign)
+                turn[j] = smallest_rotation(bone / norm, np.array([sign, 0.0, 0.0]))
         if rng is not None:
             turn[j] = axis_angle_matrix([1.0, 0.0, 0.0], rng.uniform(-max_twist, max_twist)) @ turn[j]
     return {j: (turn[skeleton.parents[j]].T if j else np.eye(3)) @ turn[j] for j in range(skeleton.num_joints)}

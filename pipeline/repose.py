@@ -90,6 +90,16 @@ def axis_angle_matrix(axis, degrees: float) -> np.ndarray:
     return c * np.eye(3) + s * cross + (1 - c) * np.outer([x, y, z], [x, y, z])
 
 
+def smallest_rotation(a: np.ndarray, b: np.ndarray, fallback_axis=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit ``a`` onto unit ``b``: the identity when they agree,
+    180 degrees about ``fallback_axis`` when they are opposite."""
+    axis = np.cross(a, b)
+    s, c = float(np.linalg.norm(axis)), float(np.clip(np.dot(a, b), -1.0, 1.0))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else axis_angle_matrix(fallback_axis, 180.0)
+    return axis_angle_matrix(axis / s, np.degrees(np.arctan2(s, c)))
+
+
 def _resolve_rest_rotations(skeleton: Skeleton, rest_rotations: Mapping) -> np.ndarray:
     """(J, 3, 3) local rest rotations R, identity where not given; checks every entry."""
     local = rotations.identity((skeleton.num_joints,))

@@ -170,15 +170,13 @@ class Rig:
         given is taken as it is (ingest's NaN for a no-pose file in which the body never stands);
         ``positions`` (F, J, 3): the motion's FK, when the caller has it."""
         bind = None
-        if root_height is not None:
-            pass
-        elif motion is not None and (bind_frame is not None or not stands_at_rest(skeleton)):
+        if root_height is None and motion is not None and (bind_frame is not None or not stands_at_rest(skeleton)):
             from .bind import bind_rotations, bound_skeleton
 
             bind = bind_rotations(skeleton, motion.rotations, motion.translations, bind_frame, what=name,
                                   positions=positions)
             root_height = rest_root_height(bound_skeleton(skeleton, bind))
-        else:
+        elif root_height is None:
             root_height = rest_root_height(skeleton)
         return cls(name=name, skeleton=skeleton, original=original, bind=bind,
                    kept_index=np.array([int(j) for j in kept_index], dtype=np.int64),

@@ -11,7 +11,7 @@ from .policy import reduce_motion, reduce_skeleton
 from .rig import Rig, rest_root_height, stands_at_rest
 from .roles import find_roles
 from .skeleton import Motion, Skeleton
-from .world import BodyFrameError, body_frame, floor_joints
+from .world import BodyFrameError, body_frame, without_floor_joints
 
 
 def world_report(skeleton: Skeleton, motion: Motion | None = None) -> dict:
@@ -86,11 +86,11 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
     groups = found.groups(skeleton)
     kept = np.array(found.kept, dtype=np.int64)
     dropped = dict(found.dropped)
-    floor = floor_joints(reduce_skeleton(skeleton, kept))
-    if floor:  # as ingest and retarget keep the rig: the body's root is the pelvis
-        for j in kept[:floor]:
+    body = without_floor_joints(skeleton, kept)
+    if len(body) < len(kept):  # as ingest and retarget keep the rig: the body's root is the pelvis
+        for j in kept[:len(kept) - len(body)]:
             dropped[int(j)] = "a floor joint above the pelvis: the body's root, path and heights are the pelvis's"
-        kept = kept[floor:]
+        kept = body
         groups = [[j for j in group if j in set(kept.tolist())] for group in groups]
     member: dict[int, list[str]] = {}
     for name, group in zip(GROUP_NAMES, groups):

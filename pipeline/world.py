@@ -20,7 +20,7 @@ across it: a T-pose, an A-pose, anything upright) the directions are read from i
 stands; such a rig has no rest facing (a clip may start facing anywhere and turn), so its forward
 is what the up axis's convention makes it (:func:`upright_rotation`: +Z for Y-up, -Y for Z-up),
 and a clip keeps its own heading in that world. A direction within :data:`SNAP_DEGREES` of a coordinate axis is snapped to it: a spine
-that leans forward at rest (up to 10 degrees on the shared Mixamo characters) still means +Y, so
+that leans forward at rest (up to 9 degrees on the shared Mixamo characters) still means +Y, so
 an axis-aligned rig keeps its world exactly. A frame far from every axis (a world rotated by an
 arbitrary angle) is taken as it is.
 
@@ -270,17 +270,11 @@ def upright_rotation(up: np.ndarray) -> np.ndarray:
     of a rig with no rest facing, whose forward is what its up axis's convention makes it (+Z for a
     Y-up world, -Y for a Z-up one, as Blender's), so a clip keeps its heading in its world. Exact
     (entries 0 and +-1) for an axis ``up``."""
+    from .repose import smallest_rotation
+
     up = np.asarray(up, dtype=np.float64)
-    target = np.array([0.0, 1.0, 0.0])
-    c = float(np.clip(up @ target, -1.0, 1.0))
-    axis = np.cross(up, target)
-    s = float(np.linalg.norm(axis))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    axis /= s
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    matrix = np.eye(3) + s * k + (1 - c) * (k @ k)
-    return np.round(matrix) if _snap(up) is not None and np.array_equal(np.abs(up), np.abs(_snap(up))) else matrix
+    matrix = smallest_rotation(up, np.array([0.0, 1.0, 0.0]), fallback_axis=(1.0, 0.0, 0.0))
+    return np.round(matrix) if np.count_nonzero(up) == 1 else matrix
 
 
 def floor_joints(skeleton: Skeleton) -> int:
@@ -305,6 +299,16 @@ def floor_joints(skeleton: Skeleton) -> int:
         if a != pelvis:
             return 0
     return pelvis
+
+
+def without_floor_joints(skeleton: Skeleton, kept: np.ndarray, reduced: Skeleton | None = None) -> np.ndarray:
+    """``kept`` (sorted joint indices of ``skeleton`` a joint policy keeps) without the floor joints
+    at its top (:func:`floor_joints` of ``reduced``, the skeleton of ``kept``, made here when not
+    given): the joints ingest, targets and ``palum-batch rig`` keep of a body."""
+    from .policy import reduce_skeleton
+
+    kept = np.asarray(kept)
+    return kept[floor_joints(reduce_skeleton(skeleton, kept) if reduced is None else reduced):]
 
 
 #: The frame of a rig in the canonical world already (Y up, +Z forward, +X left).
