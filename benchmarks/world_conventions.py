@@ -19,6 +19,10 @@ target heights) against the target's own take of the clip, rotated into the vari
 rotated target. A variant's ratio is its error over the unmodified pair's, on the same clips.
 
     python benchmarks/world_conventions.py --library ../mixamo-unpacked --clips 8
+
+``--root-height-check`` then retargets with copy onto each rest-none target a second time, its
+root height replaced by the unmodified target's, and prints both root heights and that ratio: how
+much of the rest-none gap is the root height read off the bind pose.
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=None, choices=sorted(VARIANTS),
                         help="variants to measure (default: all)")
     parser.add_argument("--work", default=None, help="scratch folder (default: a temporary one, removed)")
+    parser.add_argument("--root-height-check", action="store_true",
+                        help="also rerun copy onto each rest-none target with the unmodified target's root height")
     args = parser.parse_args()
 
     from palum.metrics import clip_error
@@ -166,6 +172,29 @@ def main() -> None:
         how = " then ".join(specs + ([f"rest none, floor {rest}"] if rest else []))
         print(f"| {row} ({how}) | {p[0]:.6f} | {p[1]:.3f}x | "
               f"{c[0]:.6f} | {c[1]:.3f}x |")
+    if args.root_height_check:
+        import dataclasses
+
+        import pipeline.targets as targets_module
+
+        truth_height = targets_module.target_from_any_bvh(targets / f"{args.target}.bvh",
+                                                          load_policy("auto")).root_height
+        read_target = targets_module.target_from_any_bvh
+        print(f"\nroot heights of {args.target}: unmodified {truth_height:.2f}")
+        for name in (n for n in variants if variants[n][1] is not None):
+            rig = read_target(targets / f"{args.target}@{name}.bvh", load_policy("auto"))
+            targets_module.target_from_any_bvh = (
+                lambda path, policy: dataclasses.replace(read_target(path, policy), root_height=truth_height))
+            try:
+                folder = work / f"results-copy-true-height-{name}"
+                retarget_library(dataset_dir, [str(targets / f"{args.target}@{name}.bvh")], folder,
+                                 characters=[args.source], method="copy")
+            finally:
+                targets_module.target_from_any_bvh = read_target
+            value = np.nanmean(list(errors(folder).values()))
+            base = table[("copy", "unmodified")][0]
+            print(f"target {name}: root height read off its bind {rig.root_height:.2f}; copy "
+                  f"{table[('copy', f'target {name}')][1]:.2f}x as read, {value / base:.2f}x with the unmodified one")
     if not args.work:
         shutil.rmtree(work, ignore_errors=True)
 

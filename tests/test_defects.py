@@ -449,10 +449,10 @@ def test_processes_that_read_the_name_cache_exit_cleanly(tmp_path):
     NameEmbeddingCache(path).fill(BuiltinNameEncoder(), [f"Joint{i}" for i in range(8)])
     script = ("import sys\nfrom pipeline.names import NameEmbeddingCache\n"
               "for _ in range(12):\n    NameEmbeddingCache(sys.argv[1])\n")
-    # pyarrow 26 itself aborts about 1 exit in 100 at interpreter shutdown, even for a bare
-    # pq.read_table of an in-memory buffer (measured 2026-12-18: 1-3 of 200 processes, with either
-    # memory pool), which no code of ours can prevent; the bug this guards against aborted 1 exit
-    # in 4. 32 processes allow 2 aborts: the bug fails this 99.3% of the time, pyarrow's own rate
+    # pyarrow 26 itself aborts about 1 exit in 100 at interpreter shutdown: this script's reads
+    # 0-3 of 200 processes over four runs, either memory pool; a bare pq.read_table of an in-memory
+    # buffer 1 of 300 (benchmarks/pyarrow_exit_aborts.py [--bare], 2026-12-18). No code of ours
+    # prevents it; the bug this guards against aborted 1 exit in 4. 32 processes allow 2 aborts: the bug fails this 99.3% of the time, pyarrow's own rate
     # 0.4% of the time.
     codes = []
     for _ in range(8):
