@@ -2,24 +2,27 @@
 
 MotionBuilder / Vicon-style exports lay every bone along its parent's X axis at rest, so the rest
 pose is a straight line and each joint frame carries whatever twist the exporter gave it; the body
-exists only in the frames. Such a rig is re-expressed, exactly, onto a **bind pose taken from one
-of its frames**: the standing frame (:func:`pipeline.world.body_frame`'s stance test) with the
-straightest legs and spine, or a frame given (``bind_frame``, for libraries whose files start with a T-pose
-calibration frame).
-
-With ``B[j]`` the global rotation of joint j in that frame, the re-expression is the re-pose of
-:mod:`pipeline.repose` with global rest rotations ``A[j] = B[j]``:
+exists only in the frames. Such a rig is re-expressed, exactly, onto a **bind pose taken from its
+motion**: a pose ``B`` of global joint rotations, one per joint. Any ``B`` is exact; the re-expression
+is the re-pose of :mod:`pipeline.repose` with global rest rotations ``A[j] = B[j]``:
 
     o'[c] = B[p] @ o[c]          (offsets; End Sites e'[j] = B[j] @ e[j])
     L'[j] = B[p] @ L[j] @ B[j]^T (local rotations; the root's L'[0] = L[0] @ B[0]^T)
 
-so every global position is unchanged, and in the bind frame every L' is the identity: the new
-rest pose *is* that frame's pose, with every joint frame aligned with the world axes, as a BVH
-T-pose's are. That makes each bone's twist canonical whatever the exporter's was: the knee's hinge
-axis in the bind is the axis the knee really bends about in that frame (across the body), not an
-exporter's choice. The elbows and knees are then straightened and the limbs turned onto the T-pose
-(both re-poses too, so still exact), so the bind reads like the T-pose of a Mixamo rig and the root
-height is that of straight legs.
+so every global position is unchanged, and in the pose ``B`` every L' is the identity: the new rest
+pose *is* that pose, with every joint frame aligned with the world axes, as a BVH T-pose's are, so
+each bone's twist is that of a real pose of the body, not an exporter's choice.
+
+Which pose (:func:`bind_rotations`): the T-pose a stance rig would have, as near as the motion
+tells it. The motion's mean pose over its standing frames (neutral spine, neck, wrists and ankles),
+stood square in the world (spine up, pelvis level, facing forward), elbows and knees straightened,
+arms along the world's left and right and legs straight down. Or, for libraries whose files start
+with a T-pose calibration frame, a frame given (``bind_frame``): that frame's pose as it is, turned
+to face forward.
+
+What the motion cannot tell is each character's own T-pose detail (a spine that leans back, feet
+on their toes): copy and the model read the rest pose as the T-pose, so those differences remain
+(benchmarks/RESULTS-world.md measures them against the true rest).
 
 A rig's bind comes from one clip: the file that defined the character (its skeleton row's
 ``source_path``) for a dataset character, the file itself for a ``--to FILE.bvh`` target; the same
@@ -69,20 +72,52 @@ def bind_frame_index(skeleton: Skeleton, rotations: np.ndarray, translations: np
 
 def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
                    frame: int | None = None, what: str = "rig", positions: np.ndarray | None = None) -> np.ndarray:
-    """(J, 3, 3) the bind's global rest rotations: those of the bind frame (``frame``, else
-    :func:`bind_frame_index`; ``positions``: the motion's FK, when the caller has it), then each
-    bind turned to face the world's forward (:func:`facing_forward`), each elbow and knee straightened
-    (:func:`straightened`) and the limbs onto the T-pose (:func:`t_posed`). Raises :class:`pipeline.world.BodyFrameError`
-    for a frame outside the motion or a motion in which the body never stands."""
+    """(J, 3, 3) the bind's global rest rotations.
+
+    * ``frame`` given (a calibration frame, ``--bind-frame``): that frame's pose is the rig's T-pose.
+      Its global rotations, turned to face the world's forward (:func:`facing_forward`), each elbow
+      and knee straightened (:func:`straightened`) and any limb over 15 degrees off turned onto the
+      T-pose (:func:`t_posed`), as a stance rest is on its way into the model.
+    * Otherwise: the motion's **mean pose** (:func:`mean_pose`: each joint's local rotation averaged
+      over the standing frames), whose spine, neck, wrists and ankles sit near their neutral angles
+      where any one frame of a walk or a throw bends them, stood square in the world
+      (:func:`upright`: spine up, pelvis level, facing forward), elbows and knees straightened, and
+      every limb exactly on the T-pose (arms along the world's left and right, legs straight down).
+
+    ``positions``: the motion's FK, when the caller has it. Raises
+    :class:`pipeline.world.BodyFrameError` for a frame outside the motion or a motion in which the
+    body never stands."""
     frames = len(rotations)
     if positions is None:
         positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
-    if frame is None:
-        frame = bind_frame_index(skeleton, rotations, translations, what, positions)
-    elif not 0 <= frame < frames:
+    if frame is not None and not 0 <= frame < frames:
         raise BodyFrameError(f"{what}: bind frame {frame} is outside the motion's {frames} frames (0 to {frames - 1})")
-    _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
-    return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], positions)))
+    if frame is not None:
+        _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
+        return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], positions)))
+    frame = bind_frame_index(skeleton, rotations, translations, what, positions)
+    local = mean_pose(skeleton, rotations, positions, frame)
+    _, global_rot = forward_kinematics(skeleton.parents, local[None], translations[frame:frame + 1])
+    return t_posed(skeleton, straightened(skeleton, upright(skeleton, global_rot[0], positions)), min_degrees=0.0)
+
+
+def mean_pose(skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray, frame: int) -> np.ndarray:
+    """(J, 3, 3) local rotations of the motion's mean pose: each joint's local rotation (``rotations``
+    (F, J, 3, 3)) averaged over the standing frames (``positions`` (F, J, 3) tell which; the chordal
+    mean, the rotation nearest the mean matrix); the root keeps frame ``frame``'s, since
+    :func:`upright` stands the whole body square after. Measured on six Mixamo characters rewritten
+    with no rest pose (benchmarks/RESULTS-world.md), the mean pose's bind gives a rest nearer the
+    true T-pose than the straightest single frame's: root height within 1-8% where one frame's was
+    within 4-18%."""
+    marks = body_landmarks(skeleton)
+    _, _, standing = _pose_directions(positions, marks)
+    mean = rotations[standing].mean(axis=0)  # (J, 3, 3)
+    u, _, vt = np.linalg.svd(mean)
+    det = np.sign(np.linalg.det(u @ vt))
+    u[..., :, -1] *= det[..., None]
+    out = u @ vt
+    out[0] = rotations[frame, 0]
+    return out
 
 
 def facing_forward(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -109,7 +144,65 @@ def facing_forward(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) 
     return axis_angle_matrix(up, angle) @ bind if abs(angle) > 1e-9 else bind
 
 
-def t_posed(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
+def upright(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """``bind`` (J, 3, 3) stood square in the rig's world (:func:`pipeline.world.frame_from_positions`),
+    as a T-pose stands: turned as one rigid body so that the pelvis-to-spine-top line runs along the
+    world's up and the line from the right thigh to the left one (square to it) along the world's
+    left, so the body faces the world's forward; then the pelvis alone (the root and the legs below
+    it, not the spine above) levelled, its thigh line turned onto the world's left by the smallest
+    rotation. A frame of a walk or a throw leans, turns and rolls its pelvis against its spine; a
+    T-pose's spine is upright over a level pelvis. ``positions`` (F, J, 3): the motion's global joint
+    positions. Exact like any bind; a rig whose frame cannot be told keeps ``bind``."""
+    from .repose import smallest_rotation
+    from .world import frame_from_positions
+
+    try:
+        marks = body_landmarks(skeleton)
+        world = frame_from_positions(skeleton, positions, marks=marks)
+    except BodyFrameError:
+        return bind
+
+    def thighs_and_spine(pose: np.ndarray):
+        rest = bound_skeleton(skeleton, pose).rest_positions()
+        return rest[marks.left_thigh] - rest[marks.right_thigh], rest[marks.chest] - rest[marks.pelvis]
+
+    left, up = thighs_and_spine(bind)
+    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(np.cross(up, left)) < 1e-9:
+        return bind
+    up = up / np.linalg.norm(up)
+    left = left - (left @ up) * up
+    left = left / np.linalg.norm(left)
+    body = np.stack([left, up, np.cross(left, up)])  # rows: the body's left, up, forward
+    bind = world.world.T @ body @ bind
+    spine = int(marks.chest)
+    while int(skeleton.parents[spine]) != int(marks.pelvis):
+        spine = int(skeleton.parents[spine])
+        if spine <= 0:
+            return bind
+    thighs, _ = thighs_and_spine(bind)
+    level = smallest_rotation(thighs / np.linalg.norm(thighs), world.left)
+    above = _subtree(skeleton.parents, spine)
+    pelvis = np.array([j not in above and _descends(skeleton.parents, j, int(marks.pelvis))
+                       for j in range(skeleton.num_joints)])
+    bind = bind.copy()
+    bind[pelvis] = level @ bind[pelvis]
+    return bind
+
+
+def _subtree(parents: np.ndarray, top: int) -> set[int]:
+    return {j for j in range(len(parents)) if _descends(parents, j, top)}
+
+
+def _descends(parents: np.ndarray, joint: int, ancestor: int) -> bool:
+    """True when ``joint`` is ``ancestor`` or below it."""
+    while joint >= 0:
+        if joint == ancestor:
+            return True
+        joint = int(parents[joint])
+    return False
+
+
+def t_posed(skeleton: Skeleton, bind: np.ndarray, min_degrees: float = 15.0) -> np.ndarray:
     """``bind`` (J, 3, 3) with each limb turned onto the T-pose, as any rig's are on the way into the
     model (:func:`pipeline.repose.t_pose_rotations`: arms out to the sides, legs straight down, the
     smallest rotation of each limb root resting over 15 degrees off), so the root height is read
@@ -118,7 +211,7 @@ def t_posed(skeleton: Skeleton, bind: np.ndarray) -> np.ndarray:
 
     bound = bound_skeleton(skeleton, bind)
     try:
-        turns = t_pose_rotations(bound)
+        turns = t_pose_rotations(bound, min_degrees)
     except ReposeError:
         return bind
     return global_rest_rotations(bound, turns) @ bind if turns else bind

@@ -275,3 +275,40 @@ def test_limbs_found_from_the_rest_geometry_are_not_cached_away():
     skeleton.names = [n.replace("Left", "A").replace("Right", "B") for n in skeleton.names]
     assert set(limb_chains(skeleton)) == {"left_arm", "right_arm", "left_leg", "right_leg"}
     assert len(a_pose_rotations(skeleton, 30.0)) == 2
+
+
+def test_the_bind_of_a_rolling_pelvis_is_the_t_pose():
+    """A walk whose pelvis rolls 15 degrees each way under a level trunk (the spine turns back by the
+    same), in the layout with no rest pose: the bind is the motion's mean pose stood square, so every
+    bone of it lies as the true T-pose's (within 4 degrees: this rig's T-pose spine leans 2.8 degrees,
+    which no motion tells, and the bind's stands straight up) and the root height is the T-pose's
+    within 1% (a single frame's bind, which kept that frame's roll: 4.4% high)."""
+    from pipeline.repose import axis_angle_matrix
+    from pipeline.targets import target_from_any_bvh
+    from pipeline.policy import load_policy
+
+    skeleton, motion = walk(frames=96)
+    phase = np.linspace(0.0, 4 * np.pi, motion.num_frames, endpoint=False)
+    roll = np.stack([axis_angle_matrix([0.0, 0.0, 1.0], 15.0 * np.sin(p)) for p in phase])  # (F, 3, 3)
+    spine = skeleton.names.index("Spine")
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = rotations[:, 0] @ roll
+    rotations[:, spine] = np.swapaxes(roll, -1, -2) @ rotations[:, spine]
+    rolled = Motion(rotations, motion.translations, motion.frame_time)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        write_bvh(Path(folder) / "plain.bvh", skeleton, rolled)
+        write_bvh(Path(folder) / "none.bvh", *no_pose_layout(skeleton, rolled, "still", twist_seed=5))
+        plain = target_from_any_bvh(Path(folder) / "plain.bvh", load_policy("auto"))
+        none = target_from_any_bvh(Path(folder) / "none.bvh", load_policy("auto"))
+    assert none.bind is not None and none.skeleton.names == plain.skeleton.names
+    assert none.root_height == pytest.approx(plain.root_height, rel=0.01)
+    truth, bound = plain.canonical()[0].skeleton.rest_positions(), none.canonical()[0].skeleton.rest_positions()
+    parents = plain.skeleton.parents
+    for j in range(1, len(parents)):
+        want, have = truth[j] - truth[parents[j]], bound[j] - bound[parents[j]]
+        if np.linalg.norm(want) < 1e-9:
+            continue
+        angle = np.degrees(np.arccos(np.clip(want @ have / np.linalg.norm(want) / np.linalg.norm(have), -1, 1)))
+        assert angle < 4.0, f"{plain.skeleton.names[j]}: {angle:.1f} degrees off the T-pose"
