@@ -10,7 +10,11 @@ Why this is exact: the policy composes a removed joint's rotation into its kept 
 adds its rest offset to theirs (pipeline.policy). With every removed joint at identity, a kept
 joint's original local rotation is its kept local rotation, and FK through the removed joints'
 original offsets adds up to the kept offset, so FK of the exported file gives the result's
-positions (to the six decimals BVH text keeps). Non-root joints with position channels get
+positions (to the six decimals BVH text keeps). A removed joint that stood still but turned (a
+MotionBuilder layout's ``Pelvis``, whose rest frame is the exporter's; pipeline.policy.still_turns
+folds it into its kept children's offsets) gets that constant rotation back, recovered from those
+offsets (:func:`still_turns_of`), and its kept children's rotations lose it, so FK is exact there
+too. Non-root joints with position channels get
 their rest offsets; the root's position channels get ``root_position``. Where the body's root is a
 pelvis below a floor joint (MotionBuilder's ``joint_Root``), the floor joint stays at rest and the
 pelvis's own position channels get the path (or, without any, the file root's).
@@ -70,6 +74,34 @@ def export_file_name(target: str, source_character: str, clip: str, taken: set[s
     return Path(path)
 
 
+def still_turns_of(original: Skeleton, kept: Skeleton, kept_index) -> dict[int, tuple[np.ndarray, list[int]]]:
+    """Removed joint of ``original`` -> (its constant rotation (3, 3), its kept children), for each
+    removed joint right below a kept one whose kept children's offsets show it turned (the kept
+    offset ``o[r] + C o[c]`` of pipeline.policy.still_turns, not the plain sum ``o[r] + o[c]``): the
+    rotation ``C`` that takes its kept children's own offsets onto theirs (the Kabsch fit; exact, since
+    the fold keeps lengths). Empty for rigs whose removed joints rest at the identity."""
+    kept_index = [int(j) for j in kept_index]
+    kept_set = set(kept_index)
+    pairs: dict[int, list] = {}
+    for k, j in enumerate(kept_index):
+        removed = int(original.parents[j]) if k else -1
+        if removed < 0 or removed in kept_set or int(original.parents[removed]) not in kept_set:
+            continue  # a chain of one removed joint between kept ones
+        turned = kept.offsets[k] - original.offsets[removed]
+        scale = max(1.0, float(np.abs(turned).max()))
+        if np.abs(turned - original.offsets[j]).max() > 1e-6 * scale:
+            pairs.setdefault(removed, []).append((j, original.offsets[j], turned))
+    out = {}
+    for removed, found in pairs.items():
+        own = np.stack([a for _, a, _ in found])
+        turned = np.stack([b for _, _, b in found])
+        u, _, vt = np.linalg.svd(own.T @ turned)  # C = V diag(1, 1, d) U^T minimises |C a - b|
+        d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+        turn = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        out[removed] = (turn, [j for j, _, _ in found])
+    return out
+
+
 def result_to_bvh(row: dict, target: Rig) -> tuple[Skeleton, Motion]:
     """(the target's full original Skeleton, the Motion on it) for an ok result row."""
     if row.get("status") != "ok":
@@ -87,6 +119,9 @@ def result_to_bvh(row: dict, target: Rig) -> tuple[Skeleton, Motion]:
     rot6d = np.asarray(row["rotation_6d"], dtype=np.float64).reshape(frames, joints, 6)
     rotations = identity((frames, original.num_joints))
     rotations[:, kept_index] = rotation_6d_to_matrix(rot6d)
+    for removed, (turn, children) in still_turns_of(original, target.skeleton, kept_index).items():
+        rotations[:, removed] = turn  # its constant rotation back; its kept children's without it
+        rotations[:, children] = turn.T @ rotations[:, children]
     translations = np.broadcast_to(original.offsets, (frames, original.num_joints, 3)).copy()
     body_root = int(kept_index[0])
     if body_root == 0:

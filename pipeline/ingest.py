@@ -158,7 +158,7 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         # What depends on the rig and the policy alone comes from a cache (pipeline.ingest_plan).
         plan = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups)
         kept = kept_motion(plan, values, frame_time)
-        kept_skel, source_motion = plan.kept_skel, kept.motion
+        kept_skel, source_motion = kept.kept_skeleton(plan), kept.motion
         # One FK pass of the kept joints at the source rate: the policy's error check and the
         # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
         positions = fk_positions(kept_skel.parents, source_motion.rotations, source_motion.translations)
@@ -166,9 +166,10 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         out_motion = resample(source_motion, options.fps)
         index, _ = resample_index(source_motion, options.fps)
         out_positions = positions if index is None else positions[index]
-        if plan.row is None or options.bind_frame is not None:  # the bind pose comes from this file's frames
+        own_row = plan.row is None or options.bind_frame is not None or bool(kept.turns)
+        if own_row:  # the bind pose comes from this file's frames, or its offsets are its own
             row, result.bind_problem = bound_row(plan, task.character, task.path, sha, skeleton, out_motion,
-                                                 out_positions, bound_rows, options.bind_frame)
+                                                 out_positions, bound_rows, options.bind_frame, kept_skel)
             result.skeletons.append(row)
         else:
             result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
@@ -179,8 +180,7 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
             split_groups = body_part_groups(split_skel)
             name = f"{task.character}_m"
             result.skeletons.append(split_row(name, task.character, task.path, sha, split_skel, split_motion,
-                                              split_groups, plan.row is None or options.bind_frame is not None,
-                                              options.bind_frame))
+                                              split_groups, own_row, options.bind_frame))
             result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, source_motion.fps,
                                           source_motion.num_frames, split_skel, split_motion, fk_error))
         _check_finite(result, skeleton, values)

@@ -25,7 +25,9 @@ import numpy as np
 from . import rotations
 from .bvh import channel_layout, motion_of_joints
 from .groups import body_part_groups
-from .policy import apply_policy, below_removed, reduce_skeleton, removal_fk_error, with_ancestors
+from .policy import (
+    TURNED, apply_policy, below_removed, reduce_skeleton, removal_fk_error, still_turned_offset, with_ancestors,
+)
 from .skeleton import Motion, Skeleton, fk_positions
 from .world import NoPoseError
 
@@ -191,6 +193,18 @@ class KeptMotion:
     motion: Motion
     before_rotations: np.ndarray | None  # (F, len(error_needed), 3, 3) local, before composing
     before_translations: np.ndarray | None
+    # kept position -> exact offset below still, turned removed joints (pipeline.policy.still_turns):
+    # the file's kept skeleton takes these offsets (:meth:`kept_skeleton`); empty for most rigs
+    turns: dict | None = None
+
+    def kept_skeleton(self, plan: RigPlan) -> Skeleton:
+        """The plan's kept skeleton with this file's exact offsets (the plan's own when there are none)."""
+        if not self.turns:
+            return plan.kept_skel
+        skeleton = plan.kept_skel.copy()
+        for k, offset in self.turns.items():
+            skeleton.offsets[k] = offset
+        return skeleton
 
 
 def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMotion:
@@ -227,6 +241,7 @@ def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMot
                 placed = np.einsum("fab,fb->fa", turn, placed)
             placed = placed + (values[:, columns] if columns is not None else offset)
         trans[:, 0] = placed
+    turns = _still_turns(plan, values, removed, trans) if plan.chains else {}
     before_rot = before_trans = None
     if plan.chains:
         identity = rotations.identity((num_frames,))  # a removed joint without rotation channels
@@ -234,7 +249,33 @@ def kept_motion(plan: RigPlan, values: np.ndarray, frame_time: float) -> KeptMot
         for k, chain in plan.chains:  # nearest first: L' = L_far @ ... @ L_near @ L_j
             for a in chain:
                 rot[:, k] = removed.get(a, identity) @ rot[:, k]
-    return KeptMotion(Motion(rot, trans, float(frame_time)), before_rot, before_trans)
+    return KeptMotion(Motion(rot, trans, float(frame_time)), before_rot, before_trans, turns)
+
+
+def _still_turns(plan: RigPlan, values: np.ndarray, removed: dict, trans: np.ndarray) -> dict[int, np.ndarray]:
+    """:func:`pipeline.policy.still_turns` of the file: kept position -> exact offset for each kept
+    joint (not the root) below still, turned removed joints; ``trans`` gets those offsets."""
+    out = {}
+    for k, chain in plan.chains:
+        if k == 0 or not any(a in removed and np.abs(removed[a] - np.eye(3)).max() > TURNED for a in chain):
+            continue
+        j = int(plan.kept_sub[k])
+        chain_values = [(removed.get(a, rotations.identity((len(values),))), _translation(plan, values, a))
+                        for a in chain]
+        offset = still_turned_offset(_translation(plan, values, j), chain_values)
+        if offset is not None:
+            out[k] = offset
+            trans[:, k] = offset
+    return out
+
+
+def _translation(plan: RigPlan, values: np.ndarray, sub_index: int) -> np.ndarray:
+    """(F, 3) a joint's own translation: its position channels' values, else its rest offset."""
+    _, _, pos_k = channel_layout(plan.sub_skel.channels[sub_index])
+    if not pos_k:
+        return np.broadcast_to(plan.sub_skel.offsets[sub_index], (len(values), 3))
+    first = int(plan.first_columns[int(plan.needed[sub_index])])
+    return values[:, [first + c for c in pos_k]]
 
 
 def _before(plan: RigPlan, values: np.ndarray, rot: np.ndarray, removed: dict, identity: np.ndarray):

@@ -160,8 +160,73 @@ def reduce_skeleton(skeleton: Skeleton, kept: np.ndarray) -> Skeleton:
     )
 
 
-def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton) -> Motion:
-    """The motion on ``reduced``: removed ancestors' rotations composed into each kept joint."""
+#: A removed joint whose local rotation is further than this from the identity (largest matrix entry)
+#: in some frame turns its kept children; one that differs between frames by no more than this
+#: stands still (an exporter's constant rest-frame rotation, as a MotionBuilder layout's ``Pelvis``).
+TURNED = 1e-6
+
+
+def still_turned_offset(own: np.ndarray, removed) -> np.ndarray | None:
+    """(3,) the exact offset of a kept joint below removed joints that all stand still and one of
+    which is turned (:data:`TURNED`): ``own`` (F, 3) the kept joint's translation, ``removed`` its
+    removed ancestors nearest first as ((F, 3, 3) local rotations, (F, 3) translations). FK through
+    them puts the joint at ``t_n + R_n (... (t_1 + R_1 own))`` from its kept parent, which is then one
+    constant; None where nothing is turned or something moves (the removal is then the usual sum of
+    offsets, exact only for unturned joints; ``policy_fk_error`` reports the rest)."""
+    if not any(np.abs(rotation - np.eye(3)).max() > TURNED for rotation, _ in removed):
+        return None
+    if any(np.ptp(rotation, axis=0).max() > TURNED for rotation, _ in removed):
+        return None
+    placed = np.asarray(own, dtype=np.float64)
+    for rotation, translation in removed:
+        placed = np.einsum("fab,fb->fa", rotation, placed) + translation
+    scale = max(1.0, float(np.abs(placed).max()))
+    if np.ptp(placed, axis=0).max() > TURNED * scale:
+        return None
+    return placed[0].copy()
+
+
+def still_turns(skeleton: Skeleton, motion: Motion, kept: np.ndarray) -> dict[int, np.ndarray]:
+    """Kept position -> its exact offset (:func:`still_turned_offset`), for each kept joint below
+    still, turned removed joints; empty for every rig whose removed joints rest at the identity (as
+    Mixamo's and CMU's do)."""
+    kept_set = set(int(j) for j in kept)
+    out = {}
+    for k, j in enumerate(int(j) for j in kept):
+        if k == 0:
+            continue  # a new root below removed joints: reduce_motion places it exactly
+        chain, a = [], int(skeleton.parents[j])
+        while a >= 0 and a not in kept_set:
+            chain.append(a)
+            a = int(skeleton.parents[a])
+        if not chain:
+            continue
+        offset = still_turned_offset(motion.translations[:, j],
+                                     [(motion.rotations[:, r], motion.translations[:, r]) for r in chain])
+        if offset is not None:
+            out[k] = offset
+    return out
+
+
+def reduce(skeleton: Skeleton, motion: Motion | None, kept: np.ndarray) -> tuple[Skeleton, Motion | None]:
+    """The skeleton and motion of the ``kept`` joints: :func:`reduce_skeleton`, its offsets below
+    still, turned removed joints made exact (:func:`still_turns`, when a motion is given), and
+    :func:`reduce_motion`."""
+    reduced = reduce_skeleton(skeleton, kept)
+    if motion is None:
+        return reduced, None
+    turns = still_turns(skeleton, motion, kept)
+    if turns:
+        reduced = reduced.copy()
+        for k, offset in turns.items():
+            reduced.offsets[k] = offset
+    return reduced, reduce_motion(skeleton, motion, kept, reduced, turns)
+
+
+def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced: Skeleton,
+                  turns: dict[int, np.ndarray] | None = None) -> Motion:
+    """The motion on ``reduced``: removed ancestors' rotations composed into each kept joint;
+    ``turns`` (:func:`still_turns`): kept positions whose translation is that exact offset."""
     kept_set = set(int(j) for j in kept)
     rot = motion.rotations[:, np.asarray(kept, dtype=np.int64)]  # an index array: a copy
     trans = np.broadcast_to(reduced.offsets, (motion.num_frames, len(kept), 3)).copy()
@@ -181,6 +246,8 @@ def reduce_motion(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduced:
             for removed in chain:
                 placed = np.einsum("fab,fb->fa", motion.rotations[:, removed], placed) + motion.translations[:, removed]
             trans[:, 0] = placed
+    for k, offset in (turns or {}).items():
+        trans[:, k] = offset
     return Motion(rot, trans, motion.frame_time)
 
 
@@ -240,6 +307,5 @@ def removal_fk_error(skeleton: Skeleton, motion: Motion, kept: np.ndarray, reduc
 def apply_policy(skeleton: Skeleton, motion: Motion | None, policy: JointPolicy):
     """Apply ``policy``. Returns (reduced skeleton, reduced motion or None, kept indices)."""
     kept = select_joints(skeleton, policy)
-    reduced = reduce_skeleton(skeleton, kept)
-    reduced_motion = reduce_motion(skeleton, motion, kept, reduced) if motion is not None else None
+    reduced, reduced_motion = reduce(skeleton, motion, kept)
     return reduced, reduced_motion, kept

@@ -7,7 +7,7 @@ import numpy as np
 from .features import skeleton_height
 from .groups import GroupingError, name_groups
 from .joint_words import GROUP_NAMES
-from .policy import reduce_motion, reduce_skeleton
+from .policy import reduce, reduce_skeleton
 from .rig import Rig, rest_root_height, stands_at_rest
 from .roles import find_roles
 from .skeleton import Motion, Skeleton
@@ -115,7 +115,7 @@ def describe_rig(skeleton: Skeleton, motion: Motion | None = None) -> dict:
         if motion is not None and not stands_at_rest(reduced):  # the bind pose from the frames, as ingest
             from .bind import bind_rotations, bound_skeleton
 
-            reduced_motion = reduce_motion(skeleton, motion, kept, reduced)
+            reduced, reduced_motion = reduce(skeleton, motion, kept)
             bind = bind_rotations(reduced, reduced_motion.rotations, reduced_motion.translations)
             root_height = rest_root_height(bound_skeleton(reduced, bind))
         else:

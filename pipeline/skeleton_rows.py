@@ -23,23 +23,27 @@ def skeleton_row(character, variant, base, source_path, sha, kept_skel: Skeleton
 
 
 def bound_row(plan, character: str, path: str, sha: str, skeleton: Skeleton, motion, positions,
-              bound_rows: dict | None, bind_frame: int | None = None) -> tuple[dict, str | None]:
+              bound_rows: dict | None, bind_frame: int | None = None,
+              kept_skel: Skeleton | None = None) -> tuple[dict, str | None]:
     """(the skeleton row, why no bind pose could be taken or None) of a file whose rig takes its bind
     pose from the frames (:mod:`pipeline.bind`: its rest pose is no pose, or ``bind_frame`` is given).
     Only the row of a character's first file counts (the driver keeps it; later files' rows are
     checked on their offsets alone), so within one run's ``bound_rows`` (a chunk's, or the serial
     run's) the bind is taken once per rig and character and later files get that row with their own
-    path and hash. A file in which the body never stands gets a NaN root height and the reason."""
+    path and hash. A file in which the body never stands gets a NaN root height and the reason.
+    ``kept_skel``: the file's kept skeleton (default the plan's; a file's own offsets below still,
+    turned removed joints, pipeline.policy.still_turns)."""
     key = (id(plan), character)
     known = bound_rows.get(key) if bound_rows is not None else None
     if known is not None and known[0] is plan:
         return {**{k: list(v) if isinstance(v, list) else v for k, v in known[1].items()},
                 "source_path": path, "source_sha256": sha}, None
+    kept_skel = plan.kept_skel if kept_skel is None else kept_skel
     try:
-        row = skeleton_row(character, "", "", path, sha, plan.kept_skel, plan.kept_index, skeleton, plan.groups,
+        row = skeleton_row(character, "", "", path, sha, kept_skel, plan.kept_index, skeleton, plan.groups,
                            motion=motion, positions=positions, bind_frame=bind_frame)
     except BodyFrameError as error:  # the body never stands here: another file must define the rig
-        return skeleton_row(character, "", "", path, sha, plan.kept_skel, plan.kept_index, skeleton, plan.groups,
+        return skeleton_row(character, "", "", path, sha, kept_skel, plan.kept_index, skeleton, plan.groups,
                             root_height=float("nan")), str(error)
     if bound_rows is not None:
         bound_rows[key] = (plan, row)

@@ -31,11 +31,12 @@ BUILTIN_CLIPS = {"Walk": dict(speed=1.0, turn=0.0), "Turn Walk": dict(speed=0.8,
 
 
 def humanoid_skeleton(scale: float = 1.0, limb_scale: float = 1.0, namespace: str = "", fingers: bool = True,
-                      accessories: bool = True, spine_joints: int = 3) -> Skeleton:
+                      accessories: bool = True, spine_joints: int = 3, pelvis: bool = False) -> Skeleton:
     """A Y-up humanoid in T-pose, centimetres, Mixamo joint names.
 
     ``spine_joints`` Spine, Spine1, ...; fingers add LeftHandIndex1..2 (removed by
-    the mixamo policy); accessories add a Pelvis-free ``Hat`` and ``LeftSleeve``.
+    the mixamo policy); accessories add a Pelvis-free ``Hat`` and ``LeftSleeve``; ``pelvis`` puts a
+    ``Pelvis`` joint between the hips and the thighs (as BigVegas's rig has; the policies remove it).
     """
     names, parents, offsets, channels = [], [], [], []
 
@@ -66,8 +67,9 @@ def humanoid_skeleton(scale: float = 1.0, limb_scale: float = 1.0, namespace: st
             add(f"{side}HandIndex2", index1, [sign * 3, 0, 0])
         if accessories and side == "Left":
             add(f"{side}Sleeve", forearm, [sign * 10, -3, 0])
+    legs_from = add("Pelvis", hips, [0, -1, 0]) if pelvis else hips
     for side, sign in (("Left", 1), ("Right", -1)):
-        upleg = add(f"{side}UpLeg", hips, [sign * 9, -6, 0])
+        upleg = add(f"{side}UpLeg", legs_from, [sign * 9, -6 + (1 if pelvis else 0), 0])
         leg = add(f"{side}Leg", upleg, [0, -42 * limb_scale, 0])
         foot = add(f"{side}Foot", leg, [0, -40 * limb_scale, -2])
         toe = add(f"{side}ToeBase", foot, [0, -7, 12])

@@ -25,7 +25,7 @@ from typing import Iterable
 from .bvh import BvhError, parse_bvh_bytes
 from .dataset import Dataset, DatasetError, open_dataset
 from .groups import GroupingError, body_part_groups
-from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict, reduce_motion, reduce_skeleton
+from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict, reduce
 from .world import without_floor_joints
 from .rig import Rig
 from .shards import sha256_bytes
@@ -69,8 +69,8 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
         kept, kept_motion, kept_index = apply_policy(skeleton, motion, chosen)
         body = without_floor_joints(skeleton, kept_index, kept)
         if len(body) < len(kept_index):  # the body's root is the pelvis, as ingest keeps it
-            kept_index, kept = body, reduce_skeleton(skeleton, body)
-            kept_motion = reduce_motion(skeleton, motion, kept_index, kept)
+            kept_index = body
+            kept, kept_motion = reduce(skeleton, motion, kept_index)
         # the frames give a rig whose rest pose is no pose its bind pose (pipeline.bind)
         return Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
                                   source_path=source, source_sha256=sha256_bytes(data), origin=source,

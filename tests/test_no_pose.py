@@ -137,8 +137,8 @@ def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
             clip_error(positions, truth[row["clip"]], height))
     base = np.mean(errors[("Robo", "Stretch")])
     for key, values in errors.items():
-        # the bind is a walking frame straightened, not the T-pose the ground truth was made on:
-        # close to the unmodified pair, not equal (measured on real clips: benchmarks/world_conventions.py)
+        # the bind is the motion's mean pose stood square, not the T-pose the ground truth was made
+        # on: close to the unmodified pair, not equal (measured on real clips: benchmarks/world_conventions.py)
         assert np.mean(values) <= max(5 * base, 2e-4), (key, np.mean(values), base)
     # export writes the no-pose target back in its own layout: FK of the file = the result's positions
     from pipeline.export import export_results
@@ -312,3 +312,51 @@ def test_the_bind_of_a_rolling_pelvis_is_the_t_pose():
             continue
         angle = np.degrees(np.arccos(np.clip(want @ have / np.linalg.norm(want) / np.linalg.norm(have), -1, 1)))
         assert angle < 4.0, f"{plain.skeleton.names[j]}: {angle:.1f} degrees off the T-pose"
+
+
+def test_a_removed_joint_turned_by_the_layout_keeps_its_children_exact(tmp_path):
+    """A ``Pelvis`` between the hips and the thighs, which the policies remove: in the layout with no
+    rest pose it carries a constant rest-frame rotation, so the thighs' offsets are that rotation
+    applied to theirs. Ingest and file targets fold it in exactly (no FK error, the thighs where the
+    original's are); before, the thighs sat up to a pelvis width off."""
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.policy import apply_policy, load_policy, removal_fk_error
+    from pipeline.targets import target_from_any_bvh
+
+    skeleton = humanoid_skeleton(fingers=False, accessories=False, pelvis=True)
+    motion = procedural_motion(skeleton, frames=48)
+    lined, lined_motion = no_pose_layout(skeleton, motion, "still", twist_seed=4)
+    kept, kept_motion, kept_index = apply_policy(lined, lined_motion, load_policy("auto"))
+    assert "Pelvis" not in kept.names and "Pelvis" in lined.names
+    assert removal_fk_error(lined, lined_motion, kept_index, kept, kept_motion) < 1e-6
+    for folder, rig in (("Plain", (skeleton, motion)), ("Lined", (lined, lined_motion))):
+        (tmp_path / "lib" / folder).mkdir(parents=True)
+        write_bvh(tmp_path / "lib" / folder / "Walk.bvh", *rig)
+    summary = ingest([tmp_path / "lib"], tmp_path / "dataset", load_policy("auto"))
+    assert summary.rejects_written == 0
+    dataset = open_dataset(tmp_path / "dataset")
+    clips = {c.character: c for c in dataset.iter_clips(None, None, columns=["positions"])}
+    table = dataset.clip_table().set_index("character")
+    assert table.loc["Lined", "policy_fk_error"] < 1e-5
+    np.testing.assert_allclose(clips["Lined"].positions, clips["Plain"].positions, atol=1e-4)
+    plain, lined_rig = dataset.character("Plain"), dataset.character("Lined")
+    assert lined_rig.height == pytest.approx(plain.height, rel=1e-6)
+    target = target_from_any_bvh(tmp_path / "lib" / "Lined" / "Walk.bvh", load_policy("auto"))
+    np.testing.assert_allclose(np.linalg.norm(target.skeleton.offsets, axis=1),
+                               np.linalg.norm(plain.skeleton.offsets, axis=1), atol=1e-5)
+    # retargeted onto that file and exported in its own layout (the Pelvis turned back): FK of the
+    # file is the result's positions
+    from palum.retarget import retarget_library
+    from pipeline.export import export_results
+    from pipeline.results import read_results, result_arrays
+
+    retarget_library(tmp_path / "dataset", [str(tmp_path / "lib" / "Lined" / "Walk.bvh")], tmp_path / "out",
+                     characters=["Plain"], method="copy")
+    (row,) = list(read_results(tmp_path / "out"))
+    assert row["status"] == "ok", row["error"]
+    (path,) = export_results(tmp_path / "out", tmp_path / "bvh")
+    exported_skeleton, exported_motion = read_bvh(path)
+    assert exported_skeleton.names == lined.names
+    exported = global_positions(exported_skeleton, exported_motion)[:, target.kept_index]
+    np.testing.assert_allclose(exported, result_arrays(row)[2].astype(np.float64), atol=1e-3)

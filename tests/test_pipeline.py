@@ -61,11 +61,12 @@ def test_removal_is_exact_when_removed_joints_do_not_rotate():
 
 
 def test_removal_of_a_rotating_joint_keeps_global_rotations_and_reports_the_error():
-    # Hips -> Pelvis (removed, rotates 30 deg about Z) -> Spine -> Neck.
+    # Hips -> Pelvis (removed, rotates 0..30 deg about Z over the frames) -> Spine -> Neck.
     from pipeline.skeleton import forward_kinematics
     skel = chain(["Hips", "Pelvis", "Spine", "Neck"], [[0, 0, 0], [0, 0, 0], [0, 10, 0], [0, 10, 0]])
     motion = rest_motion(skel, 5)
-    motion.rotations[:, 1] = euler_to_matrix(np.array([0.0, 0.0, 30.0]), "XYZ")
+    for f, degrees in enumerate(np.linspace(0.0, 30.0, 5)):
+        motion.rotations[f, 1] = euler_to_matrix(np.array([0.0, 0.0, degrees]), "XYZ")
     reduced, reduced_motion, kept = apply_policy(skel, motion, MIXAMO)
     assert reduced.stripped_names == ["Hips", "Spine", "Neck"]
     np.testing.assert_allclose(reduced.offsets[1], [0, 10, 0])
@@ -78,6 +79,17 @@ def test_removal_of_a_rotating_joint_keeps_global_rotations_and_reports_the_erro
     after = motion_positions(reduced, reduced_motion)
     assert error == pytest.approx(np.abs(before - after).max())
     assert error == pytest.approx(10 * np.sin(np.deg2rad(30)))  # x of the rotated spine offset
+
+
+def test_removal_of_a_joint_turned_but_still_is_exact():
+    # The same pelvis turned 30 deg in every frame (an exporter's constant rest-frame rotation): its
+    # turn folds into Spine's offset (pipeline.policy.still_turns), so FK is exact.
+    skel = chain(["Hips", "Pelvis", "Spine", "Neck"], [[0, 0, 0], [0, 0, 0], [0, 10, 0], [0, 10, 0]])
+    motion = rest_motion(skel, 5)
+    motion.rotations[:, 1] = euler_to_matrix(np.array([0.0, 0.0, 30.0]), "XYZ")
+    reduced, reduced_motion, kept = apply_policy(skel, motion, MIXAMO)
+    np.testing.assert_allclose(reduced.offsets[1], [-10 * np.sin(np.deg2rad(30)), 10 * np.cos(np.deg2rad(30)), 0])
+    assert removal_fk_error(skel, motion, kept, reduced, reduced_motion) < 1e-12
 
 
 def test_policy_file_format(tmp_path):
