@@ -36,7 +36,8 @@ def format_table(report) -> str:
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Retargeting worker processes (a local Dask cluster when > 1).")
 @click.option("--limit-pairs", type=click.IntRange(min=1), default=None,
-              help="Evaluate at most N pairs, taken round-robin over the scenario x kind cells (smoke runs).")
+              help="Evaluate at most N pairs, stratified over the scenario x kind cells, characters and clips "
+                   "(smoke runs).")
 @click.option("--renders", type=click.IntRange(min=0), default=2, show_default=True,
               help="GIFs of the worst and best clips next to report.md (worst, best, 2nd worst, ...); 0 for none.")
 @click.option("--device", default="cpu", show_default=True, help="Device for the model: cpu, cuda or cuda:N.")

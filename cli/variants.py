@@ -14,7 +14,8 @@ import click
 @click.option("--out", required=True, type=click.Path(file_okay=False),
               help="Output folder: library/, dataset/, unmodified.json, <variant>.json, variants.json.")
 @click.option("--limit-pairs", type=click.IntRange(min=1), default=None,
-              help="Keep at most N pairs, round-robin over the scenario x kind cells (as evaluate --limit-pairs).")
+              help="Keep at most N pairs, stratified over the cells, characters and clips (as evaluate "
+                   "--limit-pairs).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Ingest worker processes.")
 def variants_command(dataset, spec, splits, out, limit_pairs, workers):

@@ -54,6 +54,7 @@ import pandas as pd
 
 from pipeline import results as results_folder
 from pipeline.dataset import Dataset, DatasetError, open_dataset
+from pipeline.pair_sampling import SAMPLE_SEED, sampling_note, stratified_indices
 from pipeline.results import (  # noqa: F401  (RESULT_SCHEMA, write_result_rows: also palum.evaluate.*)
     RESULT_SCHEMA, ResultsError, index_results, load_rows, recorded_method, write_result_rows,
 )
@@ -107,16 +108,15 @@ def manifest_excluded(manifest: SplitManifest | Mapping[str, Any]) -> pd.DataFra
     return pd.DataFrame(rows, columns=["scenario", "kind", *PAIR_KEY, "reason"])
 
 
-def limit_pairs(pairs: pd.DataFrame, limit: int | None) -> pd.DataFrame:
-    """At most ``limit`` pairs, taken round-robin over the (scenario, kind) cells in manifest order,
-    so a small limit still touches every cell."""
+def limit_pairs(pairs: pd.DataFrame, limit: int | None, seed: int = SAMPLE_SEED) -> pd.DataFrame:
+    """At most ``limit`` pairs, stratified over the (scenario, kind) cells and, within each, over the
+    character pairs, characters and clips (:func:`pipeline.pair_sampling.stratified_indices`, seeded,
+    deterministic), in manifest order; every pair, unchanged, without a limit."""
     if limit is None or limit >= len(pairs):
         return pairs.reset_index(drop=True)
-    rank = pairs.groupby(["scenario", "kind"], sort=False).cumcount()
-    cell = pairs["scenario"].map(SCENARIOS.index) * len(KINDS) + pairs["kind"].map(
-        lambda k: KINDS.index(k) if k in KINDS else len(KINDS))
-    order = pd.DataFrame({"rank": rank, "cell": cell}).sort_values(["rank", "cell"], kind="stable").index
-    return pairs.loc[order[:limit]].sort_index().reset_index(drop=True)
+    chosen = stratified_indices(list(zip(pairs["scenario"], pairs["kind"])), list(pairs["source_character"]),
+                                list(pairs["clip"]), list(pairs["target_character"]), limit, seed)
+    return pairs.iloc[chosen].reset_index(drop=True)
 
 
 def resolve_dataset(manifest: SplitManifest | Mapping[str, Any], dataset: str | os.PathLike | None,
@@ -405,7 +405,7 @@ class EvaluationReport:
 
 def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str | os.PathLike | None = None,
              checkpoint: str | os.PathLike | None = None, method: str = "both", workers: int = 1,
-             limit: int | None = None, renders: int = 2, render_frames: int | None = 120,
+             limit: int | None = None, seed: int = SAMPLE_SEED, renders: int = 2, render_frames: int | None = 120,
              options: EvalOptions = EvalOptions(), retarget: Callable[..., Any] | None = None,
              retarget_kwargs: Mapping[str, Any] | None = None,
              progress: Callable[[str], None] | None = None) -> EvaluationReport:
@@ -413,7 +413,8 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
 
     Writes OUT/results-<method>/ (resumable), OUT/pairs.parquet, OUT/character_pairs.parquet,
     OUT/metrics.json, OUT/report.md, OUT/table.png and ``renders`` GIFs (worst and best clips).
-    ``retarget`` replaces :func:`run_retarget` (same signature), e.g. in tests.
+    ``limit`` pairs (:func:`limit_pairs`, ``seed``) make a smoke run. ``retarget`` replaces
+    :func:`run_retarget` (same signature), e.g. in tests.
     """
     say = progress or (lambda _msg: None)
     methods = {"both": ["palum", "copy"], "palum": ["palum"], "copy": ["copy"]}.get(method)
@@ -445,9 +446,10 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
         notes.append(f"the split manifest was built from dataset id {recorded_id}, {dataset_path} has id "
                      f"{ds.dataset_id} (re-ingested?); pairs are scored by name")
     all_pairs = manifest_pairs(manifest)
-    pairs = limit_pairs(all_pairs, limit)
-    if limit is not None and len(pairs) < len(all_pairs):
-        notes.append(f"--limit-pairs {limit}: {len(pairs)} of {len(all_pairs)} pairs evaluated")
+    pairs = limit_pairs(all_pairs, limit, seed)
+    sampled = sampling_note(limit, seed) if len(pairs) < len(all_pairs) else None
+    if sampled:
+        notes.append(f"--limit-pairs {limit}: {len(pairs)} of {len(all_pairs)} pairs evaluated ({sampled})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -473,6 +475,7 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
                         dataset=ds, info={"splits": os.fspath(splits), "dataset": os.fspath(dataset_path),
                                           "checkpoint": os.fspath(checkpoint) if checkpoint else None,
                                           "checkpoint_id": ckpt_id, "limit_pairs": limit,
+                                          **({"pair_sampling": sampled} if sampled else {}),
                                           "palum_foot_lock": recorded.get("foot_lock"),
                                           "palum_t_pose": recorded.get("t_pose"),
                                           "palum_role_names": recorded.get("role_names")},

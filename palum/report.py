@@ -153,8 +153,8 @@ def report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, ex
     tables, the worst clips, the per-pair scores, the excluded pairs and the render files."""
     inputs = metrics["inputs"]
     lines = ["# Retargeting evaluation", ""]
-    for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs", "palum_foot_lock", "palum_t_pose",
-                "palum_role_names"):
+    for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs", "pair_sampling", "palum_foot_lock",
+                "palum_t_pose", "palum_role_names"):
         if inputs.get(key) is not None:
             lines.append(f"- {key.replace('_', ' ')}: `{inputs[key]}`")
     lines.append(f"- methods: {', '.join(metrics['methods'])} (copy = copy-rotation baseline)")

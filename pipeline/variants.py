@@ -17,8 +17,8 @@ What :func:`build_variants` writes into OUT::
     variants.json                              what was built and the ground-truth check
 
 The pairs are the manifest's evaluation pairs whose target is a test character (the uc+sm and
-uc+um cells), sources unchanged; ``limit`` keeps at most that many, round-robin over the
-(scenario, kind) cells as ``palum-batch evaluate --limit-pairs`` does. Every character, the
+uc+um cells), sources unchanged; ``limit`` keeps at most that many, stratified over the
+cells, characters and clips as ``palum-batch evaluate --limit-pairs`` does. Every character, the
 originals included, goes through the same write / ingest path, so ``unmodified.json`` scored on
 OUT/dataset is the like-for-like baseline of each variant. A variant's manifest keeps the
 original character's topology signature (renaming changes names, not the structure), so each
@@ -191,21 +191,16 @@ def apply_variant(skeleton, motion, variant: Variant):
 # Manifests
 
 
-def _round_robin(pairs: list[tuple[str, dict]], limit: int | None) -> list[tuple[str, dict]]:
-    """At most ``limit`` of ``pairs`` ((scenario, pair) in manifest order), round-robin over the
-    (scenario, kind) cells in scenario, then kind order (as ``palum.evaluate.limit_pairs``)."""
-    from .splits import KINDS, SCENARIOS
+def _limited(pairs: list[tuple[str, dict]], limit: int | None) -> list[tuple[str, dict]]:
+    """At most ``limit`` of ``pairs`` ((scenario, pair) in manifest order), stratified over the
+    cells, character pairs, characters and clips as ``palum.evaluate.limit_pairs`` does
+    (:func:`pipeline.pair_sampling.stratified_indices`)."""
+    from .pair_sampling import stratified_indices
 
-    if limit is None or limit >= len(pairs):
-        return pairs
-    rank, seen = [], {}
-    for scenario, pair in pairs:
-        cell = (scenario, pair["kind"])
-        rank.append(seen.get(cell, 0))
-        seen[cell] = rank[-1] + 1
-    order = sorted(range(len(pairs)), key=lambda i: (rank[i], SCENARIOS.index(pairs[i][0]),
-                                                     KINDS.index(pairs[i][1]["kind"])))
-    return [pairs[i] for i in sorted(order[:limit])]
+    chosen = stratified_indices([(s, p["kind"]) for s, p in pairs], [p["source_character"] for _, p in pairs],
+                                [p["source_clip"] for _, p in pairs], [p["target_character"] for _, p in pairs],
+                                limit)
+    return [pairs[i] for i in chosen]
 
 
 def target_test_pairs(manifest, limit: int | None = None) -> list[tuple[str, dict]]:
@@ -214,7 +209,7 @@ def target_test_pairs(manifest, limit: int | None = None) -> list[tuple[str, dic
 
     test = set(manifest.characters_test)
     pairs = [(s, dict(p)) for s in SCENARIOS for p in manifest.raw["scenarios"][s] if p["target_character"] in test]
-    return _round_robin(pairs, limit)
+    return _limited(pairs, limit)
 
 
 def variant_manifest(manifest, pairs: list[tuple[str, dict]], targets: dict[str, str], dataset_id: str,

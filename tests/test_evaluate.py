@@ -229,12 +229,27 @@ def test_table_layout_and_empty_cells_are_nan(tmp_path):
     assert report.table.equals(table)
 
 
-def test_limit_pairs_round_robin_over_cells(world):
+def test_limit_pairs_stratified_over_cells_and_characters(world):
     pairs = manifest_pairs(world["manifest"])
     cells = pairs.groupby(["scenario", "kind"]).ngroups
     picked = limit_pairs(pairs, cells)
     assert len(picked) == cells and picked.groupby(["scenario", "kind"]).ngroups == cells
     assert limit_pairs(pairs, None).equals(pairs)
+    # enough pairs per cell for its sources + targets: every character of every cell is taken
+    per_cell = pairs.groupby(["scenario", "kind"])
+    need = int((per_cell["source_character"].nunique() + per_cell["target_character"].nunique()).max())
+    picked = limit_pairs(pairs, min(need * cells, len(pairs) - 1))
+    for role in ("source_character", "target_character"):
+        assert picked.groupby(["scenario", "kind"])[role].agg(set).equals(per_cell[role].agg(set))
+
+
+def test_a_full_run_scores_every_pair_in_manifest_order(copy_run, world):
+    """No --limit-pairs: the pairs, their order and the inputs are what they were before sampling existed."""
+    pairs = manifest_pairs(world["manifest"])
+    scored = copy_run.scores[["scenario", "kind", "source_character", "clip", "target_character"]]
+    assert scored.reset_index(drop=True).equals(pairs)
+    assert "pair_sampling" not in copy_run.metrics["inputs"] and copy_run.metrics["inputs"]["limit_pairs"] is None
+    assert not [n for n in copy_run.metrics["notes"] if "--limit-pairs" in n]
 
 
 # ---------------------------------------------------------------------------- secondary metrics
@@ -353,6 +368,7 @@ def test_evaluate_cli_copy_end_to_end(world, tmp_path):
     assert "copy" in result.output and "wrote" in result.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert sum(metrics["evaluated_pairs"].values()) == 8
+    assert metrics["inputs"]["pair_sampling"].startswith("stratified")
     assert (out / "report.md").is_file() and (out / "table.png").is_file()
     again = CliRunner().invoke(evaluate_command, args)          # resumes: same results
     assert again.exit_code == 0, again.output
