@@ -37,7 +37,7 @@ def format_table(report) -> str:
               help="Retargeting worker processes (a local Dask cluster when > 1).")
 @click.option("--limit-pairs", type=click.IntRange(min=1), default=None,
               help="Evaluate at most N pairs, stratified over the scenario x kind cells, characters and clips "
-                   "(smoke runs).")
+                   "(smoke runs; the report gives each cell's standard error).")
 @click.option("--renders", type=click.IntRange(min=0), default=2, show_default=True,
               help="GIFs of the worst and best clips next to report.md (worst, best, 2nd worst, ...); 0 for none.")
 @click.option("--device", default="cpu", show_default=True, help="Device for the model: cpu, cuda or cuda:N.")
@@ -87,6 +87,9 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
     except OSError as error:
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}") from None
     click.echo(format_table(report))
+    from palum.report import confidence_text
+
+    click.echo("\n" + confidence_text(report.metrics))
     metrics = report.metrics
     for m in metrics["methods"]:
         click.echo(f"{m}: {metrics['evaluated_pairs'][m]} pairs scored, {metrics['failed_pairs'][m]} failed or missing")

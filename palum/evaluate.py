@@ -33,7 +33,9 @@ What the error table hides, reported beside it with the same averaging order:
   *predicted* foot's horizontal speed ``|P[t+1] - P[t]|_xz * fps / h``, in
   target heights per second. The ground truth's own sliding on the same
   frames is reported as the floor a perfect prediction reaches.
-- the **worst clips** (top 10 by error).
+- the **worst clips** (top 10 by error);
+- each cell's **standard error** and number of pairs, and whether copy - palum is beyond the
+  noise (:mod:`palum.confidence`), so a small ``--limit-pairs`` run says what it can tell.
 
 Pairs that cannot be scored (the retargeting failed, the row is missing, the
 frame or joint counts differ from the ground truth, non-finite positions) are
@@ -62,6 +64,7 @@ from pipeline.rig import Rig
 from pipeline.splits import KINDS, SCENARIOS, SplitError, SplitManifest, read_manifest
 
 from .checkpoint import checkpoint_id
+from .confidence import confidence_metrics
 from .metrics import (  # noqa: F401  (the kernels: also palum.evaluate.*)
     EvalOptions, clip_error, end_effector_joints, fk_positions, foot_contacts, foot_joints, foot_sliding,
 )
@@ -413,8 +416,9 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
 
     Writes OUT/results-<method>/ (resumable), OUT/pairs.parquet, OUT/character_pairs.parquet,
     OUT/metrics.json, OUT/report.md, OUT/table.png and ``renders`` GIFs (worst and best clips).
-    ``limit`` pairs (:func:`limit_pairs`, ``seed``) make a smoke run. ``retarget`` replaces
-    :func:`run_retarget` (same signature), e.g. in tests.
+    ``limit`` pairs (:func:`limit_pairs`, ``seed``) make a smoke run; the report gives each cell's
+    standard error (palum.confidence). ``retarget`` replaces :func:`run_retarget` (same signature),
+    e.g. in tests.
     """
     say = progress or (lambda _msg: None)
     methods = {"both": ["palum", "copy"], "palum": ["palum"], "copy": ["copy"]}.get(method)
@@ -449,7 +453,8 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
     pairs = limit_pairs(all_pairs, limit, seed)
     sampled = sampling_note(limit, seed) if len(pairs) < len(all_pairs) else None
     if sampled:
-        notes.append(f"--limit-pairs {limit}: {len(pairs)} of {len(all_pairs)} pairs evaluated ({sampled})")
+        notes.append(f"--limit-pairs {limit}: {len(pairs)} of {len(all_pairs)} pairs evaluated ({sampled}); "
+                     "see the confidence table for what so few pairs can tell")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -552,6 +557,7 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame,
         "worst_clips": [{k: nan_to_none(v) for k, v in r.items()} for r in worst.to_dict("records")],
         "renders": [{"file": p.name, **meta} for _, p, meta in render_files],
         "notes": notes,
+        **confidence_metrics(scores, methods),
     }
     files["metrics"] = out / "metrics.json"
     write_text(files["metrics"], json.dumps(metrics, indent=1, sort_keys=False, allow_nan=False) + "\n")

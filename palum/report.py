@@ -19,7 +19,8 @@ import pyarrow.parquet as pq
 from pipeline.splits import KINDS, SCENARIOS
 
 __all__ = ["COLUMNS", "PAPER_TABLE1", "nan_to_none", "table_json", "count_json", "format_value", "plot_table",
-           "write_parquet", "write_text", "report_markdown"]
+           "write_parquet", "write_text", "report_markdown", "confidence_rows", "confidence_text",
+           "confidence_summary"]
 
 COLUMNS = tuple(SCENARIOS) + ("mean",)
 
@@ -94,6 +95,67 @@ def _count_markdown(pairs: pd.DataFrame, clips: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _with_error(value, se, pairs) -> str:
+    if not pairs:
+        return "–"
+    text = format_value(value)
+    if se is not None:
+        text += f" ± {format_value(se)}"
+    return f"{text} (n={pairs})"
+
+
+def confidence_rows(metrics: Mapping) -> list[list[str]]:
+    """Header and one row per table column (kind, scenario | mean): each method's value ± its
+    standard error (n = pairs), and copy - palum ± its standard error with the verdict, from the
+    metrics.json dict (palum.confidence). Empty without the standard errors."""
+    if "standard_error" not in metrics:
+        return []
+    methods = list(metrics["methods"])
+    diff = metrics.get("difference")
+    rows = [["cell", *methods] + (["copy − palum", "verdict"] if diff else [])]
+    for k in KINDS:
+        for c in COLUMNS:
+            row = [f"{k} {c}"] + [_with_error(metrics["table"][m][k][c], metrics["standard_error"][m][k][c],
+                                              metrics["scored_pairs"][m][k][c]) for m in methods]
+            if diff:
+                row += [_with_error(diff["value"][k][c], diff["standard_error"][k][c], diff["pairs"][k][c]),
+                        diff["verdict"][k][c] or "–"]
+            rows.append(row)
+    return rows
+
+
+def confidence_text(metrics: Mapping) -> str:
+    """:func:`confidence_rows` as aligned text, then :func:`confidence_summary` (the CLI's second table)."""
+    rows = confidence_rows(metrics)
+    if not rows:
+        return ""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    left = {0, len(widths) - 1} if rows[0][-1] == "verdict" else {0}
+    lines = ["  ".join(r[i].ljust(widths[i]) if i in left else r[i].rjust(widths[i]) for i in range(len(r))).rstrip()
+             for r in rows]
+    summary = confidence_summary(metrics)
+    return "\n".join(lines + ([summary] if summary else []))
+
+
+def confidence_summary(metrics: Mapping) -> str | None:
+    """One sentence: in how many non-empty cells palum is ahead of copy, behind, or within the noise."""
+    diff = metrics.get("difference")
+    if not diff:
+        return None
+    verdicts = [diff["verdict"][k][c] for k in KINDS for c in COLUMNS if diff["verdict"][k][c]]
+    counts = {v: verdicts.count(v) for v in dict.fromkeys(verdicts)}
+    z = metrics.get("confidence", {}).get("noise_z", 2)
+    text = (f"copy − palum over {len(verdicts)} cells: "
+            + ", ".join(f"{v} in {n}" for v, n in counts.items())
+            + f" (within the noise: |copy − palum| < {z:g} standard errors)")
+    unsure = len(verdicts) - counts.get("palum ahead", 0) - counts.get("copy ahead", 0)
+    if unsure and metrics.get("inputs", {}).get("limit_pairs") is not None:
+        text += (f"; {unsure} cells cannot tell palum from copy at --limit-pairs "
+                 f"{metrics['inputs']['limit_pairs']}: their order is noise (a larger --limit-pairs or the full "
+                 "run settles it)")
+    return text + "."
+
+
 def plot_table(table: pd.DataFrame, path: str | os.PathLike, title: str = "Retargeting error (Table 1 layout)",
                paper: bool = True) -> Path:
     """Grouped bar chart of an :func:`error_table` (plus the paper's PALUM row); empty cells get no bar
@@ -154,7 +216,8 @@ def report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, ex
     inputs = metrics["inputs"]
     lines = ["# Retargeting evaluation", ""]
     for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs", "pair_sampling", "palum_foot_lock",
-                "palum_t_pose", "palum_role_names"):
+                "palum_t_pose",
+                "palum_role_names"):
         if inputs.get(key) is not None:
             lines.append(f"- {key.replace('_', ' ')}: `{inputs[key]}`")
     lines.append(f"- methods: {', '.join(metrics['methods'])} (copy = copy-rotation baseline)")
@@ -167,6 +230,18 @@ def report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, ex
               _markdown_table(tables["error"], pair_counts, paper=True), "",
               "Character pairs / clips each cell averages:", "",
               _count_markdown(pair_counts, clip_counts), ""]
+    confidence = confidence_rows(metrics)
+    if confidence:
+        lines += ["### Confidence", "",
+                  "Each cell's value ± its standard error (n = pairs scored), the pairs taken as independent "
+                  "draws (pairs sharing a clip or a character are not, so read it as the size of the noise). "
+                  "copy − palum is paired: the same pairs, both methods.", "",
+                  "| " + " | ".join(confidence[0]) + " |",
+                  "|---|" + "---:|" * (len(confidence[0]) - 1 - (confidence[0][-1] == "verdict"))
+                  + ("---|" if confidence[0][-1] == "verdict" else "")]
+        lines += ["| " + " | ".join(r) + " |" for r in confidence[1:]]
+        summary = confidence_summary(metrics)
+        lines += ["", summary, ""] if summary else [""]
     exc_by = metrics["excluded_pairs_by_scenario"]
     lines.append(f"Excluded pairs (from the split manifest: frame counts differ, or a character and its own "
                  f"split variant): {metrics['excluded_pairs']} ({', '.join(f'{s}: {n}' for s, n in exc_by.items())}).")

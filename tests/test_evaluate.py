@@ -250,6 +250,8 @@ def test_a_full_run_scores_every_pair_in_manifest_order(copy_run, world):
     assert scored.reset_index(drop=True).equals(pairs)
     assert "pair_sampling" not in copy_run.metrics["inputs"] and copy_run.metrics["inputs"]["limit_pairs"] is None
     assert not [n for n in copy_run.metrics["notes"] if "--limit-pairs" in n]
+    assert copy_run.metrics["scored_pairs"]["copy"]["intra"]["mean"] == copy_run.metrics["evaluated_pairs"]["copy"] - \
+        copy_run.metrics["scored_pairs"]["copy"]["cross"]["mean"]
 
 
 # ---------------------------------------------------------------------------- secondary metrics
@@ -368,6 +370,7 @@ def test_evaluate_cli_copy_end_to_end(world, tmp_path):
     assert "copy" in result.output and "wrote" in result.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert sum(metrics["evaluated_pairs"].values()) == 8
+    assert "(n=1)" in result.output and "(n=4)" in result.output    # 8 pairs over 8 cells: no standard error
     assert metrics["inputs"]["pair_sampling"].startswith("stratified")
     assert (out / "report.md").is_file() and (out / "table.png").is_file()
     again = CliRunner().invoke(evaluate_command, args)          # resumes: same results
