@@ -20,6 +20,9 @@ rotated target. A variant's ratio is its error over the unmodified pair's, on th
 
     python benchmarks/world_conventions.py --library ../mixamo-unpacked --clips 8
 
+``--from-raw`` rewrites the variants from the library's own files instead (every joint, as
+``palum-batch repose`` on a user's file would: fingers, accessories, BigVegas's ``Pelvis``).
+
 ``--root-height-check`` then retargets with copy onto each rest-none target a second time, its
 root height replaced by the unmodified target's, and prints both root heights and that ratio: how
 much of the rest-none gap is the root height read off the bind pose.
@@ -61,6 +64,9 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=None, choices=sorted(VARIANTS),
                         help="variants to measure (default: all)")
     parser.add_argument("--work", default=None, help="scratch folder (default: a temporary one, removed)")
+    parser.add_argument("--from-raw", action="store_true",
+                        help="rewrite the variants from the library's own files (every joint: fingers, accessories, "
+                             "a Pelvis between hips and thighs) instead of the ingested kept rigs")
     parser.add_argument("--root-height-check", action="store_true",
                         help="also rerun copy onto each rest-none target with the unmodified target's root height")
     args = parser.parse_args()
@@ -115,12 +121,18 @@ def main() -> None:
             write_bvh(lib / character / f"{clip.clip}.bvh", rig.skeleton, motion)
             if character == args.target and clip.clip == clips[0]:
                 write_bvh(targets / f"{args.target}.bvh", rig.skeleton, motion)
+            if args.from_raw:
+                from pipeline.bvh import read_bvh
+
+                raw_rig = read_bvh(library / character / f"{clip.clip}.bvh")
+            else:
+                raw_rig = (rig.skeleton, motion)
             for name in variants:
                 if character == args.source:
                     (lib / f"{args.source}@{name}").mkdir(exist_ok=True)
-                    write_bvh(lib / f"{args.source}@{name}" / f"{clip.clip}.bvh", *variant(rig.skeleton, motion, name))
+                    write_bvh(lib / f"{args.source}@{name}" / f"{clip.clip}.bvh", *variant(*raw_rig, name))
                 elif clip.clip == clips[0]:
-                    write_bvh(targets / f"{args.target}@{name}.bvh", *variant(rig.skeleton, motion, name))
+                    write_bvh(targets / f"{args.target}@{name}.bvh", *variant(*raw_rig, name))
     dataset_dir = work / "dataset"
     if not (dataset_dir / "manifest.json").exists():
         ingest([lib], dataset_dir, load_policy("auto"), workers=1)

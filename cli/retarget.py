@@ -41,9 +41,14 @@ def _split_names(values) -> list[str] | None:
 @click.option("--encoder", default=None, metavar="SPEC",
               help="Name encoder spec, only needed when the checkpoint's encoder was a local T5 directory "
                    "(t5:/path/to/dir) and target joint names are not in the dataset's name cache.")
+@click.option("--bind-frame", type=click.IntRange(min=0), default=None, metavar="N",
+              help="Take each --to FILE.bvh target's bind pose from the file's own frame N (0 is the first), "
+                   "for files that start with a T-pose calibration frame. Default: a rig whose rest pose is "
+                   "a stance uses it; one whose rest pose is no pose (MotionBuilder layout) takes its "
+                   "motion's mean pose, stood square (README, World conventions).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, foot_lock, t_pose,
-                     role_names, workers, scheduler, batch_clips, device, encoder, quiet):
+                     role_names, workers, scheduler, batch_clips, device, encoder, bind_frame, quiet):
     """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
@@ -85,7 +90,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
                                    characters=_split_names(characters), clips_glob=clips_glob, workers=workers,
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
-                                   t_pose=t_pose, role_names=role_names)
+                                   t_pose=t_pose, role_names=role_names, bind_frame=bind_frame)
     except (RetargetError, DatasetError, NameEmbeddingError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept

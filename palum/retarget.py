@@ -196,11 +196,11 @@ def _prepare_model(dataset: Dataset, checkpoint: str | Path | None, device: str,
 
 
 def _targets_and_embeddings(targets: Iterable[str | Path], dataset: Dataset, method: str, setup: _ModelSetup,
-                            encoder: str | None, use_role_names: bool = False
+                            encoder: str | None, use_role_names: bool = False, bind_frame: int | None = None
                             ) -> tuple[list[Rig], dict[str, np.ndarray]]:
     """The target rigs, and each one's (J, E) name embeddings (palum; none for the copy baseline)."""
     try:
-        rigs = resolve_targets(list(targets), dataset)
+        rigs = resolve_targets(list(targets), dataset, bind_frame=bind_frame)
     except TargetError as error:
         raise RetargetError(str(error)) from None
     embeddings = (target_name_embeddings(rigs, dataset, setup.encoder_id, setup.name_dim, encoder, use_role_names)
@@ -297,7 +297,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                      scheduler: str | None = None, batch_clips: int = 16, device: str = "cpu",
                      progress: Callable[[TaskReport | None, RetargetProgress], None] | None = None,
                      encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True,
-                     t_pose: bool = True, role_names: bool = True) -> dict:
+                     t_pose: bool = True, role_names: bool = True, bind_frame: int | None = None) -> dict:
     """Retarget the selected clips of ``motions_dataset`` onto ``targets``; write RESULTS at ``out``.
 
     ``targets``: character names of the dataset, BVH files or folders (pipeline.targets).
@@ -314,6 +314,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     (palum.rest_pose); Mixamo rigs are untouched either way. ``role_names`` (palum only): each
     role joint is embedded under its Mixamo name (pipeline.roles.role_names: UE5 ``thigh_l`` and
     Rigify ``DEF-thigh.L`` read as ``LeftUpLeg``); Mixamo rigs' names are unchanged either way.
+    ``bind_frame``: each ``--to FILE.bvh`` target's bind pose from the file's own frame N (a T-pose
+    calibration frame; pipeline.targets.target_from_bvh).
     Returns a summary dict (counts, error rows, model loads per worker process, timings).
     """
     started = time.perf_counter()
@@ -324,7 +326,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     # ---- the model, the targets and the plan
     setup = _prepare_model(dataset, checkpoint, device, in_process, encoder) if method == "palum" else _ModelSetup()
     rigs, target_name_emb = _targets_and_embeddings(targets, dataset, method, setup, encoder,
-                                                    use_role_names=role_names and method == "palum")
+                                                    use_role_names=role_names and method == "palum",
+                                                    bind_frame=bind_frame)
     rows, by_key = select_rows(dataset, rigs, characters, clips_glob, pairs)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)

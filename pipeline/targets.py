@@ -50,10 +50,12 @@ def _target_error(path: Path, error: Exception) -> str:
 
 
 def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None,
-                    fallback: JointPolicy | None = None) -> Rig:
-    """A target from a BVH file's hierarchy (the motion is read and ignored), read once. A rig
-    ``policy`` cannot read is read with ``fallback`` when given; only when both fail is it an error,
-    with both reasons."""
+                    fallback: JointPolicy | None = None, bind_frame: int | None = None) -> Rig:
+    """A target from a BVH file's hierarchy, read once (its motion matters only to a rig whose rest
+    pose is no pose, whose bind pose it gives, pipeline.bind). A rig ``policy`` cannot read is read
+    with ``fallback`` when given; only when both fail is it an error, with both reasons.
+    ``bind_frame``: take the bind pose from the file's own frame N (a T-pose calibration frame),
+    whatever its rest pose, as ``ingest --bind-frame`` does."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -74,7 +76,7 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
         # the frames give a rig whose rest pose is no pose its bind pose (pipeline.bind)
         return Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
                                   source_path=source, source_sha256=sha256_bytes(data), origin=source,
-                                  motion=kept_motion)
+                                  motion=kept_motion, bind_frame=bind_frame)
 
     try:
         return rig_with(policy)
@@ -88,7 +90,7 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
                               f"either: {_target_error(path, second)}") from None
 
 
-def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> Rig:
+def target_from_any_bvh(path: str | Path, policy: JointPolicy, bind_frame: int | None = None) -> Rig:
     """:func:`target_from_bvh` taking the body by roles (the automatic role policy, pipeline.roles:
     any naming convention, and no accessory chain named like a body part, such as a ``HeadHair###``
     chain under the head that the ``mixamo`` policy's name match would keep), falling back to
@@ -98,7 +100,8 @@ def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> Rig:
     from .roles import RolePolicy
 
     auto = load_policy("auto")
-    return target_from_bvh(path, auto, fallback=None if isinstance(policy, RolePolicy) else policy)
+    return target_from_bvh(path, auto, fallback=None if isinstance(policy, RolePolicy) else policy,
+                           bind_frame=bind_frame)
 
 
 def _bvh_files(folder: Path) -> list[Path]:
@@ -106,12 +109,13 @@ def _bvh_files(folder: Path) -> list[Path]:
 
 
 def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path | None = None,
-                    policy: JointPolicy | None = None) -> list[Rig]:
+                    policy: JointPolicy | None = None, bind_frame: int | None = None) -> list[Rig]:
     """Targets for ``specs`` (character names of ``dataset``, BVH files, folders of BVH files), in order.
 
     ``policy`` defaults to the dataset's; a BVH file it cannot read is read with the automatic role
     policy (:func:`target_from_any_bvh`). A name that is both a dataset character and an existing
-    path means the character. Two targets with one name are an error.
+    path means the character. Two targets with one name are an error. ``bind_frame``: every file
+    target's bind pose from its own frame N (:func:`target_from_bvh`); dataset characters keep theirs.
     """
     if dataset is not None and not isinstance(dataset, Dataset):
         dataset = open_dataset(dataset)
@@ -131,9 +135,9 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
             files = _bvh_files(path)
             if not files:
                 raise TargetError(f"target folder {path} holds no .bvh files")
-            out.extend(target_from_any_bvh(f, policy) for f in files)
+            out.extend(target_from_any_bvh(f, policy, bind_frame) for f in files)
         elif path.is_file():
-            out.append(target_from_any_bvh(path, policy))
+            out.append(target_from_any_bvh(path, policy, bind_frame))
         else:
             where = f" of dataset {dataset.root}" if dataset is not None else ""
             raise TargetError(

@@ -246,6 +246,25 @@ def test_a_calibration_frame_gives_the_exact_t_pose(tmp_path):
     height = dataset.character("Stretch").height
     for key, positions in out.items():
         np.testing.assert_allclose(positions, out[("Robo", "Stretch")], atol=1e-5 * height, err_msg=str(key))
+    # the same file as a --to FILE.bvh target, with retarget --bind-frame 0: the same exact T-pose
+    target = lib / "Stretch@mb" / "Walk.bvh"
+    result = CliRunner().invoke(cli, ["retarget", "--motions", str(tmp_path / "ds"), "--characters", "Robo",
+                                      "--to", str(target), "--bind-frame", "0", "--method", "copy",
+                                      "--out", str(tmp_path / "out-file"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    (row,) = list(read_results(tmp_path / "out-file"))
+    np.testing.assert_allclose(result_arrays(row)[2], out[("Robo", "Stretch")], atol=1e-5 * height)
+    # without it, the file's mean pose is the bind: close, not exact
+    result = CliRunner().invoke(cli, ["retarget", "--motions", str(tmp_path / "ds"), "--characters", "Robo",
+                                      "--to", str(target), "--method", "copy", "--out", str(tmp_path / "out-mean"),
+                                      "--quiet"])
+    assert result.exit_code == 0, result.output
+    (row,) = list(read_results(tmp_path / "out-mean"))
+    assert np.abs(result_arrays(row)[2] - out[("Robo", "Stretch")]).max() > 1e-3 * height
+    bad = CliRunner().invoke(cli, ["retarget", "--motions", str(tmp_path / "ds"), "--characters", "Robo",
+                                   "--to", str(target), "--bind-frame", "100000", "--method", "copy",
+                                   "--out", str(tmp_path / "out-bad"), "--quiet"])
+    assert bad.exit_code == 1 and "bind frame 100000 is outside" in bad.output, bad.output
 
 
 def test_a_no_pose_rig_splits_san_style_with_its_bind(tmp_path):
