@@ -55,10 +55,9 @@ def demo_command(out, checkpoint, frames, fresh):
     library = write_example_library(out / "library", frames=frames)
     click.echo(f"1. wrote the example library: {library}")
     summary = ingest([library], out / "dataset", load_policy("mixamo"), split="san")
-    click.echo(f"2. ingested {summary.clips_written} new clips ({summary.files_skipped} already there), "
-               f"{summary.rejects_written} rejects, characters {', '.join(summary.characters)} -> {out / 'dataset'}")
+    click.echo(f"2. {ingested_line(summary)}, characters {', '.join(summary.characters)} -> {out / 'dataset'}")
     names = embed_dataset_names(out / "dataset", "builtin")
-    click.echo(f"3. embedded {names['names']} joint names with {names['encoder_id']}")
+    click.echo(f"3. {embedded_line(names)}")
     try:
         result = retarget_library(out / "dataset", ["Stretch"], out / "results", checkpoint=checkpoint,
                                   characters=["Robo"])
@@ -71,3 +70,24 @@ def demo_command(out, checkpoint, frames, fresh):
     gif, panels = render_addresses(f"{out / 'results'}::Stretch::Robo::Walk", out=out / "retarget.gif",
                                    dataset=out / "dataset")
     click.echo(f"6. rendered {' | '.join(p.title for p in panels)} -> {gif}")
+
+
+def _counted(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def ingested_line(summary) -> str:
+    """What the demo's ingest did: new clips from new files, and the files a re-run found ingested."""
+    new_files = summary.files_seen - summary.files_skipped
+    already = f", {_counted(summary.files_skipped, 'file')} already ingested" if summary.files_skipped else ""
+    return (f"ingested {_counted(summary.clips_written, 'new clip')} from {_counted(new_files, 'file')}{already}, "
+            f"{_counted(summary.rejects_written, 'reject')}")
+
+
+def embedded_line(names: dict) -> str:
+    """What the demo's embed-names did: names computed now, or all of them found in the cache."""
+    total, computed, encoder = names["names"], names["computed"], names["encoder_id"]
+    if computed == 0:
+        return f"all {_counted(total, 'joint name')} already embedded with {encoder} (cached)"
+    cached = f" ({names['cached']} already cached)" if names["cached"] else ""
+    return f"embedded {_counted(computed, 'joint name')} with {encoder}{cached}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from cli.palum_options import palum_output_options
+from cli.shared_options import shared
 from palum.options import EvalOptions
 
 
@@ -33,13 +34,12 @@ def format_table(report) -> str:
               help="Report directory, e.g. reports/small. A rerun with the same options resumes.")
 @click.option("--method", type=click.Choice(["both", "palum", "copy"]), default="both", show_default=True,
               help="palum: the model; copy: the copy-rotation baseline; both: side by side.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Retargeting worker processes (a local Dask cluster when > 1).")
+@shared("--workers", "Only the retargeting runs on them.")
 @click.option("--limit-pairs", type=click.IntRange(min=1), default=None,
               help="Evaluate at most N pairs, taken round-robin over the scenario x kind cells (smoke runs).")
 @click.option("--renders", type=click.IntRange(min=0), default=2, show_default=True,
               help="GIFs of the worst and best clips next to report.md (worst, best, 2nd worst, ...); 0 for none.")
-@click.option("--device", default="cpu", show_default=True, help="Device for the model: cpu, cuda or cuda:N.")
+@shared("--device")
 @palum_output_options
 @click.option("--contact-height", type=click.FloatRange(min=0), default=EvalOptions.contact_height,
               show_default=True, help="Foot contact: height above the foot's lowest point, in target heights.")

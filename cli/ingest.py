@@ -8,6 +8,7 @@ import time
 
 import click
 
+from cli.shared_options import shared
 from pipeline.options import builtin_policies
 
 EXIT_OK = 0
@@ -43,18 +44,15 @@ def _default_policy(out: str):
               help="Resample to this rate (60 -> 30 keeps every second frame); 0 keeps the native rate.")
 @click.option("--character-from", type=click.Choice(["folder", "file"]), default="folder", show_default=True,
               help="Take the character name from the clip's folder, or from the file name (one file per character).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Processes of a local Dask cluster; 1 runs in this process. From the command "
-                   "line the cluster costs about 0.5 s (importing Dask 0.24 s, start 0.1 s, close "
-                   "0.04 s, the workers' first files): on 2 cores, 2 workers ingest 2 Mixamo "
-                   "characters (216 files) 1.2x faster than 1, 6 characters 1.4x, and the work "
-                   "itself 1.5-1.6x (what a large library approaches).")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Address of an existing Dask scheduler (tcp://host:8786); overrides --workers.")
+@shared("--workers", "From the command line the cluster costs about 0.5 s (importing Dask 0.24 s, start "
+                     "0.1 s, close 0.04 s, the workers' first files): on 2 cores, 2 workers ingest 2 Mixamo "
+                     "characters (216 files) 1.2x faster than 1, 6 characters 1.4x, and the work itself "
+                     "1.5-1.6x (what a large library approaches).")
+@shared("--scheduler")
 @click.option("--strict", is_flag=True, help="Stop at the first rejected file.")
 @click.option("--shard-size", type=click.IntRange(min=1), default=64, show_default=True,
               help="Clips per Parquet shard.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@shared("--quiet")
 @click.option("--bind-frame", type=click.IntRange(min=0), default=None, metavar="N",
               help="Take every rig's bind pose from ingested frame N of the clip that defines its character "
                    "(0 for libraries whose files start with a calibration T-pose). Default: only rigs whose rest "
@@ -71,16 +69,18 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     dataset: a second one is refused while the first runs.
 
     \b
-    Exit status: 0 all files ingested; 3 some files rejected (listed by
-    `palum-batch inspect`); 4 --strict stopped at a rejected file; 1 the run
-    could not start or stopped (bad option, unreadable policy, dataset of other
-    options, no BVH file found, another process writing the dataset, a full disk).
+    Exit status: 0 every input file is a clip of the dataset; 3 some input
+    files are reject rows (listed by `palum-batch inspect`), whether this run
+    or an earlier one rejected them, so re-running the same command exits as
+    the first run did; 4 --strict stopped at a rejected file; 1 the run could
+    not start or stopped (bad option, unreadable policy, dataset of other
+    options, no BVH file found, another process writing the dataset, a full
+    disk). Archives (.tar.xz, .zip, ...) are skipped with a note: unpack them.
     """
-    from tqdm import tqdm
-
     from pipeline.dataset import DatasetError
     from pipeline.ingest import IngestError, ingest
     from pipeline.policy import PolicyError, load_policy
+    from pipeline.progress import progress_bar
 
     try:
         joint_policy = load_policy(policy) if policy is not None else _default_policy(out)
@@ -95,8 +95,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
         if quiet:
             return
         if bar is None:
-            bar = tqdm(total=summary.files_seen - summary.files_skipped, unit="file", desc="ingest",
-                       file=sys.stderr, dynamic_ncols=True)
+            bar = progress_bar(summary.files_seen - summary.files_skipped, "file", "ingest")
         bar.update(1)
         elapsed = max(time.perf_counter() - started, 1e-9)
         bar.set_postfix(clips_per_s=f"{summary.clips_written / elapsed:.1f}", rejects=summary.rejects_written)
@@ -114,20 +113,37 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
         if bar is not None:
             bar.close()
 
-    click.echo(f"{summary.dataset}: {summary.clips_written} clips written, {summary.rejects_written} rejected, "
-               f"{summary.files_skipped} already ingested, of {summary.files_seen} files "
-               f"({len(summary.characters)} characters, {summary.seconds:.1f}s)")
+    earlier = f" ({summary.rejects_earlier} of them rejects)" if summary.rejects_earlier else ""
+    click.echo(f"{summary.dataset}: {counted(summary.clips_written, 'clip')} written, {summary.rejects_written} "
+               f"rejected, {summary.files_skipped} already ingested{earlier}, of {counted(summary.files_seen, 'file')} "
+               f"({counted(len(summary.characters), 'character')}, {summary.seconds:.1f}s)")
+    for note in summary.notes:
+        click.echo(f"note: {note}", err=True)
     if summary.escaped_names:
         click.echo(f"note: {summary.escaped_names} file name(s) are not UTF-8; recorded with \\xNN escapes for "
                    "the undecodable bytes (clip and character names too)", err=True)
     if summary.stopped_early:
         click.echo("stopped at the first rejected file (--strict); `palum-batch inspect` lists it", err=True)
         sys.exit(EXIT_STRICT_STOP)
-    rejected = summary.rejects_written + summary.rejects_earlier
-    if rejected:
-        earlier = f" ({summary.rejects_earlier} by an earlier run)" if summary.rejects_earlier else ""
-        click.echo(f"{rejected} files rejected{earlier}; `palum-batch inspect {out}` lists the reasons", err=True)
+    if summary.rejected_inputs:
+        click.echo(f"{rejected_line(summary)}; `palum-batch inspect {out}` lists the reasons (exit status "
+                   f"{EXIT_REJECTS})", err=True)
         sys.exit(EXIT_REJECTS)
+
+
+def counted(n: int, word: str) -> str:
+    """``1 file``, ``2 files``."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def rejected_line(summary) -> str:
+    """How many of the run's input files are reject rows, and which run rejected them."""
+    files = counted(summary.rejected_inputs, "input file")
+    if not summary.rejects_earlier:
+        return f"{files} rejected"
+    if not summary.rejects_written:
+        return f"{files} rejected, by an earlier run (this run rejected none)"
+    return f"{files} rejected: {summary.rejects_written} by this run, {summary.rejects_earlier} by an earlier run"
 
 
 def dataset_summary(path: str) -> dict:

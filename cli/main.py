@@ -136,11 +136,15 @@ def cli() -> None:
     \b
     Typical flow:
       palum-batch demo --out demo-out                     # everything on a built-in example
-      palum-batch ingest LIBRARY --out data/mixamo --split san
+      palum-batch ingest LIBRARY --out data/mixamo --policy mixamo --split san
       palum-batch inspect data/mixamo
       palum-batch embed-names data/mixamo
-      palum-batch splits data/mixamo --spec data_manifests/mixamo.toml --out splits.json
-      palum-batch train data/mixamo --splits splits.json --preset small --out runs/small
+      palum-batch splits data/mixamo --spec data_manifests/mixamo.toml --out work/splits.json
+      palum-batch train data/mixamo --splits work/splits.json --preset small --out work/runs/small
+
+    On the shared Mixamo library, --policy mixamo gives the dataset id that the shipped
+    model and split manifest record; the default, auto, keeps the same joints under
+    another id.
     """
 
 

@@ -34,7 +34,9 @@ Example:
 @click.option("--max-frames", type=click.IntRange(min=1), default=None, help="Render at most N frames.")
 @click.option("--dataset", type=click.Path(file_okay=False), default=None,
               help="Dataset for a results row's source and ground truth (default: the one the results record).")
-@click.option("--view", type=click.Choice(sorted(VIEWS)), default="three-quarter", show_default=True)
+@click.option("--view", type=click.Choice(sorted(VIEWS)), default="three-quarter", show_default=True,
+              help="Camera: three-quarter (yaw 35, elevation 15 degrees), side (from the character's side, "
+                   "level) or front (level).")
 def render_command(address, others, out, fps, max_frames, dataset, view):
     from palum.render import RenderError, render_addresses
     from pipeline.dataset import DatasetError

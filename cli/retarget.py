@@ -7,6 +7,7 @@ import sys
 import click
 
 from cli.palum_options import palum_output_options
+from cli.shared_options import shared
 
 EXIT_ERROR_ROWS = 3  # the run finished, some clips became error rows
 
@@ -24,6 +25,9 @@ def _split_names(values) -> list[str] | None:
 @click.option("--characters", multiple=True, metavar="NAME[,NAME...]",
               help="Only clips of these source characters (repeatable or comma-separated).")
 @click.option("--clips", "clips_glob", default=None, metavar="GLOB", help="Only clips whose name matches GLOB.")
+@click.option("--exclude-clips", multiple=True, metavar="GLOB",
+              help="Leave out clips whose name matches GLOB (repeatable), e.g. std_bvh: the Mixamo skeleton "
+                   "file's clip that Aj, BigVegas and Mousey_m hold beside their clips.")
 @click.option("--to", "targets", multiple=True, required=True, metavar="TARGET",
               help="Target: a character of --motions, a BVH file (its hierarchy; one T-pose frame is enough) "
                    "or a folder of BVH files (one target per file). Repeatable.")
@@ -31,19 +35,17 @@ def _split_names(values) -> list[str] | None:
 @click.option("--method", type=click.Choice(["palum", "copy"]), default="palum", show_default=True,
               help="'copy' runs the copy-rotation baseline through the same machinery.")
 @palum_output_options
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Processes of a local Dask cluster; 1 runs in this process.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Address of an existing Dask scheduler (tcp://host:8786); overrides --workers.")
+@shared("--workers")
+@shared("--scheduler")
 @click.option("--batch-clips", type=click.IntRange(min=1), default=16, show_default=True,
               help="Clips per task (a task = these clips x all targets; one result part; the unit of resume).")
-@click.option("--device", default="cpu", show_default=True, help="Torch device for inference (cpu, cuda).")
+@shared("--device")
 @click.option("--encoder", default=None, metavar="SPEC",
               help="Name encoder spec, only needed when the checkpoint's encoder was a local T5 directory "
                    "(t5:/path/to/dir) and target joint names are not in the dataset's name cache.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, method, foot_lock, t_pose,
-                     role_names, workers, scheduler, batch_clips, device, encoder, quiet):
+@shared("--quiet")
+def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips, targets, out, method, foot_lock,
+                     t_pose, role_names, workers, scheduler, batch_clips, device, encoder, quiet):
     """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
@@ -59,11 +61,10 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
     start or stopped (missing checkpoint, unknown target, results folder of another run
     or being written by another process, a full disk).
     """
-    from tqdm import tqdm
-
     from palum.retarget import RetargetError, retarget_library
     from pipeline.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
+    from pipeline.progress import progress_bar
 
     bar = None
 
@@ -73,9 +74,8 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
             return
         by_frames = state.work_total > 0  # the bar moves with the work (tasks of long clips go first on workers)
         if bar is None:
-            bar = tqdm(total=state.work_total if by_frames else state.clips_total,
-                       unit="frame" if by_frames else "clip", desc="retarget",
-                       file=sys.stderr, dynamic_ncols=True)
+            bar = progress_bar(state.work_total if by_frames else state.clips_total,
+                               "frame" if by_frames else "clip", "retarget")
         if report is not None:
             bar.update(state.work_done - bar.n if by_frames else report.clips)
             bar.set_postfix(clips=f"{state.clips_done}/{state.clips_total}", errors=state.errors)
@@ -85,7 +85,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
                                    characters=_split_names(characters), clips_glob=clips_glob, workers=workers,
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
-                                   t_pose=t_pose, role_names=role_names)
+                                   t_pose=t_pose, role_names=role_names, exclude_clips=exclude_clips)
     except (RetargetError, DatasetError, NameEmbeddingError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept

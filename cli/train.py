@@ -7,6 +7,8 @@ import tomllib
 
 import click
 
+from cli.shared_options import shared
+
 
 def _parse_override(text: str):
     key, sep, value = text.partition("=")
@@ -34,21 +36,26 @@ def _parse_override(text: str):
 @click.option("--encoder", default="builtin", show_default=True,
               help="Joint-name encoder: builtin, t5:HUB_ID or t5:/path/to/local/model.")
 @click.option("--allow-download", is_flag=True, help="Let a t5:HUB_ID encoder download its weights.")
-@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda or cuda:N.")
+@shared("--device", "Under torchrun, cuda is each process's own GPU (cuda:LOCAL_RANK).")
 @click.option("--resume", is_flag=True, help="Continue OUT/checkpoint.pt exactly where it stopped.")
 @click.option("--init-from", type=click.Path(dir_okay=False, exists=True), default=None,
               help="Fine-tune: start from this checkpoint's weights (same model shape and name encoder) "
                    "with a new optimiser, schedule and step count.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--checkpoint-every", type=click.IntRange(min=1), default=250, show_default=True)
-@click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the weights' initialisation, the batches and the noise (same seed, same run on one "
+                   "device).")
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=250, show_default=True,
+              help="Write OUT/checkpoint.pt every N steps (and at the last step); --resume continues from it.")
+@click.option("--log-every", type=click.IntRange(min=1), default=10, show_default=True,
+              help="Write a row of losses and lr to OUT/losses.csv every N steps (and at each validation and the "
+                   "last step).")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads for torch.")
 @click.option("--validate-every", type=click.IntRange(min=0), default=250, show_default=True,
               help="Score the manifest's validation pairs every N steps (0: never); the best weights "
                    "are kept in OUT/best.pt.")
 @click.option("--validation-pairs", type=click.IntRange(min=1), default=48, show_default=True,
               help="How many validation pairs to score (an evenly spread, fixed subset).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@shared("--quiet")
 def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
                   resume, init_from, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
     """Train PALUM on DATASET's training clips (the objective the config weights: the paper's
@@ -56,7 +63,7 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
 
     
     The shipped model's recipe (docs/TRAINING.md, models/palum-small/README.md):
-      palum-batch train DATA --splits S.json --preset small \
+      palum-batch train DATA --splits S.json --preset small \\
           --config models/palum-small/train-config.toml --out runs/cpu --threads 1
 
     Writes OUT/checkpoint.pt (config, encoder id, dataset and split hashes, step,

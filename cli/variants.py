@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.shared_options import shared
+
 
 @click.command("variants")
 @click.argument("dataset", type=click.Path(file_okay=False))
@@ -15,8 +17,7 @@ import click
               help="Output folder: library/, dataset/, unmodified.json, <variant>.json, variants.json.")
 @click.option("--limit-pairs", type=click.IntRange(min=1), default=None,
               help="Keep at most N pairs, round-robin over the scenario x kind cells (as evaluate --limit-pairs).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Ingest worker processes.")
+@shared("--workers", "They run the variants' ingest.")
 def variants_command(dataset, spec, splits, out, limit_pairs, workers):
     """Build renamed and re-posed variants of the split manifest's test characters, with a split manifest per variant.
 

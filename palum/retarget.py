@@ -290,6 +290,20 @@ def _results_manifest(run_id: str, method: str, setup: _ModelSetup, dataset, rig
     }
 
 
+def resolve_device(device: str, method: str = "palum") -> str:
+    """The torch device inference runs on: ``auto`` is cuda where CUDA is available, else cpu (the
+    copy baseline needs no torch: cpu); a cuda device where CUDA is not available is an error."""
+    if method != "palum":
+        return "cpu" if device == "auto" else device
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if str(device).startswith("cuda") and not torch.cuda.is_available():
+        raise RetargetError(f"--device {device}: CUDA is not available on this machine (use --device cpu or auto)")
+    return device
+
+
 def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path], out: str | Path, *,
                      checkpoint: str | Path | None = None, method: str = "palum",
                      characters: Iterable[str] | None = None, clips_glob: str | None = None,
@@ -297,7 +311,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                      scheduler: str | None = None, batch_clips: int = 16, device: str = "cpu",
                      progress: Callable[[TaskReport | None, RetargetProgress], None] | None = None,
                      encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True,
-                     t_pose: bool = True, role_names: bool = True) -> dict:
+                     t_pose: bool = True, role_names: bool = True, exclude_clips: Iterable[str] = ()) -> dict:
     """Retarget the selected clips of ``motions_dataset`` onto ``targets``; write RESULTS at ``out``.
 
     ``targets``: character names of the dataset, BVH files or folders (pipeline.targets).
@@ -307,6 +321,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     ``progress(report, state)`` is called once with ``report=None`` before the first task, then
     after each task, in the order the tasks are handed out (plan order in this process; largest
     first on workers).
+    ``exclude_clips``: globs of clip names left out (e.g. ``std_bvh``, a skeleton file's clip).
+    ``device``: a torch device, or ``auto`` (:func:`resolve_device`).
     ``foot_lock`` (palum only): hold the target's feet still where the source's are planted
     (palum.foot_lock: two-bone IK on the legs, the root untouched); the copy baseline never is.
     ``t_pose`` (palum only): rigs resting away from a T-pose (A-pose, CMU) are re-posed exactly
@@ -318,6 +334,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     """
     started = time.perf_counter()
     _check_options(method, batch_clips)
+    device = resolve_device(device, method)
     dataset = open_dataset(motions_dataset)
     in_process = scheduler is None and workers <= 1
 
@@ -325,7 +342,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     setup = _prepare_model(dataset, checkpoint, device, in_process, encoder) if method == "palum" else _ModelSetup()
     rigs, target_name_emb = _targets_and_embeddings(targets, dataset, method, setup, encoder,
                                                     use_role_names=role_names and method == "palum")
-    rows, by_key = select_rows(dataset, rigs, characters, clips_glob, pairs)
+    exclude_clips = tuple(exclude_clips or ())
+    rows, by_key = select_rows(dataset, rigs, characters, clips_glob, pairs, exclude_clips)
     results = Path(out)
     threads = None if scheduler is not None or workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
     palum = method == "palum"
@@ -346,7 +364,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         remove_stale_temporaries(results, RESULTS_FILES)
         write_targets(results, [r.row() for r in rigs])
         selection = {"characters": list(characters) if characters is not None else None,
-                     "clips_glob": clips_glob, "pairs": pairs is not None}
+                     "clips_glob": clips_glob, "pairs": pairs is not None,
+                     **({"exclude_clips": list(exclude_clips)} if exclude_clips else {})}
         manifest = _results_manifest(run_id, method, setup, dataset, rigs, selection, batch_clips, common,
                                      part_names)
         write_manifest(results, {**manifest, "complete": False})

@@ -174,8 +174,9 @@ def target_name_embeddings(rigs: list[Rig], dataset: Dataset, encoder_id: str, d
     return out
 
 
-def select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs):
-    """Ordered plan rows [(character, clip, target)] and the clip table indexed by (character, clip)."""
+def select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs, exclude_clips=()):
+    """Ordered plan rows [(character, clip, target)] and the clip table indexed by (character, clip).
+    ``exclude_clips``: globs of clip names left out (after ``clips_glob``)."""
     table = dataset.clip_table()
     by_key = {(r.character, r.clip): r for r in table.itertuples(index=False)}
     available = dataset.characters
@@ -188,7 +189,8 @@ def select_rows(dataset: Dataset, rigs: list[Rig], characters, clips_glob, pairs
 
     def wanted(character: str, clip: str) -> bool:
         return ((characters is None or character in characters)
-                and (clips_glob is None or fnmatch.fnmatchcase(clip, clips_glob)))
+                and (clips_glob is None or fnmatch.fnmatchcase(clip, clips_glob))
+                and not any(fnmatch.fnmatchcase(clip, glob) for glob in exclude_clips))
 
     target_names = [r.name for r in rigs]
     rows: list[tuple[str, str, str]] = []

@@ -512,9 +512,8 @@ class _TrainingLoop:
         Returns the last step's losses."""
         options, context = self.options, self.context
         if context.is_main and options.progress:
-            from tqdm import tqdm
-            self.bar = tqdm(total=options.steps, initial=start_step, unit="step", desc="train", file=sys.stderr,
-                            dynamic_ncols=True)
+            from pipeline.progress import progress_bar  # tqdm on a terminal, a few lines in a log
+            self.bar = progress_bar(options.steps, "step", "train", initial=start_step)
         autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda"
                     else torch.autocast("cpu", enabled=False))
         self.model.train()

@@ -45,10 +45,20 @@ def recorded_name(name: str) -> str:
             return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
-def _bvh_files(root: Path) -> list[Path]:
+#: File names that are archives (ingest reads unpacked ``*.bvh`` files; these are skipped and named).
+ARCHIVE_SUFFIXES = (".tar.xz", ".txz", ".tar.gz", ".tgz", ".tar.bz2", ".tbz2", ".tar.zst", ".tar", ".zip", ".7z",
+                    ".rar")
+
+
+def is_archive(path: Path) -> bool:
+    return path.name.lower().endswith(ARCHIVE_SUFFIXES)
+
+
+def _bvh_files(root: Path, archives: list[Path]) -> list[Path]:
     """``*.bvh`` under ``root``, recursively, following symbolic links to folders (a link back to
     a folder of its own path is a loop and is not followed). Regular files, and broken links
-    named ``*.bvh`` (they become reject rows); no FIFOs or devices."""
+    named ``*.bvh`` (they become reject rows); no FIFOs or devices. Archives found on the way
+    (:data:`ARCHIVE_SUFFIXES`) are appended to ``archives``."""
     found: list[Path] = []
     top = os.stat(root)
     stack = [(Path(root), frozenset({(top.st_dev, top.st_ino)}))]
@@ -76,6 +86,8 @@ def _bvh_files(root: Path) -> list[Path]:
                     subfolders.append((path, ancestors | {key}))
             elif path.suffix.lower() == ".bvh" and (path.is_file() or (path.is_symlink() and not path.exists())):
                 found.append(path)
+            elif is_archive(path) and path.is_file():
+                archives.append(path)
         stack.extend(reversed(subfolders))
     return sorted(found)
 
@@ -83,15 +95,26 @@ def _bvh_files(root: Path) -> list[Path]:
 def discover(libraries: Iterable[str | Path], character_from: str = "folder") -> list[FileTask]:
     """BVH files under the given folders (recursively, following symbolic links) or given
     directly, sorted."""
+    return discover_library(libraries, character_from)[0]
+
+
+def discover_library(libraries: Iterable[str | Path],
+                     character_from: str = "folder") -> tuple[list[FileTask], list[str]]:
+    """:func:`discover`'s tasks, and the archives it skipped (found in the folders, or given
+    directly), as recorded names, sorted."""
     if character_from not in ("folder", "file"):
         raise IngestError(f"--character-from must be 'folder' or 'file', got {character_from!r}")
     tasks: dict[str, FileTask] = {}
+    archives: list[Path] = []
     for library in libraries:
         root = Path(library)
-        if root.is_file():
+        if root.is_file() and is_archive(root):
+            files = []
+            archives.append(root)
+        elif root.is_file():
             files = [root]
         elif root.is_dir():
-            files = _bvh_files(root)
+            files = _bvh_files(root, archives)
         else:
             raise IngestError(f"{recorded_name(str(library))}: no such file or folder")
         for f in files:
@@ -100,4 +123,5 @@ def discover(libraries: Iterable[str | Path], character_from: str = "folder") ->
             path = recorded_name(real)
             tasks.setdefault(real, FileTask(path, recorded_name(character), recorded_name(f.stem),
                                             read_path=real if path != real else ""))  # first found wins
-    return sorted(tasks.values(), key=lambda t: t.path)
+    skipped = sorted({recorded_name(os.path.abspath(a)) for a in archives})
+    return sorted(tasks.values(), key=lambda t: t.path), skipped

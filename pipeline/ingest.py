@@ -41,7 +41,8 @@ import pyarrow.parquet as pq
 from . import __version__
 from .bone_split import can_san_split, san_split
 from .bvh import BvhError, read_bvh_values
-from .discover import FileTask, IngestError, discover, recorded_name  # noqa: F401  (re-exported)
+from .discover import FileTask, IngestError, discover, discover_library, recorded_name  # noqa: F401  (re-exported)
+from .ingest_notes import archive_note, characters_of, folder_notes, options_difference
 from .distributed import map_in_order
 from .features import (
     motion_features,
@@ -231,6 +232,8 @@ class _Recorder:
         self.clip_buffer: list[dict] = []
         self.reject_buffer: list[dict] = []
         self.skeletons_dirty = False
+        self.other_skeleton: collections.Counter = collections.Counter()  # character -> files of another rig
+        self.longest_clip: dict[str, int] = {}  # character -> its longest clip written (source frames)
 
     def reason(self, result: FileResult) -> str | None:
         """Why ``result`` cannot go in (its own reject, or a clash with what is recorded), or None."""
@@ -250,6 +253,7 @@ class _Recorder:
                 if known is not None:
                     mismatch = _skeletons_match(known, skel_row)
                     if mismatch:
+                        self.other_skeleton[clip_row["character"]] += 1
                         reason = (f"{result.path}: skeleton differs from the one character "
                                   f"{clip_row['character']!r} was ingested with ({known['source_path']}): {mismatch}")
                         break
@@ -276,6 +280,9 @@ class _Recorder:
                 self.contents.setdefault(result.sha256, result.path)
                 if buffer_clips:
                     self.clip_buffer.append(clip_row)
+                if not clip_row["variant"]:
+                    character, frames = clip_row["character"], int(clip_row["source_frames"])
+                    self.longest_clip[character] = max(self.longest_clip.get(character, 0), frames)
             summary.clips_written += len(result.clips)
         else:
             self.reject_buffer.append({"path": result.path, "source_sha256": result.sha256, "reason": reason})
@@ -405,11 +412,18 @@ class IngestSummary:
     files_skipped: int = 0      # already in the dataset
     clips_written: int = 0
     rejects_written: int = 0
-    rejects_earlier: int = 0    # inputs skipped because an earlier run rejected them
+    rejects_earlier: int = 0    # inputs skipped because an earlier run rejected them (they count as rejects)
     escaped_names: int = 0      # inputs whose file name is not UTF-8, recorded with \xNN escapes
     characters: list[str] = field(default_factory=list)
     stopped_early: bool = False
     seconds: float = 0.0
+    archives: list[str] = field(default_factory=list)  # archives found and skipped (ingest reads .bvh files)
+    notes: list[str] = field(default_factory=list)     # what the user should know: archives, odd folders
+
+    @property
+    def rejected_inputs(self) -> int:
+        """The inputs of this run that are reject rows, written now or by an earlier run (exit status 3)."""
+        return self.rejects_written + self.rejects_earlier
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -466,10 +480,11 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     options = IngestOptions(policy=policy.to_dict(), fps=float(fps or 0), split=split, character_from=character_from,
                             bind_frame=bind_frame)
     libraries = list(libraries)
-    tasks = discover(libraries, character_from)
+    tasks, archives = discover_library(libraries, character_from)
     if not tasks:
         raise IngestError(f"no BVH files in {', '.join(recorded_name(str(l)) for l in libraries)} (folders are "
-                          "searched recursively, following symbolic links, for *.bvh); nothing was ingested")
+                          "searched recursively, following symbolic links, for *.bvh); nothing was ingested"
+                          + (f"; {archive_note(archives)}" if archives else ""))
     try:
         dataset.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -479,8 +494,11 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     except FolderBusy as error:
         raise IngestError(str(error)) from None
     try:
-        return _ingest_locked(dataset, tasks, options, started, workers=workers, scheduler=scheduler,
-                              strict=strict, shard_size=shard_size, progress=progress)
+        summary = _ingest_locked(dataset, tasks, options, started, workers=workers, scheduler=scheduler,
+                                 strict=strict, shard_size=shard_size, progress=progress)
+        summary.archives = archives
+        summary.notes = [n for n in [archive_note(archives)] if n] + summary.notes
+        return summary
     finally:
         lock.release()
 
@@ -495,10 +513,10 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
         except (UnicodeDecodeError, json.JSONDecodeError) as error:
             raise IngestError(f"{manifest_path}: not a palum-batch dataset manifest ({error})") from None
         if not isinstance(previous, dict) or previous.get("options") != options.comparable():
-            raise IngestError(
-                f"{manifest_path}: the dataset was ingested with other options "
-                f"({previous.get('options') if isinstance(previous, dict) else previous}); "
-                "ingest into a new --out or use the same options")
+            recorded = previous.get("options") if isinstance(previous, dict) else previous
+            raise IngestError(f"{manifest_path}: the dataset was ingested with other options "
+                              f"({options_difference(recorded, options.comparable())}); repeat the dataset's "
+                              "options, or ingest into a new --out")
     remove_stale_temporaries(dataset)
     done, clip_keys, contents, rejected, skeletons = _load_existing(dataset)
     manifest = {"format": 1, "options": options.comparable(), "versions": _versions()}
@@ -533,6 +551,8 @@ def _ingest_locked(dataset: Path, tasks: list[FileTask], options: IngestOptions,
     recorder.flush()
 
     summary.characters = sorted(skeletons)
+    summary.notes = folder_notes(characters_of(tasks), recorder.other_skeleton, recorder.longest_clip,
+                                 options.character_from)
     summary.seconds = time.perf_counter() - started
     _write_manifest(dataset, manifest, complete=not summary.stopped_early)
     return summary

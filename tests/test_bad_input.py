@@ -271,7 +271,7 @@ def test_rerun_adds_nothing_and_a_new_file_adds_only_it(small_library, tmp_path)
     added = write_humanoid_bvh(library / GOOD_CHARACTER / "good_new.bvh", frames=5, seed=55).resolve()
     third = _invoke(library, "--out", out)
     assert third.exit_code == 3, third.output
-    assert "1 clips written, 0 rejected" in third.output
+    assert "1 clip written, 0 rejected" in third.output
     after = _shard_state(out)
     assert {k: v for k, v in after.items() if k in before} == before  # old shards untouched
     new = [k for k in after if k not in before]

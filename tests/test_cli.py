@@ -51,7 +51,12 @@ def test_demo_with_a_tiny_checkpoint(tmp_path):
     assert Image.open(out / "retarget.gif").n_frames == 20
     again = runner.invoke(cli, ["demo", "--out", str(out), "--checkpoint", str(tmp_path / "run" / "checkpoint.pt"),
                                 "--frames", "40"])
-    assert again.exit_code == 0 and "2. ingested 0 new clips (6 already there)" in again.output
+    assert "2. ingested 12 new clips from 6 files, 0 rejects, characters" in result.output
+    assert "3. embedded " in result.output and "already" not in result.output
+    # a re-run counts files as files and says the names were cached (issue 21)
+    assert again.exit_code == 0 and "2. ingested 0 new clips from 0 files, 6 files already ingested" in again.output
+    assert "3. all " in again.output and " joint names already embedded with builtin:v1 (cached)" in again.output
+    assert "3. embedded" not in again.output
 
 
 def test_demo_without_a_checkpoint_says_what_to_do(tmp_path):

@@ -331,7 +331,10 @@ def test_rerun_still_reports_earlier_rejects(library, tmp_path):
     first = runner.invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
     second = runner.invoke(cli, ["ingest", str(library), "--out", str(out), "--quiet"])
     assert first.exit_code == second.exit_code == 3
-    assert "1 files rejected (1 by an earlier run)" in second.output
+    # the exit status describes the inputs (a re-run exits as the first run did), and the lines agree
+    assert "0 clips written, 0 rejected, 7 already ingested (1 of them rejects), of 7 files" in second.output
+    assert "1 input file rejected, by an earlier run (this run rejected none)" in second.output
+    assert "1 input file rejected;" in first.output and "files rejected" not in first.output
 
 
 def test_negative_fps_is_a_usage_error(library, tmp_path):

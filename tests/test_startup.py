@@ -131,8 +131,9 @@ def test_every_command_module_is_registered():
 def test_command_modules_import_heavy_libraries_only_inside_functions(path):
     """Module-level imports of cli/*.py stay light, so `palum-batch CMD --help` is fast."""
     tree = ast.parse((REPO / "cli" / path).read_text())
-    light = {"__future__", "click", "json", "sys", "time", "shutil", "pathlib", "tomllib", "importlib",
-             "collections", "gettext", "pipeline", "cli", "cli.palum_options", "palum.options", "pipeline.options"}
+    light = {"__future__", "click", "json", "sys", "time", "shutil", "pathlib", "tomllib", "importlib", "dataclasses",
+             "collections", "gettext", "pipeline", "cli", "cli.palum_options", "cli.shared_options", "palum.options",
+             "pipeline.options"}
     for node in tree.body:
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
