@@ -42,7 +42,6 @@ from . import __version__
 from .bone_split import can_san_split, san_split
 from .bvh import BvhError, read_bvh_values
 from .discover import FileTask, IngestError, discover, discover_library, recorded_name  # noqa: F401  (re-exported)
-from .ingest_notes import archive_note, characters_of, folder_notes, options_difference
 from .distributed import map_in_order
 from .features import (
     motion_features,
@@ -50,6 +49,7 @@ from .features import (
     resample_index,
 )
 from .groups import GroupingError, body_part_groups
+from .ingest_notes import archive_note, characters_of, folder_notes, options_difference
 from .ingest_plan import kept_motion, policy_fk_error, rig_plan, skeleton_row_of
 from .policy import (
     JointPolicy,
