@@ -79,6 +79,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     from tqdm import tqdm
 
     from pipeline.dataset import DatasetError
+    from pipeline.blender_io import BlenderMissing
     from pipeline.ingest import IngestError, ingest
     from pipeline.policy import PolicyError, load_policy
 
@@ -105,7 +106,7 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
         summary = ingest(libraries, out, joint_policy, fps=fps, split=split, character_from=character_from,
                          workers=workers, scheduler=scheduler, strict=strict, shard_size=shard_size,
                          progress=progress, bind_frame=bind_frame)
-    except (IngestError, DatasetError) as error:
+    except (IngestError, DatasetError, BlenderMissing) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: what was written stays consistent
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the files written so far "

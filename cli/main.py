@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "L_rec + 20 L_cyc + 7 L_root by default, or the paired terms of docs/TRAINING.md)."),
     "retarget": ("cli.retarget:retarget_command",
                  "Retarget every selected clip of --motions onto every --to target; write RESULTS (--out)."),
+    "export": ("cli.export:export_command",
+               "Write each retargeted clip of RESULTS as OUT/<target>/<source_character>__<clip>.<ext>."),
     "export-bvh": ("cli.export_bvh:export_bvh_command",
                    "Write one BVH per retargeted clip, OUT/<target>/<source_character>__<clip>.bvh."),
     "evaluate": ("cli.evaluate:evaluate_command",

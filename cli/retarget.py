@@ -62,6 +62,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
     from tqdm import tqdm
 
     from palum.retarget import RetargetError, retarget_library
+    from pipeline.blender_io import BlenderMissing
     from pipeline.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
 
@@ -86,7 +87,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, targets, out, 
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
                                    t_pose=t_pose, role_names=role_names)
-    except (RetargetError, DatasetError, NameEmbeddingError) as error:
+    except (RetargetError, DatasetError, NameEmbeddingError, BlenderMissing) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the parts written so far "

@@ -1,9 +1,10 @@
-"""Finding a library's BVH files: the tasks an ingest run works through.
+"""Finding a library's motion files (BVH; FBX, GLB and glTF, read through Blender): the tasks an
+ingest run works through.
 
 A task's ``path`` is the file's resolved path as the dataset records it (valid UTF-8:
 undecodable bytes of a file name become ``\\xNN`` escapes, :func:`recorded_name`);
 ``character`` comes from the parent folder's name (or the file name), ``clip`` from
-the file name without ``.bvh``.
+the file name without its suffix (``.bvh``, ``.fbx``, ``.glb``, ``.gltf``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
+
+MOTION_SUFFIXES = (".bvh", ".fbx", ".glb", ".gltf")  # the last three need bpy (pipeline.blender_io)
 
 
 class IngestError(RuntimeError):
@@ -46,7 +49,7 @@ def recorded_name(name: str) -> str:
 
 
 def _bvh_files(root: Path) -> list[Path]:
-    """``*.bvh`` under ``root``, recursively, following symbolic links to folders (a link back to
+    """``*.bvh`` (and ``*.fbx``, ``*.glb``, ``*.gltf``) under ``root``, recursively, following symbolic links to folders (a link back to
     a folder of its own path is a loop and is not followed). Regular files, and broken links
     named ``*.bvh`` (they become reject rows); no FIFOs or devices."""
     found: list[Path] = []
@@ -74,7 +77,7 @@ def _bvh_files(root: Path) -> list[Path]:
                 key = (info.st_dev, info.st_ino)
                 if key not in ancestors:
                     subfolders.append((path, ancestors | {key}))
-            elif path.suffix.lower() == ".bvh" and (path.is_file() or (path.is_symlink() and not path.exists())):
+            elif path.suffix.lower() in MOTION_SUFFIXES and (path.is_file() or (path.is_symlink() and not path.exists())):
                 found.append(path)
         stack.extend(reversed(subfolders))
     return sorted(found)

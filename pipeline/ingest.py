@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import importlib.util
 import json
 import os
 import platform
@@ -40,9 +41,11 @@ import pyarrow.parquet as pq
 
 from . import __version__
 from .bone_split import can_san_split, san_split
+from .blender_io import INSTALL_HINT, BlenderMissing, is_scene_file
 from .bvh import BvhError, read_bvh_values
 from .discover import FileTask, IngestError, discover, recorded_name  # noqa: F401  (re-exported)
 from .distributed import map_in_order
+from .ingest_scene import scene_clips
 from .features import (
     motion_features,
     resample,
@@ -153,37 +156,17 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         policy = policy_from_dict(options.policy)
         # Only the joints the policy keeps, and their ancestors, are ever looked at: the motion is
         # built for those alone (the policy keeps the same joints of that sub-skeleton).
-        skeleton, values, frame_time, needed = read_bvh_values(
-            data, task.path, after_hierarchy=lambda skel: with_ancestors(skel, select_joints(skel, policy)))
-        # What depends on the rig and the policy alone comes from a cache (pipeline.ingest_plan).
-        plan = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups)
-        kept = kept_motion(plan, values, frame_time)
-        kept_skel, source_motion = plan.kept_skel, kept.motion
-        # One FK pass of the kept joints at the source rate: the policy's error check and the
-        # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
-        positions = fk_positions(kept_skel.parents, source_motion.rotations, source_motion.translations)
-        fk_error = policy_fk_error(plan, kept, positions, skeleton, values)
-        out_motion = resample(source_motion, options.fps)
-        index, _ = resample_index(source_motion, options.fps)
-        out_positions = positions if index is None else positions[index]
-        if plan.row is None or options.bind_frame is not None:  # the bind pose comes from this file's frames
-            row, result.bind_problem = bound_row(plan, task.character, task.path, sha, skeleton, out_motion,
-                                                 out_positions, bound_rows, options.bind_frame)
-            result.skeletons.append(row)
+        needed_of = lambda skel: with_ancestors(skel, select_joints(skel, policy))  # noqa: E731
+        if is_scene_file(task.file):  # FBX / glTF through Blender: one clip per action (pipeline.ingest_scene)
+            clips = scene_clips(task)
         else:
-            result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
-        result.clips.append(_clip_row(task.path, task.character, task.clip, "", sha, source_motion.fps,
-                                      source_motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
-        if options.split == "san" and can_san_split(kept_skel):
-            split_skel, split_motion = san_split(kept_skel.copy(), out_motion)
-            split_groups = body_part_groups(split_skel)
-            name = f"{task.character}_m"
-            result.skeletons.append(split_row(name, task.character, task.path, sha, split_skel, split_motion,
-                                              split_groups, plan.row is None or options.bind_frame is not None,
-                                              options.bind_frame))
-            result.clips.append(_clip_row(task.path, name, task.clip, "san_split", sha, source_motion.fps,
-                                          source_motion.num_frames, split_skel, split_motion, fk_error))
-        _check_finite(result, skeleton, values)
+            clips = [(task.clip, *read_bvh_values(data, task.path, after_hierarchy=needed_of))]
+        for clip, skeleton, values, frame_time, needed in clips:
+            if needed is None:
+                needed = needed_of(skeleton)
+            _add_clip(result, task, clip, sha, skeleton, values, frame_time, needed, policy, options, bound_rows)
+    except BlenderMissing:  # a worker without bpy: the run stops (the driver checked its own)
+        raise
     except (BvhError, PolicyError, GroupingError, ValueError) as error:
         message = str(error)
         if not message.startswith(task.path):
@@ -195,6 +178,41 @@ def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None
         return FileResult(task.path, sha, reject=f"{task.path}: internal error while ingesting "
                                                  f"({type(error).__name__}: {error}); please report it")
     return result
+
+
+def _add_clip(result: FileResult, task: FileTask, clip: str, sha: str, skeleton: Skeleton, values: np.ndarray,
+              frame_time: float, needed, policy, options: IngestOptions, bound_rows: dict | None) -> None:
+    """One clip of a file (its (F, C) channel ``values`` on ``skeleton``, the ``needed`` joints) as clip
+    and skeleton rows of ``result``, its SAN-split variant too; checked for non-finite values."""
+    plan = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups)
+    kept = kept_motion(plan, values, frame_time)
+    kept_skel, source_motion = plan.kept_skel, kept.motion
+    # One FK pass of the kept joints at the source rate: the policy's error check and the
+    # clip's positions (FK is per frame, so resampling its result equals FK of the resampled).
+    positions = fk_positions(kept_skel.parents, source_motion.rotations, source_motion.translations)
+    fk_error = policy_fk_error(plan, kept, positions, skeleton, values)
+    out_motion = resample(source_motion, options.fps)
+    index, _ = resample_index(source_motion, options.fps)
+    out_positions = positions if index is None else positions[index]
+    if plan.row is None or options.bind_frame is not None:  # the bind pose comes from this file's frames
+        row, problem = bound_row(plan, task.character, task.path, sha, skeleton, out_motion, out_positions,
+                                 bound_rows, options.bind_frame)
+        result.bind_problem = result.bind_problem or problem
+        result.skeletons.append(row)
+    else:
+        result.skeletons.append(skeleton_row_of(plan, task.character, "", "", task.path, sha))
+    result.clips.append(_clip_row(task.path, task.character, clip, "", sha, source_motion.fps,
+                                  source_motion.num_frames, kept_skel, out_motion, fk_error, out_positions))
+    if options.split == "san" and can_san_split(kept_skel):
+        split_skel, split_motion = san_split(kept_skel.copy(), out_motion)
+        split_groups = body_part_groups(split_skel)
+        name = f"{task.character}_m"
+        result.skeletons.append(split_row(name, task.character, task.path, sha, split_skel, split_motion,
+                                          split_groups, plan.row is None or options.bind_frame is not None,
+                                          options.bind_frame))
+        result.clips.append(_clip_row(task.path, name, clip, "san_split", sha, source_motion.fps,
+                                      source_motion.num_frames, split_skel, split_motion, fk_error))
+    _check_finite(result, skeleton, values)
 
 
 def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:
@@ -468,8 +486,11 @@ def ingest(libraries: Iterable[str | Path], out: str | Path, policy: JointPolicy
     libraries = list(libraries)
     tasks = discover(libraries, character_from)
     if not tasks:
-        raise IngestError(f"no BVH files in {', '.join(recorded_name(str(l)) for l in libraries)} (folders are "
-                          "searched recursively, following symbolic links, for *.bvh); nothing was ingested")
+        raise IngestError(f"no BVH files in {', '.join(recorded_name(str(l)) for l in libraries)} (nor FBX or glTF; "
+                          "folders are searched recursively, following symbolic links, for *.bvh, *.fbx, *.glb, "
+                          "*.gltf); nothing was ingested")
+    if any(is_scene_file(t.file) for t in tasks) and importlib.util.find_spec("bpy") is None:
+        raise IngestError(f"the library holds FBX or glTF files: {INSTALL_HINT}")
     try:
         dataset.mkdir(parents=True, exist_ok=True)
     except OSError as error:

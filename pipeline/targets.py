@@ -5,7 +5,9 @@ A target spec (``palum-batch retarget --to SPEC``) is one of
 * the name of a character of the ingested ``--motions`` dataset;
 * a BVH file whose hierarchy defines the skeleton (a one-frame T-pose file
   is enough; the motion is ignored), named by the file stem;
-* a folder of such BVH files, one target per file (sorted by name).
+* an FBX, GLB or glTF file (read through Blender, pipeline.blender_io): its one armature's rest
+  (bind) pose is the skeleton, its animation is ignored; exports onto it keep the file's mesh;
+* a folder of such files, one target per file (sorted by name).
 
 A BVH target's body is taken by roles (the automatic role policy,
 :func:`target_from_any_bvh`: any naming convention, no accessory chain named like
@@ -22,7 +24,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterable
 
+from .blender_io import is_scene_file, read_scene
 from .bvh import BvhError, parse_bvh_bytes
+from .discover import MOTION_SUFFIXES
+from .skeleton import rest_motion
 from .dataset import Dataset, DatasetError, open_dataset
 from .groups import GroupingError, body_part_groups
 from .policy import JointPolicy, PolicyError, apply_policy, policy_from_dict, reduce_motion, reduce_skeleton
@@ -49,6 +54,14 @@ def _target_error(path: Path, error: Exception) -> str:
     return message if message.startswith(str(path)) else f"{path}: {message}"
 
 
+def _scene_rest(path: Path):
+    """(skeleton, one-frame motion holding its rest pose) of an FBX/glTF file's armature."""
+    scene = read_scene(path)
+    motion = rest_motion(scene.skeleton, 1)
+    motion.translations[:, 0] = scene.skeleton.offsets[0]
+    return scene.skeleton, motion
+
+
 def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None,
                     fallback: JointPolicy | None = None) -> Rig:
     """A target from a BVH file's hierarchy (the motion is read and ignored), read once. A rig
@@ -61,7 +74,7 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
         raise TargetError(f"{path}: cannot read: {error.strerror or error}") from None
     source = str(path.resolve())
     try:
-        skeleton, motion = parse_bvh_bytes(data, str(path))
+        skeleton, motion = _scene_rest(path) if is_scene_file(path) else parse_bvh_bytes(data, str(path))
     except (BvhError, ValueError) as error:
         raise TargetError(f"target {_target_error(path, error)}") from None
 
@@ -102,7 +115,7 @@ def target_from_any_bvh(path: str | Path, policy: JointPolicy) -> Rig:
 
 
 def _bvh_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".bvh")
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MOTION_SUFFIXES)
 
 
 def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path | None = None,
@@ -130,7 +143,7 @@ def resolve_targets(specs: Iterable[str | Path], dataset: Dataset | str | Path |
         if path.is_dir():
             files = _bvh_files(path)
             if not files:
-                raise TargetError(f"target folder {path} holds no .bvh files")
+                raise TargetError(f"target folder {path} holds no .bvh files (nor .fbx, .glb, .gltf)")
             out.extend(target_from_any_bvh(f, policy) for f in files)
         elif path.is_file():
             out.append(target_from_any_bvh(path, policy))
