@@ -67,6 +67,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
     or being written by another process, a full disk).
     """
     from palum.retarget import RetargetError, retarget_library
+    from pipeline.blender_io import BlenderMissing
     from pipeline.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
     from pipeline.progress import progress_bar
@@ -92,7 +93,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
                                    t_pose=t_pose, role_names=role_names, exclude_clips=exclude_clips,
                                    bind_frame=bind_frame)
-    except (RetargetError, DatasetError, NameEmbeddingError) as error:
+    except (RetargetError, DatasetError, NameEmbeddingError, BlenderMissing) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the parts written so far "

@@ -77,12 +77,16 @@ def test_a_forked_child_does_not_keep_its_parents_folder_lock(tmp_path):
         from pipeline.shards import FolderLock
         FolderLock(sys.argv[1], "ingest").acquire()
         child = os.fork()
-        if child == 0:
+        if child == 0:  # the fork hook has run by now: say so, then live on
+            open(sys.argv[2], "w").close()
             time.sleep(60)
             os._exit(0)
+        while not os.path.exists(sys.argv[2]):  # a loaded machine may schedule the child late
+            time.sleep(0.01)
         print(child, flush=True)
         time.sleep(60)
-    """), str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    """), str(tmp_path), str(tmp_path.parent / f"{tmp_path.name}-child-ready")], cwd=REPO, stdout=subprocess.PIPE,
+        text=True)
     child = int(holder.stdout.readline())
     try:
         with pytest.raises(FolderBusy, match=f"pid {holder.pid}, ingest"):
