@@ -1,7 +1,7 @@
 """What taking the bind pose from the frames costs ingest on a rig whose rest pose is no pose
 (issue 17: under 10% of the clip's ingest time).
 
-For each file: ``pipeline.ingest.process_file`` (read, policy, FK, features, the skeleton row with
+For each file: ``pipeline.store.ingest.process_file`` (read, policy, FK, features, the skeleton row with
 its bind pose: what ingest does per file), best of ``--repeats``, against the same call with the
 bind pose's part replaced by a fixed root height (``Rig.from_skeletons(root_height=...)``), in the
 same rounds, twice: as the file that defines its character (the bind is taken from it: the
@@ -32,9 +32,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
 
-    from pipeline import rig as rig_module
-    from pipeline.ingest import FileTask, IngestOptions, process_file
-    from pipeline.policy import load_policy
+    from pipeline.rig import character as rig_module
+    from pipeline.store.discover import FileTask
+    from pipeline.store.ingest import IngestOptions, process_file
+    from pipeline.rig.policy import load_policy
 
     if args.library:
         files = sorted(Path(args.library).rglob("*.bvh"))

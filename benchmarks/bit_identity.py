@@ -34,9 +34,20 @@ import hashlib, json, sys
 sys.path.insert(0, sys.argv[1])
 args = json.loads(sys.argv[2])
 import numpy as np
-from pipeline.dataset import open_dataset
-from pipeline.ingest import ingest
-from pipeline.policy import load_policy
+try:  # the stage folders (issue 19)
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import load_policy
+    from palum.retarget.library import retarget_library
+    from pipeline.names import embed_dataset_names
+    from pipeline.store.results import read_results
+except ImportError:  # a revision before them
+    from pipeline.dataset import open_dataset
+    from pipeline.ingest import ingest
+    from pipeline.policy import load_policy
+    from palum.retarget import retarget_library
+    from pipeline.names import embed_dataset_names
+    from pipeline.results import read_results
 
 def digest(*arrays):
     h = hashlib.sha256()
@@ -52,9 +63,6 @@ out = {"dataset_id": d.dataset_id,
                  for c in d.iter_clips()},
        "results": {}}
 if args["retarget"]:
-    from palum.retarget import retarget_library
-    from pipeline.names import embed_dataset_names
-    from pipeline.results import read_results
     embed_dataset_names(args["out"] + "/ds", "builtin")
     for method in ("copy", "palum"):
         options = dict(method=method, checkpoint=args["checkpoint"]) if method == "palum" else dict(method="copy")

@@ -1,4 +1,4 @@
-"""FBX / GLB conversion speed and exactness (pipeline/blender_io.py, the ``blender`` extra).
+"""FBX / GLB conversion speed and exactness (pipeline/scene/read.py, the ``blender`` extra).
 
 Writes each BVH file of a library (default: the procedural example library; ``--library DIR`` for
 e.g. unpacked Mixamo characters, ``<Character>/<Clip>.bvh``) as a skinned FBX and a GLB with
@@ -24,11 +24,11 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import cpu_model, machine_load  # noqa: E402
-from pipeline.blender_write import write_scene  # noqa: E402
-from pipeline.bvh import read_bvh  # noqa: E402
-from pipeline.ingest import ingest  # noqa: E402
-from pipeline.policy import load_policy  # noqa: E402
-from pipeline.synthetic import write_example_library  # noqa: E402
+from pipeline.scene.write import write_scene  # noqa: E402
+from pipeline.bvh.read import read_bvh  # noqa: E402
+from pipeline.store.ingest import ingest  # noqa: E402
+from pipeline.rig.policy import load_policy  # noqa: E402
+from pipeline.rig.synthetic import write_example_library  # noqa: E402
 
 Y_UP_CM_TO_Z_UP_M = np.array([[0.01, 0, 0, 0], [0, 0, -0.01, 0], [0, 0.01, 0, 0], [0, 0, 0, 1.0]])
 

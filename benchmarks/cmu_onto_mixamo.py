@@ -11,7 +11,7 @@ Runs what a user runs, through the library functions behind the commands:
 
 Measures, per method (mean over clips x targets):
 - foot sliding: horizontal speed of the target's foot joints on the frames where the SOURCE's
-  matching foot is planted (the evaluation's contact rule, palum.foot_lock.source_contacts), in
+  matching foot is planted (the evaluation's contact rule, palum.retarget.foot_lock.source_contacts), in
   target heights per second; the source's own sliding on those frames, in source heights per
   second, is the reference (the mocap's own);
 - bone-length constancy: the largest relative change of any bone's length over a clip, from
@@ -71,15 +71,15 @@ def main() -> None:
     parser.add_argument("--gif-target", default="Goblin_m", help="the target character of the GIF")
     args = parser.parse_args()
 
-    from palum.foot_lock import source_contacts
-    from palum.render import render_addresses
-    from palum.retarget import retarget_library
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
+    from palum.retarget.foot_lock import source_contacts
+    from palum.evaluate.render import render_addresses
+    from palum.retarget.library import retarget_library
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.results import read_results, read_targets, result_arrays
-    from pipeline.rig import Rig
+    from pipeline.rig.policy import load_policy
+    from pipeline.store.results import read_results, read_targets, result_arrays
+    from pipeline.rig.character import Rig
 
     cmu, targets = Path(args.cmu), Path(args.targets)
     if not cmu.is_dir() or not targets.is_dir():

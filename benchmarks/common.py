@@ -59,8 +59,8 @@ def code_fingerprint(package: str) -> str:
 
 
 def new_cluster():
-    """The local cluster palum-batch starts for workers=2 (pipeline.distributed.map_in_order)."""
-    from pipeline.distributed import local_cluster
+    """The local cluster palum-batch starts for workers=2 (pipeline.store.distributed.map_in_order)."""
+    from pipeline.store.distributed import local_cluster
 
     return local_cluster(2)
 

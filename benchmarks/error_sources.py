@@ -1,6 +1,6 @@
 """Where the retargeting error comes from, on the validation pairs (never a test cell).
 
-For each validation pair, the evaluation's error (palum/metrics.py ``clip_error``) of the
+For each validation pair, the evaluation's error (palum/evaluate/metrics.py ``clip_error``) of the
 model's output and of the copy-rotation baseline, and of hybrids with one half replaced
 by the target's own take of the clip: the true root path with the predicted rotations,
 and the true rotations on the predicted root path. Also the model's rotations on copy's
@@ -32,12 +32,12 @@ def main() -> None:
 
     import torch
 
-    from palum.baselines import copy_rotation_retarget
-    from palum.checkpoint import load_checkpoint, model_from_checkpoint
-    from palum.data import CharacterBank
-    from palum.infer import RetargetJob, retarget_clips
-    from palum.metrics import clip_error, fk_positions
-    from pipeline.dataset import open_dataset
+    from palum.retarget.baselines import copy_rotation_retarget
+    from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
+    from palum.train.data import CharacterBank
+    from palum.retarget.infer import RetargetJob, retarget_clips
+    from palum.evaluate.metrics import clip_error, fk_positions
+    from pipeline.store.dataset import open_dataset
     from pipeline.splits import read_manifest
 
     torch.set_num_threads(args.threads)

@@ -15,11 +15,11 @@ compare directly).
                         (on a subset of the files, ``--fk-mb``: it is slow)
   3. numpy.loadtxt      on the MOTION block text only (pre-extracted), the
                         floor for a parser that uses ``np.loadtxt``
-  4. ours parse         ``pipeline.bvh.parse_bvh_bytes`` on bytes in memory
-  5. ours process_file  ``pipeline.ingest.process_file``: read (page cache),
+  4. ours parse         ``pipeline.bvh.read.parse_bvh_bytes`` on bytes in memory
+  5. ours process_file  ``pipeline.store.ingest.process_file``: read (page cache),
                         sha256, parse, mixamo policy, FK, features, 30 fps,
                         split none; serial, one core
-  6. ingest             ``pipeline.ingest.ingest`` into a fresh temp dir with
+  6. ingest             ``pipeline.store.ingest.ingest`` into a fresh temp dir with
                         workers=1 and workers=2 (local Dask cluster; start-up
                         included; the workers write their own staged shards),
                         the cluster start-up alone, and workers=2 on an
@@ -87,9 +87,10 @@ TARGET_RATIO = 15.0
 if str(REPO) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO))
 
-from pipeline.bvh import parse_bvh_bytes  # noqa: E402
-from pipeline.ingest import FileTask, IngestOptions, discover, ingest, process_file  # noqa: E402
-from pipeline.policy import load_policy  # noqa: E402
+from pipeline.bvh.read import parse_bvh_bytes  # noqa: E402
+from pipeline.store.discover import FileTask, discover  # noqa: E402
+from pipeline.store.ingest import IngestOptions, ingest, process_file  # noqa: E402
+from pipeline.rig.policy import load_policy  # noqa: E402
 
 
 class BenchError(SystemExit):
@@ -303,7 +304,7 @@ def ingest_measures(folders, policy, nbytes, nfiles, stack: contextlib.ExitStack
     warm = stack.enter_context(new_cluster())
     with Client(warm) as client:
         client.wait_for_workers(2)
-        client.run(importlib.import_module, "pipeline.ingest")
+        client.run(importlib.import_module, "pipeline.store.ingest")
 
     class StartNote:  # filled in after the rounds
         def __str__(self):

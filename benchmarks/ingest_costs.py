@@ -38,19 +38,19 @@ from common import REPO, cpu_model, git_state, machine_load, new_cluster  # noqa
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from pipeline.ingest import ingest  # noqa: E402
-from pipeline.policy import load_policy  # noqa: E402
+from pipeline.store.ingest import ingest  # noqa: E402
+from pipeline.rig.policy import load_policy  # noqa: E402
 
 # stage -> (file name ending, function name, "tottime" or "cumtime") entries summed from the profile
 STAGES = {
     "pyarrow's string-to-float64 cast": [("pyarrow/compute.py", "cast", "tottime")],
-    "the frame reader's numpy passes": [("pipeline/bvh_frames.py", "_plain_layout_values", "tottime"),
+    "the frame reader's numpy passes": [("pipeline/bvh/frames.py", "_plain_layout_values", "tottime"),
                                         ("~", "<method 'nonzero' of 'numpy.ndarray' objects>", "tottime"),
                                         ("~", "<built-in method numpy._core._multiarray_umath.count_nonzero>",
                                          "tottime")],
     "Parquet writes (pyarrow write_table)": [("pyarrow/parquet/core.py", "write_table", "tottime")],
-    "FK (pipeline.skeleton.fk_positions)": [("pipeline/skeleton.py", "fk_positions", "cumtime")],
-    "Euler angles to matrices": [("pipeline/rotations.py", "euler_to_matrix", "cumtime")],
+    "FK (pipeline.rig.skeleton.fk_positions)": [("pipeline/rig/skeleton.py", "fk_positions", "cumtime")],
+    "Euler angles to matrices": [("pipeline/rig/rotations.py", "euler_to_matrix", "cumtime")],
     "sha256": [("~", "<built-in method _hashlib.openssl_sha256>", "tottime")],
     "reading the files": [("~", "<method 'read' of '_io.BufferedReader' objects>", "tottime")],
 }

@@ -4,7 +4,7 @@ Each lever is a set of PalumConfig fields on top of the small preset. Every run
 trains ``--steps`` steps from the same seed on the manifest's training clips, then
 reports the validation error (the manifest's validation pairs: held-out seen
 motions among training characters, never a test cell) and the collapse check on
-16 clips of one training character (palum/validation.py). Wall time is per run
+16 clips of one training character (palum/train/validation.py). Wall time is per run
 on this machine; compare runs of one invocation only.
 
     python benchmarks/levers.py data/mixamo --splits data_manifests/mixamo-splits.json \\
@@ -65,12 +65,12 @@ def main() -> None:
 
     import torch
 
-    from palum.config import PalumConfig
-    from palum.data import CharacterBank
-    from palum.checkpoint import load_checkpoint, model_from_checkpoint
-    from palum.train import TrainOptions, train
-    from palum.validation import collapse_check
-    from pipeline.dataset import open_dataset
+    from palum.model.config import PalumConfig
+    from palum.train.data import CharacterBank
+    from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
+    from palum.train.loop import TrainOptions, train
+    from palum.train.validation import collapse_check
+    from pipeline.store.dataset import open_dataset
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -6,15 +6,15 @@ All measures run in one process, on the same clips (the first ``--clips`` clips 
 ``--repeats`` rounds; each round runs every measure once, so a burst of load on a shared
 machine hits all rows alike. The table reports the best and the median time, clips/s and
 windows/s (a "clip" is one clip x target result; a window is one ``window``-frame piece the
-model sees, ``palum.infer.window_starts``), and each row's speed over row 1, measured in the
+model sees, ``palum.retarget.infer.window_starts``), and each row's speed over row 1, measured in the
 same run.
 
   1. loop            the model loaded once; for each clip one ``RetargetJob`` and one
-                     ``palum.infer.retarget_clips([job])`` call (no batching across clips):
+                     ``palum.retarget.infer.retarget_clips([job])`` call (no batching across clips):
                      the baseline. Clips are read into memory before the timing.
   2. batched         the same process and model, ``retarget_clips(all jobs, batch_size=32)``
                      (windows of all clips batched together); clips in memory, as in 1
-  3. library w1      ``palum.retarget.retarget_library(workers=1)`` in this process: reads the
+  3. library w1      ``palum.retarget.library.retarget_library(workers=1)`` in this process: reads the
                      clips' shards, infers (per task, batched), FK of the output, writes Parquet
                      parts into a fresh temp dir each time (model cached in-process, as a
                      long-lived caller would have it)
@@ -104,12 +104,12 @@ def _rel(path: Path) -> str:
 # ---------------------------------------------------------------- inputs
 
 def example_dataset(folder: Path, clips: int, frames: int) -> Path:
-    """The built-in example (pipeline.synthetic) with ``clips`` procedural clips per character,
+    """The built-in example (pipeline.rig.synthetic) with ``clips`` procedural clips per character,
     ingested (mixamo policy, 30 fps) and its names embedded (built-in encoder)."""
-    from pipeline.ingest import ingest
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.synthetic import write_example_library
+    from pipeline.rig.policy import load_policy
+    from pipeline.rig.synthetic import write_example_library
 
     golden = 0.618033988749895
     params = {f"Walk {k:03d}": dict(speed=0.6 + 0.8 * ((k * golden) % 1.0), turn=-30.0 + 60.0 * ((k * 0.382) % 1.0),
@@ -127,9 +127,9 @@ def untrained_checkpoint(path: Path, preset: str, dataset) -> Path:
     """A random-init checkpoint of ``preset`` for the dataset's built-in name embeddings."""
     import torch
 
-    from palum.config import PalumConfig
-    from palum.model import PalumModel
-    from palum.checkpoint import save_checkpoint
+    from palum.model.config import PalumConfig
+    from palum.model.network import PalumModel
+    from palum.model.checkpoint import save_checkpoint
     from pipeline.names import BUILTIN_ID, NameEmbeddingCache, cache_path
 
     dim = NameEmbeddingCache(cache_path(dataset.root)).dim(BUILTIN_ID)
@@ -231,8 +231,7 @@ def _warm_worker(checkpoint: str, device: str, threads: int) -> dict:
     retarget_library does for a cluster it starts itself (cpu_count // workers)."""
     import torch
 
-    from palum import retarget
-
+    from palum.retarget import library as retarget
     default_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     retarget.cached_model(checkpoint, device)
@@ -254,7 +253,7 @@ def proc_status_mb(field_name: str) -> float | None:
 def _worker_memory() -> dict:
     import torch
 
-    from palum import retarget
+    from palum.retarget import library as retarget
     return {"pid": os.getpid(), "ru_maxrss_mb": rss_mb(), "vm_hwm_mb": proc_status_mb("VmHWM"),
             "vm_rss_mb": proc_status_mb("VmRSS"), "torch_threads": torch.get_num_threads(),
             "model_loads": retarget.MODEL_LOADS}
@@ -332,7 +331,7 @@ def _checkpoint_argument(args) -> Path | None:
 
 def _data_arguments(args, tmp: Path):
     """(dataset, source characters or None, target specs, a description) from --dataset or the example."""
-    from pipeline.dataset import DatasetError, open_dataset
+    from pipeline.store.dataset import DatasetError, open_dataset
 
     if args.dataset:
         try:
@@ -349,7 +348,7 @@ def _data_arguments(args, tmp: Path):
           f"{EXAMPLE_TARGET}, {args.example_frames} frames at 60 fps) ...", file=sys.stderr, flush=True)
     dataset = open_dataset(example_dataset(tmp / "example", args.clips, args.example_frames))
     return (dataset, split_names(args.characters) or [EXAMPLE_SOURCE], args.to or [EXAMPLE_TARGET],
-            "built-in example (pipeline.synthetic)")
+            "built-in example (pipeline.rig.synthetic)")
 
 
 def _speed_ratios(results: list[dict]) -> dict[str, float]:
@@ -457,7 +456,7 @@ class _Bench:
 
     def loop(self, device="cpu", mdl=None):
         """Row 1: one ``retarget_clips([job])`` per clip x target."""
-        from palum.infer import retarget_clips
+        from palum.retarget.infer import retarget_clips
 
         mdl = self.model if mdl is None else mdl
         for job in self.jobs:
@@ -465,7 +464,7 @@ class _Bench:
 
     def batched(self, device="cpu", mdl=None, subset=None):
         """Row 2: one ``retarget_clips`` call on all jobs (or the first ``subset``)."""
-        from palum.infer import retarget_clips
+        from palum.retarget.infer import retarget_clips
 
         mdl = self.model if mdl is None else mdl
         return retarget_clips(mdl, self.jobs if subset is None else self.jobs[:subset],
@@ -474,8 +473,7 @@ class _Bench:
     def library(self, key, *, workers=1, scheduler=None, method="palum", device="cpu", keep=False, run_pairs=None):
         """Rows 3-5: ``retarget_library`` into a fresh temp dir (removed after); its wall time (and
         the rows it wrote with ``keep``). Records the run's task seconds in ``extras[key]``."""
-        from palum import retarget as R
-
+        from palum.retarget import library as R
         args, pairs = self.args, self.pairs
         out = Path(tempfile.mkdtemp(prefix="run-", dir=self.tmp)) / "results"
         task_seconds = []
@@ -509,9 +507,9 @@ class _Bench:
 def _prepare(args, tmp: Path, checkpoint: Path | None) -> _Bench:
     """The data (--dataset or the example), a private copy of the checkpoint (or an untrained
     one), its model as row 3's in-process cache holds it, the resolved targets and the jobs."""
-    from palum import retarget as R
-    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
-    from palum.infer import window_starts
+    from palum.retarget import library as R
+    from palum.model.checkpoint import CheckpointError, read_checkpoint_encoder
+    from palum.retarget.infer import window_starts
 
     dataset, sources, targets, where = _data_arguments(args, tmp)
     if args.untrained:
@@ -543,9 +541,9 @@ def _prepare(args, tmp: Path, checkpoint: Path | None) -> _Bench:
 def _target_inputs(dataset, targets: list[str], encoder_id: str, encoder_dim: int) -> tuple[dict, list[str]]:
     """(resolved target name -> its ``SkeletonInput``, names embedded with the checkpoint's
     encoder; the resolved names, in the order of the targets)."""
-    from palum import retarget as R
-    from palum.skeleton_batch import SkeletonInput
-    from pipeline.targets import TargetError, resolve_targets
+    from palum.retarget import library as R
+    from palum.model.skeleton_batch import SkeletonInput
+    from pipeline.store.targets import TargetError, resolve_targets
 
     try:
         rigs = resolve_targets(targets, dataset)
@@ -559,8 +557,8 @@ def _target_inputs(dataset, targets: list[str], encoder_id: str, encoder_dim: in
 def _jobs(dataset, encoder_id: str, keys: list[tuple[str, str]], pairs: list[tuple[str, str, str]],
           target_inputs: dict) -> list:
     """One ``RetargetJob`` per pair, its source clip read into memory."""
-    from palum.data import CharacterBank
-    from palum.infer import RetargetJob
+    from palum.train.data import CharacterBank
+    from palum.retarget.infer import RetargetJob
 
     bank = CharacterBank.from_dataset(dataset, encoder_id, sorted({c for c, _ in keys}))
     wanted = set(keys)
@@ -622,8 +620,8 @@ def _warm_up_and_check(bench: _Bench, check_n: int, extra_devices: list[str]) ->
     """Run rows 1, 2, 3 and 5 (and the extra devices' 2 and 3) once on the first ``check_n``
     results, untimed; (agreement: max |difference| of each path vs row 1, the extra devices'
     models)."""
-    from palum import retarget as R
-    from palum.infer import retarget_clips
+    from palum.retarget import library as R
+    from palum.retarget.infer import retarget_clips
 
     pairs = bench.pairs
     print("warm-up and agreement check ...", file=sys.stderr, flush=True)

@@ -1,7 +1,7 @@
 """Retarget rows/s of this tree against another git revision, in the same rounds.
 
 Each round runs, in a fresh interpreter per code version (the order alternating between rounds),
-``palum.retarget.retarget_library`` on the same clips and targets, one in-process worker, and
+``palum.retarget.library.retarget_library`` on the same clips and targets, one in-process worker, and
 times the call alone (imports, the dataset's first open and the model's first load are warmed by
 a one-clip run first). Reports rows/s per version and the ratio new / old per round, best and
 median, for ``--method palum`` (every default) and ``--method copy``.
@@ -28,7 +28,7 @@ import json, sys, time, tempfile, shutil
 sys.path.insert(0, sys.argv[1])
 import torch
 torch.set_num_threads(int(sys.argv[3]))
-from palum.retarget import retarget_library
+from palum.retarget.library import retarget_library
 args = json.loads(sys.argv[2])
 clips = args["clips"]
 out = {}
@@ -61,7 +61,7 @@ def main() -> None:
     args = parser.parse_args()
 
     sys.path.insert(0, str(ROOT))
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
 
     dataset = open_dataset(args.dataset)
     characters = args.characters or [dataset.characters[0]]

@@ -1,13 +1,13 @@
 """Retarget scale-out (issue 11, target 4): N Dask workers against one 1-thread worker, and memory
 against the row count.
 
-Rows of the report, all ``palum.retarget.retarget_library`` on the real dataset, every one into a
+Rows of the report, all ``palum.retarget.library.retarget_library`` on the real dataset, every one into a
 fresh results folder, in rounds (each round runs every row once, so load from a neighbour hits
 all rows alike):
 
   w1 (1 thread)       ``workers=1``: in this process, torch set to 1 thread - "one 1-thread worker"
   wN (warm)           ``scheduler=`` a pre-started local cluster of N single-threaded worker
-                      processes (pipeline.distributed.local_cluster) that have imported palum,
+                      processes (pipeline.store.distributed.local_cluster) that have imported palum,
                       loaded the model, set torch to 1 thread and run a first task: start-up
                       excluded
   wN (own cluster)    ``workers=N``: retarget_library starts and closes its own cluster (worker
@@ -21,7 +21,7 @@ Memory: after the timed rounds, a fresh warm cluster (a fresh high-water mark) i
 peak RSS (``/proc/self/status`` VmHWM) is read. Flat memory: the peak does not grow with rows.
 
 ``--profile``: afterwards, cProfile of one w1 run: the share of the time inside the model
-(``palum.retarget_worker._infer``) against reading, FK, the foot lock and the writes.
+(``palum.retarget.worker._infer``) against reading, FK, the foot lock and the writes.
 
 Usage::
 
@@ -60,8 +60,7 @@ def _warm(checkpoint: str) -> dict:
     """On a worker: 1 torch thread, the model in the worker's cache."""
     import torch
 
-    from palum import retarget_worker
-
+    from palum.retarget import worker as retarget_worker
     torch.set_num_threads(1)
     retarget_worker.cached_model(checkpoint, "cpu")
     return {"pid": os.getpid(), "torch_threads": torch.get_num_threads()}
@@ -76,7 +75,7 @@ def _peak_rss_mb() -> float | None:
 
 
 def _select(dataset_dir: str, characters: list[str], targets: list[str], clips: int) -> list[tuple]:
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
 
     table = open_dataset(dataset_dir).clip_table()
     pairs = []
@@ -95,7 +94,7 @@ class Runner:
         self.args, self.scratch, self.count = args, scratch, 0
 
     def run(self, pairs, **how) -> float:
-        from palum.retarget import retarget_library
+        from palum.retarget.library import retarget_library
 
         self.count += 1
         out = self.scratch / f"run-{self.count}"
@@ -145,8 +144,8 @@ def main(argv=None) -> int:
     import torch
     from dask.distributed import Client
 
-    from pipeline.dataset import open_dataset
-    from pipeline.distributed import local_cluster
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.distributed import local_cluster
 
     characters = args.characters or ["Aj", "BigVegas"]
     targets = args.to or open_dataset(args.dataset).characters[:8]

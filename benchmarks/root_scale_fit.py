@@ -30,7 +30,7 @@ def main() -> None:
     parser.add_argument("--splits", default="data_manifests/mixamo-splits.json")
     args = parser.parse_args()
 
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
     from pipeline.splits import read_manifest
 
     manifest = read_manifest(args.splits)

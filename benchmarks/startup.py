@@ -54,8 +54,8 @@ def _example_bvh(folder: Path) -> str:
     """A 300-frame humanoid clip with fingers (the size of a Mixamo clip's MOTION block), written
     by the project's own code, for the row that reads one file."""
     sys.path.insert(0, str(REPO))
-    from pipeline.bvh import write_bvh
-    from pipeline.synthetic import humanoid_skeleton, procedural_motion
+    from pipeline.bvh.write import write_bvh
+    from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
     skeleton = humanoid_skeleton(fingers=True)
     path = folder / "Walk.bvh"

@@ -30,9 +30,9 @@ def child(args) -> None:
     """One measurement: build batches, run warm-up + timed training steps, print JSON."""
     import torch
 
-    from palum.config import PalumConfig
-    from palum.data import CharacterBank, WindowStream, open_training_data, training_batches
-    from palum.model import PalumModel
+    from palum.model.config import PalumConfig
+    from palum.train.data import CharacterBank, WindowStream, open_training_data, training_batches
+    from palum.model.network import PalumModel
     from pipeline.splits import read_manifest
 
     torch.set_num_threads(args.threads)
@@ -69,8 +69,8 @@ def child(args) -> None:
 
 
 def example_data(folder: Path) -> tuple[str, str]:
-    """The built-in example, ingested, with a split manifest (pipeline.synthetic)."""
-    from pipeline.synthetic import build_example_dataset
+    """The built-in example, ingested, with a split manifest (pipeline.rig.synthetic)."""
+    from pipeline.rig.synthetic import build_example_dataset
 
     return build_example_dataset(folder)
 

@@ -42,15 +42,15 @@ def curve_rows(losses_csv: str | Path) -> list[tuple[int, float, float, float, f
 
 def variant_rigs(dataset, manifest, bank, name: str, use_role_names: bool = False) -> dict:
     """Validation target character -> (SkeletonInput, Skeleton) of its ``name`` variant: the rig
-    re-posed and renamed as data_manifests/variants.toml says (pipeline.variants.apply_variant), its
+    re-posed and renamed as data_manifests/variants.toml says (pipeline.store.variants.apply_variant), its
     names embedded with the built-in encoder (each role joint under its Mixamo name with
     ``use_role_names``, as `retarget --role-names`), its rest root height scaled as its legs' drop."""
     from dataclasses import replace
 
-    from palum.rest_pose import with_rest_offsets
+    from palum.model.rest_pose import with_rest_offsets
     from pipeline.names import BUILTIN_ID, load_encoder
-    from pipeline.roles import role_names
-    from pipeline.variants import apply_variant, load_variant_spec
+    from pipeline.rig.roles import role_names
+    from pipeline.store.variants import apply_variant, load_variant_spec
 
     variants = {v.name: v for v in load_variant_spec(ROOT / "data_manifests" / "variants.toml")}
     if name not in variants:
@@ -85,19 +85,19 @@ def main() -> None:
     parser.add_argument("--role-names", action="store_true",
                         help="with --variant: embed each role joint under its Mixamo name, as `evaluate` does by default")
     parser.add_argument("--t-pose", action="store_true",
-                        help="give the model every rig in a T-pose (palum.rest_pose), as `evaluate` does by default")
+                        help="give the model every rig in a T-pose (palum.model.rest_pose), as `evaluate` does by default")
     parser.add_argument("--foot-lock", action="store_true",
-                        help="score the model's output with palum.foot_lock applied, as `evaluate` does by default")
+                        help="score the model's output with palum.retarget.foot_lock applied, as `evaluate` does by default")
     parser.add_argument("--foot-lock-blend", type=int, default=None, metavar="FRAMES",
-                        help="with --foot-lock: fade frames of the lock (palum.foot_lock.FootLockOptions.blend; "
+                        help="with --foot-lock: fade frames of the lock (palum.retarget.foot_lock.FootLockOptions.blend; "
                              "default: the shipped setting)")
     args = parser.parse_args()
 
     if args.checkpoint:
-        from palum.checkpoint import load_checkpoint, model_from_checkpoint
-        from palum.data import CharacterBank
-        from palum.validation import Validator
-        from pipeline.dataset import open_dataset
+        from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
+        from palum.train.data import CharacterBank
+        from palum.train.validation import Validator
+        from pipeline.store.dataset import open_dataset
         from pipeline.splits import read_manifest
 
         manifest = read_manifest(args.splits)
@@ -112,7 +112,7 @@ def main() -> None:
             rigs = variant_rigs(dataset, manifest, bank, args.variant, args.role_names) if args.variant else None
             lock = args.foot_lock
             if lock and args.foot_lock_blend is not None:
-                from palum.foot_lock import FootLockOptions
+                from palum.retarget.foot_lock import FootLockOptions
 
                 lock = FootLockOptions(blend=args.foot_lock_blend)
             validator = Validator(args.dataset, manifest, bank, max_pairs=None, foot_lock=lock,

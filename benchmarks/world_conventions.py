@@ -3,8 +3,8 @@ measured on real Mixamo clips.
 
 The source and the target character are ingested (``--policy mixamo``), then rebuilt from the
 stored kept rigs and motions as BVH (as ``palum-batch variants`` does) and rewritten as
-``palum-batch repose --world-rotate`` (pipeline.repose.rotate_world: the rest pose, every offset
-and the motion turned, every global position rotated) and ``--rest none`` (pipeline.no_pose: the
+``palum-batch repose --world-rotate`` (pipeline.rig.repose.rotate_world: the rest pose, every offset
+and the motion turned, every global position rotated) and ``--rest none`` (pipeline.rig.no_pose: the
 MotionBuilder layout, a rest pose that is no pose) would; every original clip stays exact ground
 truth. Then, through the library functions behind the commands:
 
@@ -14,7 +14,7 @@ truth. Then, through the library functions behind the commands:
     palum-batch retarget --motions WORK/dataset --characters SOURCE@v --to TARGET.bvh ...
 
 for ``--method palum`` (every default) and ``--method copy``. Each row's error is the evaluation's
-(palum.metrics.clip_error: mean squared global-position error over frames, joints and xyz, in
+(palum.evaluate.metrics.clip_error: mean squared global-position error over frames, joints and xyz, in
 target heights) against the target's own take of the clip, rotated into the variant's world for a
 rotated target. A variant's ratio is its error over the unmodified pair's, on the same clips.
 
@@ -41,7 +41,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: name -> (world rotations applied in order (pipeline.repose.parse_world_rotation specs), rest layout:
+#: name -> (world rotations applied in order (pipeline.rig.repose.parse_world_rotation specs), rest layout:
 #: None keeps the rest pose, "still" / "moving" the MotionBuilder layout with that floor root).
 VARIANTS = {
     "zup": (["X:90"], None),
@@ -71,17 +71,17 @@ def main() -> None:
                         help="also rerun copy onto each rest-none target with the unmodified target's root height")
     args = parser.parse_args()
 
-    from palum.metrics import clip_error
-    from palum.retarget import retarget_library
-    from pipeline.bvh import write_bvh
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
+    from palum.evaluate.metrics import clip_error
+    from palum.retarget.library import retarget_library
+    from pipeline.bvh.write import write_bvh
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.no_pose import no_pose_layout
-    from pipeline.repose import parse_world_rotation, rotate_world
-    from pipeline.results import read_results, result_arrays
-    from pipeline.variants import stored_motion
+    from pipeline.rig.policy import load_policy
+    from pipeline.rig.no_pose import no_pose_layout
+    from pipeline.rig.repose import parse_world_rotation, rotate_world
+    from pipeline.store.results import read_results, result_arrays
+    from pipeline.store.variants import stored_motion
 
     library = Path(args.library)
     variants = {name: VARIANTS[name] for name in (args.variant or VARIANTS)}
@@ -122,7 +122,7 @@ def main() -> None:
             if character == args.target and clip.clip == clips[0]:
                 write_bvh(targets / f"{args.target}.bvh", rig.skeleton, motion)
             if args.from_raw:
-                from pipeline.bvh import read_bvh
+                from pipeline.bvh.read import read_bvh
 
                 raw_rig = read_bvh(library / character / f"{clip.clip}.bvh")
             else:
@@ -187,7 +187,7 @@ def main() -> None:
     if args.root_height_check:
         import dataclasses
 
-        import pipeline.targets as targets_module
+        import pipeline.store.targets as targets_module
 
         truth_height = targets_module.target_from_any_bvh(targets / f"{args.target}.bvh",
                                                           load_policy("auto")).root_height

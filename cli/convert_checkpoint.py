@@ -19,7 +19,7 @@ def convert_checkpoint_command(old, new):
     that would run code is refused, not converted. Weights, optimiser and RNG states,
     step, config and meta are kept; the file's checkpoint id (its sha256) changes.
     """
-    from palum.checkpoint import CheckpointError, convert_legacy_checkpoint
+    from palum.model.checkpoint import CheckpointError, convert_legacy_checkpoint
 
     try:
         summary = convert_legacy_checkpoint(old, new)

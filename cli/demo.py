@@ -28,14 +28,15 @@ def demo_command(out, checkpoint, frames, fresh):
     5. export them as BVH on Stretch's full rig           -> OUT/bvh
     6. render source | retargeted | ground truth           -> OUT/retarget.gif
     """
-    from palum.render import render_addresses
-    from palum.retarget import RetargetError, retarget_library
-    from palum.checkpoint import CheckpointError, read_checkpoint_encoder
-    from pipeline.export import export_results
-    from pipeline.ingest import ingest
+    from palum.evaluate.render import render_addresses
+    from palum.retarget.plan import RetargetError
+    from palum.retarget.library import retarget_library
+    from palum.model.checkpoint import CheckpointError, read_checkpoint_encoder
+    from pipeline.store.export import export_results
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.synthetic import write_example_library
+    from pipeline.rig.policy import load_policy
+    from pipeline.rig.synthetic import write_example_library
 
     out = Path(out)
     checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT

@@ -22,10 +22,10 @@ def diagnose_command(dataset, checkpoint, character, count, as_json):
     frames (the time encoding), and how much the decoded motion changes when H is shuffled between
     clips. A collapsed encoder (H says *when*, not *what*) has H across clips far below H across
     frames and an output that ignores the shuffle; a healthy one is comparable on both."""
-    from palum.data import CharacterBank, ensure_name_embeddings
-    from palum.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
-    from palum.validation import collapse_check
-    from pipeline.dataset import DatasetError, open_dataset
+    from palum.train.data import CharacterBank, ensure_name_embeddings
+    from palum.model.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
+    from palum.train.validation import collapse_check
+    from pipeline.store.dataset import DatasetError, open_dataset
 
     try:
         payload = load_checkpoint(checkpoint)

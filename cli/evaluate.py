@@ -6,12 +6,12 @@ import click
 
 from cli.palum_options import palum_output_options
 from cli.shared_options import shared
-from palum.options import EvalOptions
+from palum.evaluate.options import EvalOptions
 
 
 def format_table(report) -> str:
     """The error table as aligned text (rows: method; columns: intra and cross scenarios + mean)."""
-    from palum.evaluate import COLUMNS, format_value
+    from palum.evaluate.report import COLUMNS, format_value
     from pipeline.splits import KINDS
 
     table = report.table
@@ -69,8 +69,8 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
       palum-batch evaluate --checkpoint runs/small/checkpoint.pt --splits splits.json \\
           --dataset data/mixamo --out reports/small
     """
-    from palum.evaluate import EvaluationError, evaluate
-    from pipeline.dataset import DatasetError
+    from palum.evaluate.run import EvaluationError, evaluate
+    from pipeline.store.dataset import DatasetError
     from pipeline.splits import SplitError
 
     options = EvalOptions(contact_height=contact_height, contact_speed=contact_speed)
@@ -87,7 +87,7 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
     except OSError as error:
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}") from None
     click.echo(format_table(report))
-    from palum.report import confidence_text
+    from palum.evaluate.report import confidence_text
 
     click.echo("\n" + confidence_text(report.metrics))
     metrics = report.metrics

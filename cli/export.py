@@ -20,8 +20,8 @@ def export_command(results, fmt, out, one_file):
     any other target gets an armature built from its full rig (no mesh). Error rows are skipped and
     listed.
     """
-    from pipeline.blender_io import BlenderMissing, SceneError
-    from pipeline.export import ExportError, export_results
+    from pipeline.scene.read import BlenderMissing, SceneError
+    from pipeline.store.export import ExportError, export_results
 
     skipped: list[dict] = []
     try:
@@ -30,7 +30,7 @@ def export_command(results, fmt, out, one_file):
                 raise ExportError("a BVH file holds one clip: --one-file needs --format fbx, glb or gltf")
             written = export_results(results, out, skipped=skipped)
         else:
-            from pipeline.export_scene import export_scenes
+            from pipeline.scene.export import export_scenes
 
             written = export_scenes(results, out, fmt, one_file=one_file, skipped=skipped)
     except (ExportError, SceneError, BlenderMissing, OSError) as error:

@@ -18,7 +18,7 @@ def export_bvh_command(results, out):
     would share one (`Walk` and `Walk `; `A` + `B__C` and `A__B` + `C`; letter case), the
     later rows get `~<8 hex digits>` before `.bvh`, so no file overwrites another.
     """
-    from pipeline.export import ExportError, export_results
+    from pipeline.store.export import ExportError, export_results
 
     skipped: list[dict] = []
     try:

@@ -9,7 +9,7 @@ import time
 import click
 
 from cli.shared_options import shared
-from pipeline.options import builtin_policies
+from pipeline.rig.policy_names import builtin_policies
 
 EXIT_OK = 0
 EXIT_REJECTS = 3  # the run finished, some files were rejected (see `inspect`)
@@ -20,9 +20,9 @@ def _default_policy(out: str):
     """The policy OUT was ingested with (so re-running extends it), else the automatic role policy."""
     from pathlib import Path
 
-    from pipeline.dataset import open_dataset
-    from pipeline.policy import load_policy
-    from pipeline.targets import policy_from_manifest
+    from pipeline.store.dataset import open_dataset
+    from pipeline.rig.policy import load_policy
+    from pipeline.store.targets import policy_from_manifest
 
     if (Path(out) / "manifest.json").is_file():
         return policy_from_manifest(open_dataset(out))
@@ -77,11 +77,12 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
     options, no BVH file found, another process writing the dataset, a full
     disk). Archives (.tar.xz, .zip, ...) are skipped with a note: unpack them.
     """
-    from pipeline.dataset import DatasetError
-    from pipeline.blender_io import BlenderMissing
-    from pipeline.ingest import IngestError, ingest
-    from pipeline.policy import PolicyError, load_policy
-    from pipeline.progress import progress_bar
+    from pipeline.store.dataset import DatasetError
+    from pipeline.scene.read import BlenderMissing
+    from pipeline.store.discover import IngestError
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import PolicyError, load_policy
+    from pipeline.store.progress import progress_bar
 
     try:
         joint_policy = load_policy(policy) if policy is not None else _default_policy(out)
@@ -149,8 +150,8 @@ def rejected_line(summary) -> str:
 
 def dataset_summary(path: str) -> dict:
     """The machine summary `inspect --json` prints."""
-    from pipeline.dataset import open_dataset
-    from pipeline.groups import GROUP_NAMES
+    from pipeline.store.dataset import open_dataset
+    from pipeline.rig.joint_words import GROUP_NAMES
 
     ds = open_dataset(path)
     table = ds.clip_table()
@@ -181,7 +182,7 @@ def dataset_summary(path: str) -> dict:
 def inspect_command(dataset, as_json):
     """Summarise an ingested DATASET: clips and joints per character, heights, groups,
     rejects with reasons, and the manifest."""
-    from pipeline.dataset import DatasetError
+    from pipeline.store.dataset import DatasetError
 
     try:
         summary = dataset_summary(dataset)

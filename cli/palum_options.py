@@ -11,7 +11,7 @@ def palum_output_options(command):
     command = click.option(
         "--role-names/--raw-names", default=True, show_default=True,
         help="palum only: the name encoder reads each body-role joint under its Mixamo name (UE5 thigh_l, "
-             "Rigify DEF-thigh.L and CMU LeftHip read as LeftUpLeg; pipeline/roles.py). Mixamo rigs' names are "
+             "Rigify DEF-thigh.L and CMU LeftHip read as LeftUpLeg; pipeline/rig/roles.py). Mixamo rigs' names are "
              "unchanged either way.")(command)
     command = click.option(
         "--t-pose/--no-t-pose", default=True, show_default=True,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from palum.options import ADDRESS_NOTES, VIEWS
+from palum.evaluate.options import ADDRESS_NOTES, VIEWS
 
 
 @click.command("render", help=f"""Render CLIP_OR_RESULT (and each --vs) as stick figures side by side.
@@ -38,8 +38,8 @@ Example:
               help="Camera: three-quarter (yaw 35, elevation 15 degrees), side (from the character's side, "
                    "level) or front (level).")
 def render_command(address, others, out, fps, max_frames, dataset, view):
-    from palum.render import RenderError, render_addresses
-    from pipeline.dataset import DatasetError
+    from palum.evaluate.render import RenderError, render_addresses
+    from pipeline.store.dataset import DatasetError
 
     try:
         path, panels = render_addresses(address, others, out, fps=fps, max_frames=max_frames, dataset=dataset,

@@ -36,7 +36,7 @@ def repose_command(source, out, a_pose, rename, world_rotate, rest, floor, twist
     its channel layout and Euler order (degrees). Renaming changes names only; joints a
     table does not list keep theirs. The re-pose runs before the renaming, and the file
     written is read back to report the largest change of any global position.
-    The math: pipeline/repose.py.
+    The math: pipeline/rig/repose.py.
 
     \b
     Examples:
@@ -45,9 +45,9 @@ def repose_command(source, out, a_pose, rename, world_rotate, rest, floor, twist
       palum-batch repose Aj/Walk.bvh Aj_zup/Walk.bvh --world-rotate X:90
       palum-batch repose Aj/Walk.bvh Aj_mb/Walk.bvh --rest none --floor-root moving
     """
-    from pipeline.bvh import BvhError
-    from pipeline.repose import ReposeError
-    from pipeline.repose_file import repose_bvh_file
+    from pipeline.bvh.read import BvhError
+    from pipeline.rig.rename import ReposeError
+    from pipeline.rig.repose_file import repose_bvh_file
 
     if a_pose is None and rename is None and not world_rotate and rest is None:
         raise click.UsageError("nothing to do: give --a-pose DEGREES, --rename ue5|rigify|FILE.json, "

@@ -66,11 +66,12 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
     start or stopped (missing checkpoint, unknown target, results folder of another run
     or being written by another process, a full disk).
     """
-    from palum.retarget import RetargetError, retarget_library
-    from pipeline.blender_io import BlenderMissing
-    from pipeline.dataset import DatasetError
+    from palum.retarget.plan import RetargetError
+    from palum.retarget.library import retarget_library
+    from pipeline.scene.read import BlenderMissing
+    from pipeline.store.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
-    from pipeline.progress import progress_bar
+    from pipeline.store.progress import progress_bar
 
     bar = None
 

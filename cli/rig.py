@@ -16,7 +16,7 @@ def rig_command(path, as_json):
     Roles (hips, spine, neck, head; per side clavicle, upper arm, forearm, hand, thigh,
     shin, foot, toe) are found from names, the hierarchy and the rest pose, for Mixamo,
     UE4/UE5, Rigify DEF-, CMU, 3ds Max Biped, Daz Genesis and SMPL names
-    (pipeline/roles.py). Heights are in the file's units: SAN's height and the
+    (pipeline/rig/roles.py). Heights are in the file's units: SAN's height and the
     root's rest height above the lowest joint along the rig's up axis, of the rig the auto
     policy keeps. The world line gives the up and forward axes found from the body (pelvis to
     spine top; right to left hip and shoulder), read from the rest pose when it stands, else
@@ -31,11 +31,11 @@ def rig_command(path, as_json):
       palum-batch rig Aj/Walk.bvh
       palum-batch rig rigs/mannequin.bvh --json
     """
-    from pipeline.bvh import BvhError, read_bvh
-    from pipeline.groups import GroupingError
-    from pipeline.policy import PolicyError
-    from pipeline.rig_report import describe_rig, describe_rig_by_names
-    from pipeline.roles import RoleError
+    from pipeline.bvh.read import BvhError, read_bvh
+    from pipeline.rig.groups import GroupingError
+    from pipeline.rig.policy import PolicyError
+    from pipeline.rig.report import describe_rig, describe_rig_by_names
+    from pipeline.rig.roles import RoleError
 
     try:
         skeleton, motion = read_bvh(path)

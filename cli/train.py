@@ -75,9 +75,9 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
     \b
       torchrun --nproc-per-node 8 -m cli.main train DATA --splits S.json --preset paper --out runs/paper
     """
-    from palum.config import PalumConfig
-    from palum.train import TrainingError, TrainOptions, train
-    from pipeline.dataset import DatasetError
+    from palum.model.config import PalumConfig
+    from palum.train.loop import TrainingError, TrainOptions, train
+    from pipeline.store.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
     from pipeline.splits import SplitError
 

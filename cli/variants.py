@@ -29,15 +29,15 @@ def variants_command(dataset, spec, splits, out, limit_pairs, workers):
     characters with each target replaced by its variant, OUT/unmodified.json the same
     pairs onto the characters themselves: the target's own clip is the exact ground truth,
     so `palum-batch evaluate --splits OUT/<variant>.json --dataset OUT/dataset` scores them.
-    The math: pipeline/variants.py, pipeline/repose.py.
+    The math: pipeline/store/variants.py, pipeline/rig/repose.py.
 
     \b
     Example:
       palum-batch variants data/mixamo --spec data_manifests/variants.toml \\
           --splits data_manifests/mixamo-splits.json --out runs/variants
     """
-    from pipeline.discover import IngestError
-    from pipeline.variants import VariantError, build_variants
+    from pipeline.store.discover import IngestError
+    from pipeline.store.variants import VariantError, build_variants
 
     try:
         summary = build_variants(dataset, spec, splits, out, limit=limit_pairs, workers=workers,

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bvh import format_bvh
-from pipeline.rotations import euler_to_matrix
-from pipeline.skeleton import Motion, Skeleton
+from pipeline.bvh.write import format_bvh
+from pipeline.rig.rotations import euler_to_matrix
+from pipeline.rig.skeleton import Motion, Skeleton
 
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 JOINT_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")

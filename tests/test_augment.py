@@ -1,21 +1,21 @@
-"""Proportion augmentation of paired samples (palum/paired.py)."""
+"""Proportion augmentation of paired samples (palum/train/paired.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from palum.config import PalumConfig
-from palum.data import CharacterBank, Window
-from palum.model import horizontal_root_scale
-from palum.paired import (
+from palum.model.config import PalumConfig
+from palum.train.data import CharacterBank, Window
+from palum.model.network import horizontal_root_scale
+from palum.train.paired import (
     ProportionAugment,
     collate_pairs,
     rescale_root_path,
     scale_proportions,
 )
-from palum.train import TrainOptions, train
-from pipeline.synthetic import build_example_dataset
+from palum.train.loop import TrainOptions, train
+from pipeline.rig.synthetic import build_example_dataset
 from tests.test_model import LEFT_LEG, RIGHT_LEG, TORSO, humanoid
 
 

@@ -21,14 +21,15 @@ import pytest
 from click.testing import CliRunner
 
 import cli.main
-import pipeline.ingest
-import pipeline.shards
+import pipeline.store.ingest
+import pipeline.store.shards
 from bad_inputs import (DEEP_CHARACTER, DEEP_LEVELS, GOOD_CHARACTER, HUGE_FRAMES, bad_cases, humanoid_bvh_text,
                         write_bad_inputs, write_good_inputs, write_humanoid_bvh)
-from pipeline.dataset import open_dataset
-from pipeline.ingest import FileTask, IngestOptions, ingest, process_file
-from pipeline.policy import load_policy
-from pipeline.shards import CLIP_SCHEMA, REJECT_SCHEMA
+from pipeline.store.dataset import open_dataset
+from pipeline.store.discover import FileTask
+from pipeline.store.ingest import IngestOptions, ingest, process_file
+from pipeline.rig.policy import load_policy
+from pipeline.store.shards import CLIP_SCHEMA, REJECT_SCHEMA
 
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the huge_offset case
 MIXAMO = load_policy("mixamo")
@@ -183,7 +184,7 @@ def test_mutated_files_always_give_a_clip_or_a_reason(tmp_path):
 
 def test_an_unexpected_error_is_a_reject_and_the_run_goes_on(tmp_path, monkeypatch):
     goods = write_good_inputs(tmp_path / "lib", count=2)
-    real = pipeline.ingest.body_part_groups
+    real = pipeline.store.ingest.body_part_groups
 
     def flaky(skeleton, *args, **kwargs):
         if flaky.calls == 0:
@@ -192,7 +193,7 @@ def test_an_unexpected_error_is_a_reject_and_the_run_goes_on(tmp_path, monkeypat
         return real(skeleton, *args, **kwargs)
 
     flaky.calls = 0
-    monkeypatch.setattr(pipeline.ingest, "body_part_groups", flaky)
+    monkeypatch.setattr(pipeline.store.ingest, "body_part_groups", flaky)
     summary = ingest([tmp_path / "lib"], tmp_path / "ds", MIXAMO)
     assert summary.clips_written == 1 and summary.rejects_written == 1
     reason = open_dataset(tmp_path / "ds").rejects().reason.iloc[0]
@@ -350,9 +351,9 @@ def test_a_run_killed_at_any_rename_is_completed_by_the_next(tmp_path, monkeypat
         calls.append(dst)
         return real_replace(src, dst)
 
-    monkeypatch.setattr(pipeline.shards.os, "replace", counting)
+    monkeypatch.setattr(pipeline.store.shards.os, "replace", counting)
     ingest([library], clean, MIXAMO, shard_size=1)
-    monkeypatch.setattr(pipeline.shards.os, "replace", real_replace)
+    monkeypatch.setattr(pipeline.store.shards.os, "replace", real_replace)
     total = len(calls)
     assert total >= 7  # manifest, skeletons, 3 clip shards, 2 reject shards, manifest
     reference = sorted(_rows(clean)[1]["clip"])
@@ -367,10 +368,10 @@ def test_a_run_killed_at_any_rename_is_completed_by_the_next(tmp_path, monkeypat
             count[0] += 1
             return real_replace(src, dst)
 
-        monkeypatch.setattr(pipeline.shards.os, "replace", dying)
+        monkeypatch.setattr(pipeline.store.shards.os, "replace", dying)
         with pytest.raises(SimulatedKill):
             ingest([library], out, MIXAMO, shard_size=1)
-        monkeypatch.setattr(pipeline.shards.os, "replace", real_replace)
+        monkeypatch.setattr(pipeline.store.shards.os, "replace", real_replace)
         _check_visible_state(out)
         if (out / "manifest.json").exists():
             assert open_dataset(out).manifest["complete"] is False  # `inspect` says INCOMPLETE
@@ -381,17 +382,17 @@ def test_a_run_killed_at_any_rename_is_completed_by_the_next(tmp_path, monkeypat
 
 _KILLER = """
 import os, signal, sys
-import pipeline.ingest
-import pipeline.shards
-from pipeline.ingest import ingest
-from pipeline.policy import load_policy
+import pipeline.store.ingest
+import pipeline.store.shards
+from pipeline.store.ingest import ingest
+from pipeline.rig.policy import load_policy
 real, count = os.replace, [0]
 def replace(src, dst):
     if count[0] == int(sys.argv[3]):
         os.kill(os.getpid(), signal.SIGKILL)  # the temporary is written, not yet renamed
     count[0] += 1
     return real(src, dst)
-pipeline.shards.os.replace = replace
+pipeline.store.shards.os.replace = replace
 ingest([sys.argv[1]], sys.argv[2], load_policy("mixamo"), shard_size=1)
 """
 

@@ -1,7 +1,7 @@
 """FBX and glTF/GLB through Blender (the optional ``blender`` extra, ``bpy``).
 
-The assets are made here, at test time, with bpy: the procedural humanoids of pipeline.synthetic
-(Mixamo names), a box mesh skinned to them (pipeline.blender_assets), saved as FBX and GLB.
+The assets are made here, at test time, with bpy: the procedural humanoids of pipeline.rig.synthetic
+(Mixamo names), a box mesh skinned to them (pipeline.scene.assets), saved as FBX and GLB.
 Tests that need bpy skip where it is absent; the ones at the top check what happens without it.
 """
 
@@ -20,12 +20,13 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.blender_io import INSTALL_HINT
-from pipeline.discover import discover
-from pipeline.ingest import IngestError, ingest
-from pipeline.policy import load_policy
-from pipeline.skeleton import motion_positions
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.scene.read import INSTALL_HINT
+from pipeline.store.discover import discover
+from pipeline.store.discover import IngestError
+from pipeline.store.ingest import ingest
+from pipeline.rig.policy import load_policy
+from pipeline.rig.skeleton import motion_positions
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
 HAS_BPY = importlib.util.find_spec("bpy") is not None
 needs_bpy = pytest.mark.skipif(not HAS_BPY, reason='bpy is not installed (pip install -e ".[blender]")')
@@ -59,8 +60,7 @@ def test_without_bpy_ingest_says_how_to_install(tmp_path, monkeypatch):
 
 
 def test_require_bpy_message(monkeypatch):
-    from pipeline import blender_io
-
+    from pipeline.scene import read as blender_io
     monkeypatch.setitem(sys.modules, "bpy", None)  # import bpy raises ImportError
     with pytest.raises(blender_io.BlenderMissing, match=r"\[blender\]"):
         blender_io.require_bpy()
@@ -74,7 +74,7 @@ def test_help_does_not_import_bpy():
 
 
 def test_gltf_frame_rate_from_key_times(tmp_path):
-    from pipeline.blender_io import gltf_frame_rate
+    from pipeline.scene.read import gltf_frame_rate
 
     doc = {"accessors": [{"count": 31, "min": [0.0], "max": [1.0]}, {"count": 2, "min": [0.0], "max": [1.0]}],
            "animations": [{"samplers": [{"input": 1}, {"input": 0}]}]}
@@ -98,8 +98,8 @@ def library(tmp_path_factory):
     each imported FBX."""
     if not HAS_BPY:
         pytest.skip('bpy is not installed (pip install -e ".[blender]")')
-    from pipeline.blender_io import quiet, require_bpy
-    from pipeline.blender_write import write_scene
+    from pipeline.scene.read import quiet, require_bpy
+    from pipeline.scene.write import write_scene
 
     root = tmp_path_factory.mktemp("blender-lib")
     truth = {}
@@ -132,7 +132,7 @@ def _rows(dataset: Path) -> dict:
 @needs_bpy
 def test_fbx_library_ingests_to_its_blender_bvh_dataset(library, tmp_path):
     root, _ = library
-    # (no --split san: pipeline.bone_split halves a split joint's offset, not the position channels that
+    # (no --split san: pipeline.rig.bone_split halves a split joint's offset, not the position channels that
     # Blender's BVH exporter writes on every unconnected bone, so the BVH's _m rows differ by that)
     a = ingest([root / "fbx"], tmp_path / "fbx", load_policy("mixamo"))
     b = ingest([root / "bvh"], tmp_path / "bvh", load_policy("mixamo"))
@@ -178,9 +178,10 @@ def test_fbx_clip_equals_the_original_motion(library, tmp_path):
 @needs_bpy
 @pytest.mark.parametrize("suffix", [".fbx", ".glb"])
 def test_bvh_scene_bvh_round_trip(tmp_path, suffix):
-    from pipeline.blender_io import read_scene
-    from pipeline.blender_write import write_scene
-    from pipeline.bvh import parse_bvh_text, format_bvh
+    from pipeline.scene.read import read_scene
+    from pipeline.scene.write import write_scene
+    from pipeline.bvh.read import parse_bvh_text
+    from pipeline.bvh.write import format_bvh
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     clips = _clips(skeleton)
@@ -203,8 +204,8 @@ def test_bvh_scene_bvh_round_trip(tmp_path, suffix):
 @needs_bpy
 def test_bad_scene_files_are_reject_rows(tmp_path, library):
     import bpy
-    from pipeline.blender_io import quiet
-    from pipeline.blender_write import write_scene
+    from pipeline.scene.read import quiet
+    from pipeline.scene.write import write_scene
 
     root, truth = library
     lib = tmp_path / "lib" / "Char"
@@ -236,9 +237,9 @@ def test_bad_scene_files_are_reject_rows(tmp_path, library):
 @needs_bpy
 def test_rest_file_is_a_one_frame_clip_and_a_target(tmp_path):
     import bpy
-    from pipeline.blender_io import quiet, read_scene
-    from pipeline.blender_write import write_scene
-    from pipeline.targets import resolve_targets
+    from pipeline.scene.read import quiet, read_scene
+    from pipeline.scene.write import write_scene
+    from pipeline.store.targets import resolve_targets
 
     skeleton = humanoid_skeleton(fingers=False, accessories=False)
     path = write_scene(tmp_path / "lib" / "Hero" / "Hero.glb", skeleton, [("Walk", _clips(skeleton)[0][1])], skin=True)
@@ -265,11 +266,11 @@ def test_retarget_onto_scene_character_exports_its_file(tmp_path, library, fmt):
     """Retarget (copy) onto a GLB / FBX character, export, re-import in Blender: its own bone heads equal
     the project's FK of the result, every frame; the mesh and its skin come along."""
     import bpy
-    from pipeline.blender_io import quiet, read_scene_heads
-    from pipeline.blender_write import write_scene
-    from pipeline.export import result_to_bvh
-    from pipeline.results import iter_results, read_targets
-    from pipeline.rig import Rig
+    from pipeline.scene.read import quiet, read_scene_heads
+    from pipeline.scene.write import write_scene
+    from pipeline.store.export import result_to_bvh
+    from pipeline.store.results import iter_results, read_targets
+    from pipeline.rig.character import Rig
 
     root, _ = library
     hero = humanoid_skeleton(scale=0.9, limb_scale=1.2, fingers=True, accessories=False)
@@ -314,8 +315,8 @@ def test_retarget_onto_scene_character_exports_its_file(tmp_path, library, fmt):
 
 @needs_bpy
 def test_bvh_target_exports_a_built_armature(tmp_path):
-    from pipeline.blender_io import read_scene
-    from pipeline.bvh import write_bvh
+    from pipeline.scene.read import read_scene
+    from pipeline.bvh.write import write_bvh
 
     skeleton = humanoid_skeleton(fingers=False, accessories=False)
     lib = tmp_path / "lib" / "Robo"

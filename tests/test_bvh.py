@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from bad_inputs import HUMANOID_NAMES, bad_cases, deep_chain_bvh_text, humanoid_bvh_text, write_humanoid_bvh
-from pipeline.bvh import BvhError, format_bvh, parse_bvh_bytes, parse_bvh_text, read_bvh, write_bvh
-from pipeline.skeleton import Motion, Skeleton, end_site_positions, motion_positions
+from pipeline.bvh.read import BvhError, parse_bvh_bytes, parse_bvh_text, read_bvh
+from pipeline.bvh.write import format_bvh, write_bvh
+from pipeline.rig.skeleton import Motion, Skeleton, end_site_positions, motion_positions
 
 ORDERS = ["".join(p) for p in itertools.permutations("XYZ")]
 
@@ -156,7 +157,7 @@ def random_spec(seed: int, joints: int = 12, frames: int = 6, orders=ORDERS, pos
 
 
 def spec_text(spec: Spec, newline="\n", indent="\t", number=repr, sep=" ") -> str:
-    """BVH text for ``spec``, written here (not by pipeline.bvh)."""
+    """BVH text for ``spec``, written here (not by pipeline.bvh.read)."""
     children = [[] for _ in spec.names]
     for j in range(1, len(spec.names)):
         children[spec.parents[j]].append(j)
@@ -390,7 +391,7 @@ def test_writer_handles_a_joint_order_that_is_not_depth_first():
                          ("Zrotation", "Xrotation", "Yrotation"), ("Xrotation", "Yrotation", "Zrotation"),
                          ("Yrotation", "Zrotation", "Xrotation")], {2: np.array([0, 2.0, 0]), 3: np.array([0, 0, 3.0])})
     rng = np.random.default_rng(0)
-    from pipeline.rotations import euler_to_matrix
+    from pipeline.rig.rotations import euler_to_matrix
     rot = np.stack([euler_to_matrix(rng.uniform(-60, 60, (4, 3)), o) for o in ("ZXY", "ZXY", "XYZ", "YZX")], axis=1)
     trans = np.broadcast_to(skeleton.offsets, (4, 4, 3)).copy()
     trans[:, 0] = rng.uniform(-5, 5, (4, 3))
@@ -603,7 +604,7 @@ def test_mutated_files_raise_only_bvh_error():
 
 # ---------------------------------------------------------------- the fast frame reader against the reference
 
-from pipeline import bvh as bvh_module  # noqa: E402
+from pipeline.bvh import read as bvh_module  # noqa: E402
 
 ROOT_LAYOUTS = {
     "pos-rot": ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),

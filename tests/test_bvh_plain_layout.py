@@ -1,4 +1,4 @@
-"""The BVH reader's plain-layout frame parser (``pipeline.bvh_frames._plain_layout_values``).
+"""The BVH reader's plain-layout frame parser (``pipeline.bvh.frames._plain_layout_values``).
 
 It casts each token with the blanks after it turned into ``0`` digits, which is only right for
 decimal numbers with a point and no exponent; these tests check that it gives Python's
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from bad_inputs import humanoid_bvh_text
-from pipeline import bvh as bvh_module
-from pipeline import bvh_frames
-from pipeline.bvh import BvhError, parse_bvh_text
-from pipeline.bvh_frames import _plain_layout_values
+from pipeline.bvh import read as bvh_module
+from pipeline.bvh import frames as bvh_frames
+from pipeline.bvh.read import BvhError, parse_bvh_text
+from pipeline.bvh.frames import _plain_layout_values
 
 
 def _token(rng) -> str:

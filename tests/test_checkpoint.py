@@ -1,4 +1,4 @@
-"""Checkpoint files (palum.checkpoint) are data: a pickle that would run code is refused by every
+"""Checkpoint files (palum.model.checkpoint) are data: a pickle that would run code is refused by every
 entry point before anything in it runs; format-1 files are converted, never unpickled freely."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import torch
 from click.testing import CliRunner
 
 from cli.main import cli
-from palum.checkpoint import (
+from palum.model.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
     checkpoint_encoder,
@@ -25,9 +25,9 @@ from palum.checkpoint import (
     read_checkpoint_encoder,
     save_checkpoint,
 )
-from palum.config import PalumConfig
-from palum.model import PalumModel
-from pipeline.synthetic import build_example_dataset
+from palum.model.config import PalumConfig
+from palum.model.network import PalumModel
+from pipeline.rig.synthetic import build_example_dataset
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -211,21 +211,21 @@ def test_damaged_or_foreign_payloads_are_refused(tmp_path):
 
 
 def test_encoder_meta_and_id(tmp_path):
-    import palum.evaluate
-    import palum.retarget
+    import palum.evaluate.run
+    import palum.retarget.library
 
     path = tmp_path / "c.pt"
     save_checkpoint(path, tiny_model(), None, 0, META, None)
     assert read_checkpoint_encoder(path) == ("builtin:v1", 64)
     with pytest.raises(CheckpointError, match="x.pt: the checkpoint records no name encoder"):
         checkpoint_encoder({"name_encoder_id": "builtin:v1"}, "x.pt")
-    assert palum.retarget.checkpoint_id is palum.evaluate.checkpoint_id is checkpoint_id
+    assert palum.retarget.library.checkpoint_id is palum.evaluate.run.checkpoint_id is checkpoint_id
     assert len(checkpoint_id(path)) == 16
 
 
 def test_inference_does_not_import_training():
-    code = ("import sys, palum.retarget, palum.evaluate, cli.demo; "
-            "assert 'palum.train' not in sys.modules, 'palum.train imported'")
+    code = ("import sys, palum.retarget.library, palum.evaluate.run, cli.demo; "
+            "assert 'palum.train.loop' not in sys.modules, 'palum.train.loop imported'")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
 
 

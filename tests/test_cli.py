@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from PIL import Image
 
 from cli.main import cli
-from pipeline.synthetic import build_example_dataset
+from pipeline.rig.synthetic import build_example_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Per-cell confidence of the evaluation report (palum/confidence.py; issue 21, item 10): the
+"""Per-cell confidence of the evaluation report (palum/evaluate/confidence.py; issue 21, item 10): the
 pairs and standard error of each cell, copy - palum paired, and "within the noise"."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from palum.confidence import NOISE_Z, confidence_metrics, verdict, weighted_mean_se
-from palum.evaluate import aggregate_cells, aggregate_character_pairs, write_report
-from palum.report import confidence_rows, confidence_summary, confidence_text
+from palum.evaluate.confidence import NOISE_Z, confidence_metrics, verdict, weighted_mean_se
+from palum.evaluate.run import aggregate_cells, aggregate_character_pairs, write_report
+from palum.evaluate.report import confidence_rows, confidence_summary, confidence_text
 
 
 def _scores(rows):

@@ -1,12 +1,12 @@
-"""The paired foot-contact term (palum/losses.py)."""
+"""The paired foot-contact term (palum/model/losses.py)."""
 
 from __future__ import annotations
 
 import torch
 
-from palum.kinematics import IDENTITY_6D
-from palum.losses import contact_frames, foot_joint_mask, paired_losses
-from palum.skeleton_batch import SkeletonBatch
+from palum.model.kinematics import IDENTITY_6D
+from palum.model.losses import contact_frames, foot_joint_mask, paired_losses
+from palum.model.skeleton_batch import SkeletonBatch
 from tests.test_model import LEFT_LEG, RIGHT_LEG, humanoid
 
 

@@ -1,8 +1,8 @@
-"""The copy baseline as an analytic retargeter (palum/baselines.py, issue 9 item 4): joints matched
+"""The copy baseline as an analytic retargeter (palum/retarget/baselines.py, issue 9 item 4): joints matched
 by role, rotations transferred relative to each rig's rest frames, root scaled as before.
 
-Rigs are the procedural humanoid (pipeline/synthetic.py) after the auto policy, its re-posed
-(A-pose) and renamed (UE5, Rigify) variants from pipeline/repose.py; real Mixamo skeleton files
+Rigs are the procedural humanoid (pipeline/rig/synthetic.py) after the auto policy, its re-posed
+(A-pose) and renamed (UE5, Rigify) variants from pipeline/rig/repose.py; real Mixamo skeleton files
 (../shared/data/mixamo/std_bvhs) are checked where present."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import warnings
 import numpy as np
 import pytest
 
-from palum.baselines import (
+from palum.retarget.baselines import (
     RoleFallbackWarning,
     copy_rotation_mapping,
     copy_rotation_plan,
@@ -21,23 +21,19 @@ from palum.baselines import (
     estimate_rest_frames,
     leg_rest_frames,
 )
-from palum.retarget import read_results, result_arrays, retarget_library
-from pipeline.bvh import read_bvh, write_bvh
-from pipeline.ingest import ingest
-from pipeline.policy import apply_policy, load_policy
-from pipeline.repose import (
-    RIGIFY_NAMES,
-    UE5_NAMES,
-    a_pose_rotations,
-    axis_angle_matrix,
-    global_rest_rotations,
-    random_rest_rotations,
-    rename_joints,
-    repose,
+from pipeline.store.results import read_results, result_arrays
+from palum.retarget.library import retarget_library
+from pipeline.bvh.read import read_bvh
+from pipeline.bvh.write import write_bvh
+from pipeline.store.ingest import ingest
+from pipeline.rig.policy import apply_policy, load_policy
+from pipeline.rig.rename import RIGIFY_NAMES, UE5_NAMES, rename_joints
+from pipeline.rig.repose import (
+    a_pose_rotations, axis_angle_matrix, global_rest_rotations, random_rest_rotations, repose,
 )
-from pipeline.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
-from pipeline.skeleton import Skeleton, forward_kinematics, rest_motion, strip_namespace
-from pipeline.synthetic import BUILTIN_CLIPS, humanoid_skeleton, procedural_motion, write_example_library
+from pipeline.rig.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from pipeline.rig.skeleton import Skeleton, forward_kinematics, rest_motion, strip_namespace
+from pipeline.rig.synthetic import BUILTIN_CLIPS, humanoid_skeleton, procedural_motion, write_example_library
 
 AUTO = load_policy("auto")
 
@@ -146,7 +142,7 @@ def _motion(skeleton, root, rot6d):
 
 def test_explicit_rest_frames_make_any_repose_exact():
     """Random rest rotations of all four limbs (legs too, which are not estimated) are exact when the
-    rest frames are given (pipeline.repose.global_rest_rotations)."""
+    rest frames are given (pipeline.rig.repose.global_rest_rotations)."""
     source, root, rot6d = source_clip()
     target = target_rig()
     rotations = random_rest_rotations(target, np.random.default_rng(4), max_degrees=40.0)
@@ -162,7 +158,7 @@ def test_explicit_rest_frames_make_any_repose_exact():
 def test_copy_onto_a_rig_whose_legs_rest_apart_keeps_the_legs_apart(arms):
     """CMU's legs rest about 20 degrees apart: with the arms-only estimate the copy turned each leg
     in by that much, so the legs crossed. Such legs take the frames of their T-pose re-pose
-    (palum.baselines.leg_rest_frames, the re-pose palum shows the model); the arms, lowered or
+    (palum.retarget.baselines.leg_rest_frames, the re-pose palum shows the model); the arms, lowered or
     not, keep the estimate."""
     source, root, rot6d = source_clip()
     target = target_rig()
@@ -210,7 +206,7 @@ def test_rig_without_roles_falls_back_to_names_with_a_warning():
     source, root, rot6d = source_clip()
     arm = source.index("LeftArm")
     keep = [j for j in range(source.num_joints) if j not in _subtree(source, arm)]
-    from pipeline.policy import reduce_skeleton
+    from pipeline.rig.policy import reduce_skeleton
 
     one_armed = reduce_skeleton(source, np.array(keep))
     with pytest.warns(RoleFallbackWarning, match=r"target rig .*left_upper_arm.*matching joints by name"):
@@ -233,7 +229,7 @@ def _subtree(skeleton: Skeleton, j: int) -> set[int]:
 
 def test_bad_arguments_are_clear_errors():
     source, root, rot6d = source_clip()
-    with pytest.raises(TypeError, match="as a pipeline.skeleton.Skeleton"):
+    with pytest.raises(TypeError, match="as a pipeline.rig.skeleton.Skeleton"):
         copy_rotation_retarget(source.names, source.names, root, rot6d, 1.0, 1.0)
     with pytest.raises(ValueError, match=r"target rest frames: expected shape"):
         copy(source, source, root, rot6d, target_rest=np.eye(3)[None])

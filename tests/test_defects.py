@@ -20,19 +20,19 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import pipeline.shards
+import pipeline.store.shards
 from cli.main import cli
-from palum.config import PalumConfig
-from palum.model import PalumModel
-from palum.retarget import read_results
-from palum.train import save_checkpoint
-from pipeline.bvh import write_bvh
-from pipeline.dataset import open_dataset
-from pipeline.ingest import ingest
+from palum.model.config import PalumConfig
+from palum.model.network import PalumModel
+from pipeline.store.results import read_results
+from palum.model.checkpoint import save_checkpoint
+from pipeline.bvh.write import write_bvh
+from pipeline.store.dataset import open_dataset
+from pipeline.store.ingest import ingest
 from pipeline.names import CACHE_FILENAME, BuiltinNameEncoder, NameEmbeddingCache, cache_path
-from pipeline.policy import load_policy
-from pipeline.shards import FolderBusy, FolderLock
-from pipeline.synthetic import BUILTIN_CHARACTERS, humanoid_skeleton, procedural_motion, write_example_library
+from pipeline.rig.policy import load_policy
+from pipeline.store.shards import FolderBusy, FolderLock
+from pipeline.rig.synthetic import BUILTIN_CHARACTERS, humanoid_skeleton, procedural_motion, write_example_library
 
 REPO = Path(__file__).resolve().parents[1]
 MIXAMO = load_policy("mixamo")
@@ -115,7 +115,7 @@ def test_a_second_ingest_into_a_dataset_is_refused_while_the_first_runs(tmp_path
     stretch = write_example_library(tmp_path / "stretch", frames=20,
                                     characters={"Stretch": BUILTIN_CHARACTERS["Stretch"]})
     out = tmp_path / "ds"
-    first, gate = _start_paused(tmp_path, "pipeline.ingest", "process_file",
+    first, gate = _start_paused(tmp_path, "pipeline.store.ingest", "process_file",
                                 ["ingest", str(robo), "--out", str(out), "--quiet"])
     try:
         # the first run's in-flight temporary must survive the second's start
@@ -145,7 +145,7 @@ def test_a_second_retarget_into_a_results_folder_is_refused_while_the_first_runs
     out = tmp_path / "results"
     args = ["retarget", "--method", "copy", "--motions", str(small["dataset"]), "--characters", "Robo",
             "--to", "Stretch", "--out", str(out), "--quiet", "--batch-clips", "1"]
-    first, gate = _start_paused(tmp_path, "palum.retarget", "run_task", args)
+    first, gate = _start_paused(tmp_path, "palum.retarget.library", "run_task", args)
     try:
         second = _run(args)
         assert second.returncode == 1, second.stderr
@@ -163,7 +163,7 @@ def test_a_second_retarget_into_a_results_folder_is_refused_while_the_first_runs
 
 _LOCK_AND_DIE = """
 import os, signal, sys
-from pipeline.shards import FolderLock
+from pipeline.store.shards import FolderLock
 FolderLock(sys.argv[1], "ingest").acquire()
 os.kill(os.getpid(), signal.SIGKILL)
 """
@@ -182,7 +182,7 @@ def test_the_lock_of_a_killed_run_does_not_block(small, tmp_path):
 
 
 def test_folder_lock_refuses_a_second_holder_and_is_reentrant_in_one_process(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom pipeline.shards import FolderLock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom pipeline.store.shards import FolderLock\n"
                                "FolderLock(sys.argv[1], 'test').acquire()\nprint('held', flush=True)\n"
                                "sys.stdin.read()", str(tmp_path)], env=ENV, stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True)
@@ -195,7 +195,7 @@ def test_folder_lock_refuses_a_second_holder_and_is_reentrant_in_one_process(tmp
     with FolderLock(tmp_path, "outer"):
         with FolderLock(tmp_path, "inner"):
             pass
-        probe = subprocess.run([sys.executable, "-c", "import sys\nfrom pipeline.shards import FolderLock\n"
+        probe = subprocess.run([sys.executable, "-c", "import sys\nfrom pipeline.store.shards import FolderLock\n"
                                 "FolderLock(sys.argv[1]).acquire()", str(tmp_path)], env=ENV,
                                capture_output=True, text=True, timeout=120)
         assert probe.returncode != 0 and "FolderBusy" in probe.stderr  # still held after the inner release
@@ -285,14 +285,14 @@ def test_export_names_are_unique_and_the_count_is_true(tmp_path):
 # ---------------------------------------------------------------- 6. a full disk, --out under a file
 
 def _disk_full_for(monkeypatch, folder: str):
-    real = pipeline.shards.pq.write_table
+    real = pipeline.store.shards.pq.write_table
 
     def write_table(table, where, *args, **kwargs):
         if f"/{folder}/" in str(where):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(table, where, *args, **kwargs)
 
-    monkeypatch.setattr(pipeline.shards.pq, "write_table", write_table)
+    monkeypatch.setattr(pipeline.store.shards.pq, "write_table", write_table)
     return real
 
 
@@ -303,7 +303,7 @@ def test_ingest_on_a_full_disk_says_so_and_a_rerun_completes(small, tmp_path, mo
     _no_traceback(result)
     assert f"Error: {out}/clips/part-" in result.output and "No space left on device" in result.output
     assert not list(out.rglob(".*.tmp"))  # the failed temporary is removed
-    monkeypatch.setattr(pipeline.shards.pq, "write_table", real)
+    monkeypatch.setattr(pipeline.store.shards.pq, "write_table", real)
     assert open_dataset(out).manifest["complete"] is False
     again = CliRunner().invoke(cli, ["ingest", str(small["library"]), "--out", str(out), "--quiet"])
     assert again.exit_code == 0 and "6 clips written" in again.output, again.output
@@ -317,7 +317,7 @@ def test_retarget_on_a_full_disk_says_so_and_a_rerun_completes(small, tmp_path, 
     result = CliRunner().invoke(cli, args)
     _no_traceback(result)
     assert f"Error: {out.resolve()}/parts/part-" in result.output and "No space left on device" in result.output
-    monkeypatch.setattr(pipeline.shards.pq, "write_table", real)
+    monkeypatch.setattr(pipeline.store.shards.pq, "write_table", real)
     again = CliRunner().invoke(cli, args)
     assert again.exit_code == 0 and "6 rows (6 ok, 0 errors)" in again.output, again.output
 
@@ -339,7 +339,7 @@ def test_out_under_a_regular_file_is_an_error_message(small, tmp_path):
 
 @pytest.fixture(scope="module")
 def manifest(small):
-    from pipeline.synthetic import write_example_splits
+    from pipeline.rig.synthetic import write_example_splits
 
     path = write_example_splits(small["dataset"], small["root"] / "splits.json")
     return json.loads(Path(path).read_text())

@@ -1,4 +1,4 @@
-"""Tests of palum/evaluate.py, palum/render.py and the evaluate / render commands, on generated fixtures."""
+"""Tests of palum/evaluate/run.py, palum/evaluate/render.py and the evaluate / render commands, on generated fixtures."""
 
 from __future__ import annotations
 
@@ -14,17 +14,20 @@ from PIL import Image
 
 from cli.evaluate import evaluate_command
 from cli.render import render_command
-from palum.evaluate import (
-    COLUMNS, EvalOptions, EvaluationError, aggregate_cells, aggregate_character_pairs, clip_error, count_table,
-    end_effector_joints, error_table, evaluate, foot_contacts, foot_joints, foot_sliding, format_value,
-    limit_pairs, manifest_pairs, resolve_dataset, run_retarget, score_results, write_report, write_result_rows,
+from palum.evaluate.report import COLUMNS, format_value
+from palum.evaluate.options import EvalOptions
+from palum.evaluate.run import (
+    EvaluationError, aggregate_cells, aggregate_character_pairs, count_table, error_table, evaluate, limit_pairs,
+    manifest_pairs, resolve_dataset, run_retarget, score_results, write_report,
 )
-from palum.render import Panel, RenderError, character_panel, joint_group_ids, parse_address, render_panels
-from pipeline.dataset import open_dataset
-from pipeline.ingest import ingest
-from pipeline.policy import load_policy
+from palum.evaluate.metrics import clip_error, end_effector_joints, foot_contacts, foot_joints, foot_sliding
+from pipeline.store.results import write_result_rows
+from palum.evaluate.render import Panel, RenderError, character_panel, joint_group_ids, parse_address, render_panels
+from pipeline.store.dataset import open_dataset
+from pipeline.store.ingest import ingest
+from pipeline.rig.policy import load_policy
 from pipeline.splits import KINDS, build_split_manifest, parse_split_spec, read_split_inputs, write_manifest
-from pipeline.synthetic import write_example_library
+from pipeline.rig.synthetic import write_example_library
 
 CHARACTERS = {
     "Robo": dict(scale=1.0, limb_scale=1.0, namespace="", fingers=True, accessories=True),
@@ -325,7 +328,7 @@ def test_evaluate_both_with_a_stand_in_model(world, tmp_path):
     def fake(method, dataset, out, pairs, *, checkpoint, workers=1, **kwargs):
         if method == "copy":
             return run_retarget(method, dataset, out, pairs, checkpoint=None, workers=workers)
-        from palum.evaluate import checkpoint_id
+        from palum.model.checkpoint import checkpoint_id
 
         def shift(p, info):
             return p + np.array([0.1 * info.height, 0, 0])
@@ -382,10 +385,10 @@ def _untrained_checkpoint(world, path):
     """A real (untrained, tiny) checkpoint: the model path of evaluate runs without minutes of training."""
     import torch
 
-    from palum.checkpoint import save_checkpoint
-    from palum.config import PalumConfig
-    from palum.data import open_training_data
-    from palum.model import PalumModel
+    from palum.model.checkpoint import save_checkpoint
+    from palum.model.config import PalumConfig
+    from palum.train.data import open_training_data
+    from palum.model.network import PalumModel
     from pipeline.names import embed_dataset_names
 
     embed_dataset_names(world["dataset"])
@@ -490,7 +493,7 @@ def test_render_groups_and_output_formats(world, tmp_path):
 def test_render_figures_in_other_units_each_fill_their_panel(world):
     """Panels share one scale (sizes compare) unless one figure is over 3x taller than another
     (a rig in inches beside one in centimetres): then each fills its own panel."""
-    from palum.render import _GROUP0, render_frames
+    from palum.evaluate.render import _GROUP0, render_frames
 
     def drawn_height(frame, panel: int) -> int:
         index = np.asarray(frame)[:, 300 * panel:300 * (panel + 1)]  # palette indices
@@ -533,7 +536,7 @@ def test_render_cli_addresses(world, copy_run, tmp_path):
 
 
 def test_result_schema_matches_the_retargeting_writer():
-    from palum.evaluate import RESULT_SCHEMA
-    from palum.retarget import RESULT_SCHEMA as WRITTEN
+    from pipeline.store.results import RESULT_SCHEMA
+    from pipeline.store.results import RESULT_SCHEMA as WRITTEN
 
     assert RESULT_SCHEMA.equals(WRITTEN)

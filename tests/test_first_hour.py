@@ -13,10 +13,10 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.ingest import ingest
-from pipeline.ingest_notes import options_difference
-from pipeline.policy import load_policy
-from pipeline.synthetic import write_example_library
+from pipeline.store.ingest import ingest
+from pipeline.store.ingest_notes import options_difference
+from pipeline.rig.policy import load_policy
+from pipeline.rig.synthetic import write_example_library
 
 REPO = Path(__file__).resolve().parents[1]
 MIXAMO = load_policy("mixamo")
@@ -133,7 +133,7 @@ def test_ingest_progress_in_a_log_is_a_few_lines(tmp_path):
 def test_line_progress_prints_at_most_every_few_seconds_and_per_tenth():
     import io
 
-    from pipeline.progress import LineProgress
+    from pipeline.store.progress import LineProgress
 
     now = [0.0]
     out = io.StringIO()
@@ -190,7 +190,8 @@ def test_help_texts_a_new_user_copies_from():
 def test_device_auto(monkeypatch):
     import torch
 
-    from palum.retarget import RetargetError, resolve_device
+    from palum.retarget.plan import RetargetError
+    from palum.retarget.library import resolve_device
 
     assert resolve_device("auto", "copy") == "cpu"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
@@ -204,7 +205,7 @@ def test_device_auto(monkeypatch):
 # ---------------------------------------------------------------- item 5: clips left out of a retarget run
 
 def test_retarget_exclude_clips_leaves_them_out_of_results_and_export(library, tmp_path):
-    from pipeline.export import export_results
+    from pipeline.store.export import export_results
 
     out = tmp_path / "ds"
     ingest([library], out, MIXAMO)

@@ -1,11 +1,11 @@
-"""Foot locking (palum/foot_lock.py): planted feet stop sliding, nothing else moves."""
+"""Foot locking (palum/retarget/foot_lock.py): planted feet stop sliding, nothing else moves."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from palum.foot_lock import (
+from palum.retarget.foot_lock import (
     FootLockOptions,
     contact_runs,
     leg_feet,
@@ -15,11 +15,11 @@ from palum.foot_lock import (
     rotation_towards,
     source_contacts,
 )
-from palum.metrics import fk_positions
-from pipeline.groups import body_part_groups
-from pipeline.rotations import matrix_to_rotation_6d
-from pipeline.skeleton import forward_kinematics
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from palum.evaluate.metrics import fk_positions
+from pipeline.rig.groups import body_part_groups
+from pipeline.rig.rotations import matrix_to_rotation_6d
+from pipeline.rig.skeleton import forward_kinematics
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_source_contacts_are_read_off_the_source_and_matched_to_the_target(walke
 
 
 def _matrices(skeleton, root, rot6d):
-    from pipeline.rotations import rotation_6d_to_matrix
+    from pipeline.rig.rotations import rotation_6d_to_matrix
 
     local = rotation_6d_to_matrix(rot6d)
     translations = np.broadcast_to(skeleton.offsets, (len(root), skeleton.num_joints, 3)).copy()

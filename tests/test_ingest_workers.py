@@ -7,11 +7,11 @@ from __future__ import annotations
 import pyarrow.parquet as pq
 import pytest
 
-import pipeline.ingest
-from pipeline.dataset import open_dataset
-from pipeline.ingest import ingest, process_chunk
-from pipeline.policy import load_policy
-from pipeline.synthetic import write_example_library
+import pipeline.store.ingest
+from pipeline.store.dataset import open_dataset
+from pipeline.store.ingest import ingest, process_chunk
+from pipeline.rig.policy import load_policy
+from pipeline.rig.synthetic import write_example_library
 
 MIXAMO = load_policy("mixamo")
 
@@ -95,7 +95,7 @@ def test_a_staged_shard_left_by_a_killed_run_is_removed_and_the_run_completes(li
 def test_a_worker_that_cannot_stage_sends_its_rows_instead(library, tmp_path, scheduler, monkeypatch):
     def full_disk(path, rows):
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr(pipeline.ingest, "stage_clip_shard", full_disk)
+    monkeypatch.setattr(pipeline.store.ingest, "stage_clip_shard", full_disk)
     ingest([library], tmp_path / "ds", MIXAMO, scheduler=scheduler)
     ingest([library], tmp_path / "serial", MIXAMO)
     assert _state(tmp_path / "ds")[:3] == _state(tmp_path / "serial")[:3]
@@ -105,12 +105,12 @@ def test_a_worker_that_cannot_stage_sends_its_rows_instead(library, tmp_path, sc
 def test_a_shard_staged_where_the_driver_cannot_see_is_redone_by_the_driver(library, tmp_path, scheduler,
                                                                              monkeypatch):
     """A worker on another machine without the dataset's file system: its staged file is not here."""
-    real = pipeline.ingest.stage_clip_shard
+    real = pipeline.store.ingest.stage_clip_shard
     elsewhere = tmp_path / "other-machine"
 
     def other_disk(path, rows):
         real(elsewhere / path.name, rows)
-    monkeypatch.setattr(pipeline.ingest, "stage_clip_shard", other_disk)
+    monkeypatch.setattr(pipeline.store.ingest, "stage_clip_shard", other_disk)
     ingest([library], tmp_path / "ds", MIXAMO, scheduler=scheduler)
     ingest([library], tmp_path / "serial", MIXAMO)
     assert _state(tmp_path / "ds")[:3] == _state(tmp_path / "serial")[:3]
@@ -118,7 +118,8 @@ def test_a_shard_staged_where_the_driver_cannot_see_is_redone_by_the_driver(libr
 
 
 def test_process_chunk_sends_keys_not_arrays(library, tmp_path):
-    from pipeline.ingest import IngestOptions, discover
+    from pipeline.store.ingest import IngestOptions
+    from pipeline.store.discover import discover
     tasks = discover([library / "Robo"])
     options = IngestOptions(policy=MIXAMO.to_dict())
     stage = tmp_path / "clips" / ".stage-test-000000.parquet.tmp"
@@ -134,7 +135,7 @@ def test_a_strict_stop_inside_a_chunk_lands_only_the_rows_before_it(tmp_path, sc
     """24 files, chunks of 3: file 10 is bad, in the middle of a chunk whose staged shard also holds
     file 11's rows; only files 0-9 land, as in a serial run."""
     from bad_inputs import bad_cases, write_humanoid_bvh
-    from pipeline.ingest import chunk_size
+    from pipeline.store.ingest import chunk_size
     folder = tmp_path / "lib" / "Hero"
     case = next(c for c in bad_cases(include_deep=False) if c.name not in ("no_hips", "no_arms", "huge_offset"))
     for i in range(24):

@@ -13,16 +13,16 @@ import math
 import numpy as np
 import pytest
 
-from palum.config import PalumConfig
-from palum.data import CharacterBank, open_training_data
-from palum.model import PalumModel
-from palum.paired import PairedWindowStream, load_training_clips, paired_batches
-from palum.train import TrainOptions, lr_at, train
-from palum.validation import Validator, collapse_check, select_pairs
-from pipeline.dataset import Dataset
+from palum.model.config import PalumConfig
+from palum.train.data import CharacterBank, open_training_data
+from palum.model.network import PalumModel
+from palum.train.paired import PairedWindowStream, load_training_clips, paired_batches
+from palum.train.loop import TrainOptions, lr_at, train
+from palum.train.validation import Validator, collapse_check, select_pairs
+from pipeline.store.dataset import Dataset
 from pipeline.splits import SplitManifestError, SplitSpecError, build_split_manifest, parse_split_spec, read_split_inputs, \
     validate_manifest, write_manifest
-from pipeline.synthetic import BUILTIN_CHARACTERS, BUILTIN_CLIPS, write_example_library
+from pipeline.rig.synthetic import BUILTIN_CHARACTERS, BUILTIN_CLIPS, write_example_library
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -38,9 +38,9 @@ PAIRED = dict(lambda_rec=0.0, lambda_cyc=0.0, lambda_root=0.0, lambda_paired=1.0
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    from pipeline.ingest import ingest
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
+    from pipeline.rig.policy import load_policy
 
     root = tmp_path_factory.mktemp("learning")
     library = write_example_library(root / "library", frames=160, characters=CHARACTERS, clips=CLIPS)
@@ -113,7 +113,7 @@ def test_paired_batch_carries_the_targets_ground_truth(data):
                                 bank, batch_size=4))
     assert batch.paired and batch.target_rot6d.shape[:3] == (4, 16, batch.target.max_joints)
     # the paired loss of the ground truth itself is zero
-    from palum.losses import paired_losses
+    from palum.model.losses import paired_losses
     zero = paired_losses(batch.target_root_pos, batch.target_rot6d, batch.target_root_pos, batch.target_rot6d,
                          batch.target)
     assert all(float(v) == 0.0 for v in zero.values())
@@ -168,7 +168,7 @@ def test_paired_training_reads_only_training_and_validation_clips_and_logs_the_m
     assert rows[0]["pos"] and not rows[0]["cyc"]  # the paired terms, no cycle pass
     best = min(float(r["val_mean"]) for r in scored)
     assert summary["best_val_mean"] == pytest.approx(best, rel=1e-5)
-    from palum.checkpoint import load_checkpoint
+    from palum.model.checkpoint import load_checkpoint
     assert load_checkpoint(out / "best.pt")["meta"]["val_mean"] == pytest.approx(best, rel=1e-5)
 
 
@@ -186,7 +186,7 @@ def test_a_fine_tuning_run_scores_its_starting_weights_first(data):
                     PalumConfig.from_dict({**config.to_dict(), "lr": 1.0}))  # lr 1: the steps ruin it
     rows = list(csv.DictReader(open(out / "losses.csv")))
     assert rows[0]["step"] == "0" and rows[0]["val_mean"] and not rows[0]["total"]
-    from palum.checkpoint import load_checkpoint
+    from palum.model.checkpoint import load_checkpoint
     best = load_checkpoint(out / "best.pt")
     assert summary["best_val_mean"] == pytest.approx(float(rows[0]["val_mean"]), rel=1e-5)
     assert best["step"] == 0
@@ -232,7 +232,7 @@ def test_a_short_paired_run_does_not_collapse(data):
     config = PalumConfig.preset("tiny", batch_size=4, window=16, **PAIRED)
     train(TrainOptions(dataset=data["dataset"], splits=data["splits"], out=str(out), steps=400,
                        checkpoint_every=400, log_every=100, validate_every=0, progress=False, seed=3), config)
-    from palum.checkpoint import load_checkpoint, model_from_checkpoint
+    from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
     model = model_from_checkpoint(load_checkpoint(out / "checkpoint.pt"))
     dataset, encoder_id, _ = open_training_data(data["dataset"])
     bank = CharacterBank.from_dataset(dataset, encoder_id, ["Robo"])

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from palum.config import PalumConfig
-from palum.kinematics import (
+from palum.model.config import PalumConfig
+from palum.model.kinematics import (
     FEATURE_DIM,
     IDENTITY_6D,
     forward_kinematics,
@@ -15,8 +15,8 @@ from palum.kinematics import (
     motion_features,
     rotation_6d_to_matrix,
 )
-from palum.model import PalumModel
-from palum.skeleton_batch import NUM_GROUPS, SkeletonBatch, SkeletonInput, TrainingBatch
+from palum.model.network import PalumModel
+from palum.model.skeleton_batch import NUM_GROUPS, SkeletonBatch, SkeletonInput, TrainingBatch
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -353,7 +353,7 @@ def test_joint_memory_lets_the_output_depend_on_the_source_joints(skeletons):
     rotation changes the output even when H is held fixed."""
     model = tiny_model(decoder_joint_memory=True).eval()
     root_pos, rot6d = periodic_motion(skeletons, seed=3)
-    from palum.kinematics import motion_features
+    from palum.model.kinematics import motion_features
     with torch.no_grad():
         H, context = model.encoder.encode(motion_features(root_pos, rot6d, skeletons), skeletons)
         changed = rot6d.clone()
@@ -366,7 +366,7 @@ def test_joint_memory_lets_the_output_depend_on_the_source_joints(skeletons):
 
 
 def test_horizontal_root_scale_defaults_to_the_root_height_ratio_and_weights_in_the_san_height():
-    from palum.model import horizontal_root_scale
+    from palum.model.network import horizontal_root_scale
 
     assert horizontal_root_scale(0.0, 80.0, 160.0, 40.0, 150.0) == pytest.approx(0.5)
     # w = 1: the SAN height ratio alone; w = 0.3: the geometric blend of both
@@ -400,7 +400,7 @@ def test_body_height_is_the_given_san_height_or_the_head_and_leg_chains():
 def test_root_residual_base_path_uses_the_stride_scale_on_x_and_z_only(skeletons):
     """root_scale_height_weight w: an untrained root-residual model puts the target's root on the
     source's path with x/z scaled by horizontal_root_scale and the height by the root heights."""
-    from palum.model import horizontal_root_scale
+    from palum.model.network import horizontal_root_scale
 
     model = tiny_model(root_residual=True, root_scale_height_weight=0.3).eval()
     root_pos, rot6d = periodic_motion(skeletons, seed=2)
@@ -416,9 +416,9 @@ def test_root_residual_base_path_uses_the_stride_scale_on_x_and_z_only(skeletons
 
 
 def test_production_inference_is_figure_2c_forward():
-    """palum.infer.retarget_clips runs PalumModel.forward: on a clip one window long whose root
+    """palum.retarget.infer.retarget_clips runs PalumModel.forward: on a clip one window long whose root
     starts at x = z = 0, its output equals forward() with the noise inference draws (seed 0)."""
-    from palum.infer import NOISE_JOINTS, RetargetJob, retarget_clips
+    from palum.retarget.infer import NOISE_JOINTS, RetargetJob, retarget_clips
 
     model = tiny_model(root_residual=True, decoder_joint_memory=True, root_scale_height_weight=0.3).eval()
     window = model.config.window

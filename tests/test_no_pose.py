@@ -1,9 +1,9 @@
 """Rigs whose rest pose is no pose: the MotionBuilder / Vicon layout (issue 17, items 2, 4, 6, 7).
 
-- pipeline.no_pose writes the layout exactly (floor root still or moving, 6 channels a joint,
+- pipeline.rig.no_pose writes the layout exactly (floor root still or moving, 6 channels a joint,
   every bone along its parent's X axis, a random twist per joint): every global position kept;
 - ingest drops the floor root (the body's root is the pelvis), keeps the whole path exactly and
-  takes the root height from a bind pose read off the frames (pipeline.bind), the same for every
+  takes the root height from a bind pose read off the frames (pipeline.rig.bind), the same for every
   clip of the rig; a body that never stands is a reject row naming the file;
 - retarget works from and onto such rigs (both methods), and export-bvh writes them back in their
   own layout: the exported file's FK is the result's positions, the path in the pelvis's channels.
@@ -18,13 +18,14 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.bvh import read_bvh, write_bvh
-from pipeline.joint_words import joint_side
-from pipeline.no_pose import FLOOR_NAME, SIX_CHANNELS, no_pose_layout
-from pipeline.repose import global_positions
-from pipeline.skeleton import Motion
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
-from pipeline.world import body_frame
+from pipeline.bvh.read import read_bvh
+from pipeline.bvh.write import write_bvh
+from pipeline.rig.joint_words import joint_side
+from pipeline.rig.no_pose import FLOOR_NAME, SIX_CHANNELS, no_pose_layout
+from pipeline.rig.repose import global_positions
+from pipeline.rig.skeleton import Motion
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.rig.world import body_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "models" / "palum-small" / "checkpoint.pt"
@@ -63,10 +64,10 @@ def test_the_layout_keeps_every_global_position(floor):
 def library(tmp_path_factory, single_thread):
     """Robo and Stretch as they are, Robo also in the layout with a still floor root and Stretch with
     a moving one (Z-up too); the targets as files; the library ingested with the auto policy."""
-    from pipeline.ingest import ingest
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
-    from pipeline.repose import parse_world_rotation, rotate_world
+    from pipeline.rig.policy import load_policy
+    from pipeline.rig.repose import parse_world_rotation, rotate_world
 
     root = tmp_path_factory.mktemp("no-pose")
     lib, targets = root / "library", root / "targets"
@@ -89,8 +90,8 @@ def library(tmp_path_factory, single_thread):
 
 
 def test_ingest_keeps_the_path_and_reads_the_heights_from_a_bind(library):
-    from pipeline.dataset import open_dataset
-    from pipeline.repose import parse_world_rotation
+    from pipeline.store.dataset import open_dataset
+    from pipeline.rig.repose import parse_world_rotation
 
     assert library["summary"].rejects_written == 0
     dataset = open_dataset(library["dataset"])
@@ -115,10 +116,10 @@ def test_ingest_keeps_the_path_and_reads_the_heights_from_a_bind(library):
 
 @pytest.mark.parametrize("method", ["copy", "palum"])
 def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
-    from palum.metrics import clip_error
-    from palum.retarget import retarget_library
-    from pipeline.dataset import open_dataset
-    from pipeline.results import read_results, result_arrays
+    from palum.evaluate.metrics import clip_error
+    from palum.retarget.library import retarget_library
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.results import read_results, result_arrays
 
     if method == "palum" and not CHECKPOINT.exists():
         pytest.skip(f"{CHECKPOINT} is not there")
@@ -141,7 +142,7 @@ def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
         # on: close to the unmodified pair, not equal (measured on real clips: benchmarks/world_conventions.py)
         assert np.mean(values) <= max(5 * base, 2e-4), (key, np.mean(values), base)
     # export writes the no-pose target back in its own layout: FK of the file = the result's positions
-    from pipeline.export import export_results
+    from pipeline.store.export import export_results
 
     written = export_results(tmp_path / "out", tmp_path / "bvh")
     mb_files = [p for p in written if p.parent.name == "Stretch@mb"]
@@ -171,9 +172,9 @@ def lying_rig(path: Path):
 def test_a_clip_that_never_stands_joins_a_character_another_clip_defined(tmp_path):
     """A sitting or lying clip of a no-pose rig gives no bind, but the character's first clip did:
     it is ingested; on its own (defining the character) it would be a reject."""
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
-    from pipeline.policy import load_policy
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import load_policy
 
     lined, lined_motion, lying = lying_rig(tmp_path / "lib" / "Flat" / "B Lying.bvh")
     write_bvh(tmp_path / "lib" / "Flat" / "A Walk.bvh", lined, lined_motion)
@@ -184,13 +185,13 @@ def test_a_clip_that_never_stands_joins_a_character_another_clip_defined(tmp_pat
 
 
 def test_a_body_that_never_stands_is_a_reject_naming_the_file(tmp_path):
-    from pipeline.ingest import ingest
-    from pipeline.policy import load_policy
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import load_policy
 
     lying_rig(tmp_path / "lib" / "Flat" / "Lying.bvh")
     summary = ingest([tmp_path / "lib"], tmp_path / "ds", load_policy("auto"))
     assert summary.rejects_written == 1
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
 
     reason = open_dataset(tmp_path / "ds").rejects()["reason"].iloc[0]
     assert "Lying.bvh" in reason and "stands upright in none of its 5 frames" in reason  # 10 at 60 fps -> 5 at 30
@@ -216,11 +217,11 @@ def test_a_calibration_frame_gives_the_exact_t_pose(tmp_path):
     """--bind-frame 0 on a library whose files start with the T-pose: the no-pose rig's bind is the
     original rest pose, so its root height is the original's and copy retargets it exactly as the
     original (to float32 rounding)."""
-    from palum.retarget import retarget_library
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
-    from pipeline.policy import load_policy
-    from pipeline.results import read_results, result_arrays
+    from palum.retarget.library import retarget_library
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import load_policy
+    from pipeline.store.results import read_results, result_arrays
 
     lib = tmp_path / "lib"
     for name, params in {"Robo": dict(), "Stretch": dict(scale=1.15, limb_scale=1.25)}.items():
@@ -270,9 +271,9 @@ def test_a_calibration_frame_gives_the_exact_t_pose(tmp_path):
 def test_a_no_pose_rig_splits_san_style_with_its_bind(tmp_path):
     """--split san on a no-pose Mixamo-named rig: the _m variant takes its bind pose from the frames
     too (review: it was built without them, and the whole file was rejected)."""
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
-    from pipeline.policy import load_policy
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import load_policy
 
     skeleton, motion = walk()
     (tmp_path / "lib" / "Robo").mkdir(parents=True)
@@ -288,7 +289,7 @@ def test_a_no_pose_rig_splits_san_style_with_its_bind(tmp_path):
 def test_limbs_found_from_the_rest_geometry_are_not_cached_away():
     """A rig whose joint names carry no side (A/B for left/right): roles tell the sides from the
     rest geometry, so the limb chains depend on the offsets, not only the names (review)."""
-    from pipeline.repose import a_pose_rotations, limb_chains
+    from pipeline.rig.repose import a_pose_rotations, limb_chains
 
     skeleton = humanoid_skeleton(fingers=False, accessories=False)
     skeleton.names = [n.replace("Left", "A").replace("Right", "B") for n in skeleton.names]
@@ -302,9 +303,9 @@ def test_the_bind_of_a_rolling_pelvis_is_the_t_pose():
     bone of it lies as the true T-pose's (within 4 degrees: this rig's T-pose spine leans 2.8 degrees,
     which no motion tells, and the bind's stands straight up) and the root height is the T-pose's
     within 1% (a single frame's bind, which kept that frame's roll: 4.4% high)."""
-    from pipeline.repose import axis_angle_matrix
-    from pipeline.targets import target_from_any_bvh
-    from pipeline.policy import load_policy
+    from pipeline.rig.repose import axis_angle_matrix
+    from pipeline.store.targets import target_from_any_bvh
+    from pipeline.rig.policy import load_policy
 
     skeleton, motion = walk(frames=96)
     phase = np.linspace(0.0, 4 * np.pi, motion.num_frames, endpoint=False)
@@ -338,10 +339,10 @@ def test_a_removed_joint_turned_by_the_layout_keeps_its_children_exact(tmp_path)
     rest pose it carries a constant rest-frame rotation, so the thighs' offsets are that rotation
     applied to theirs. Ingest and file targets fold it in exactly (no FK error, the thighs where the
     original's are); before, the thighs sat up to a pelvis width off."""
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
-    from pipeline.policy import apply_policy, load_policy, removal_fk_error
-    from pipeline.targets import target_from_any_bvh
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.policy import apply_policy, load_policy, removal_fk_error
+    from pipeline.store.targets import target_from_any_bvh
 
     skeleton = humanoid_skeleton(fingers=False, accessories=False, pelvis=True)
     motion = procedural_motion(skeleton, frames=48)
@@ -366,9 +367,9 @@ def test_a_removed_joint_turned_by_the_layout_keeps_its_children_exact(tmp_path)
                                np.linalg.norm(plain.skeleton.offsets, axis=1), atol=1e-5)
     # retargeted onto that file and exported in its own layout (the Pelvis turned back): FK of the
     # file is the result's positions
-    from palum.retarget import retarget_library
-    from pipeline.export import export_results
-    from pipeline.results import read_results, result_arrays
+    from palum.retarget.library import retarget_library
+    from pipeline.store.export import export_results
+    from pipeline.store.results import read_results, result_arrays
 
     retarget_library(tmp_path / "dataset", [str(tmp_path / "lib" / "Lined" / "Walk.bvh")], tmp_path / "out",
                      characters=["Plain"], method="copy")

@@ -1,4 +1,4 @@
-"""The pairs a small run takes (pipeline/pair_sampling.py; issue 21, item 10): stratified over the
+"""The pairs a small run takes (pipeline/splits/pair_sampling.py; issue 21, item 10): stratified over the
 cells, then over each cell's character pairs, characters and clips; seeded and deterministic."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from collections import Counter
 import pandas as pd
 import pytest
 
-from palum.evaluate import limit_pairs
-from pipeline.pair_sampling import cell_quotas, stratified_indices
+from palum.evaluate.run import limit_pairs
+from pipeline.splits.pair_sampling import cell_quotas, stratified_indices
 from pipeline.splits import KINDS, SCENARIOS
 
 SOURCES = {"intra": ["A", "B", "C", "D", "E"], "cross": ["P", "Q", "R"]}

@@ -9,18 +9,19 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.dataset import DatasetError, open_dataset
-from pipeline.features import motion_features, resample, root_rest_height, skeleton_height
-from pipeline.groups import GROUP_NAMES, GroupingError, body_part_groups, joint_side
-from pipeline.ingest import ingest
-from pipeline.rig import Rig
-from pipeline.shards import SKELETON_SCHEMA
-from pipeline.policy import (JointPolicy, PolicyError, apply_policy, load_policy, removal_fk_error,
+from pipeline.store.dataset import DatasetError, open_dataset
+from pipeline.rig.features import motion_features, resample, root_rest_height, skeleton_height
+from pipeline.rig.joint_words import GROUP_NAMES, joint_side
+from pipeline.rig.groups import GroupingError, body_part_groups
+from pipeline.store.ingest import ingest
+from pipeline.rig.character import Rig
+from pipeline.store.shards import SKELETON_SCHEMA
+from pipeline.rig.policy import (JointPolicy, PolicyError, apply_policy, load_policy, removal_fk_error,
                              select_joints)
-from pipeline.rotations import euler_to_matrix, matrix_to_rotation_6d
-from pipeline.skeleton import Skeleton, motion_positions, rest_motion
-from pipeline.bone_split import can_san_split, san_split, split_bone
-from pipeline.synthetic import humanoid_skeleton, procedural_motion, write_example_library
+from pipeline.rig.rotations import euler_to_matrix, matrix_to_rotation_6d
+from pipeline.rig.skeleton import Skeleton, motion_positions, rest_motion
+from pipeline.rig.bone_split import can_san_split, san_split, split_bone
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion, write_example_library
 
 MIXAMO = load_policy("mixamo")
 ROT = ("Xrotation", "Yrotation", "Zrotation")
@@ -62,7 +63,7 @@ def test_removal_is_exact_when_removed_joints_do_not_rotate():
 
 def test_removal_of_a_rotating_joint_keeps_global_rotations_and_reports_the_error():
     # Hips -> Pelvis (removed, rotates 0..30 deg about Z over the frames) -> Spine -> Neck.
-    from pipeline.skeleton import forward_kinematics
+    from pipeline.rig.skeleton import forward_kinematics
     skel = chain(["Hips", "Pelvis", "Spine", "Neck"], [[0, 0, 0], [0, 0, 0], [0, 10, 0], [0, 10, 0]])
     motion = rest_motion(skel, 5)
     for f, degrees in enumerate(np.linspace(0.0, 30.0, 5)):
@@ -83,7 +84,7 @@ def test_removal_of_a_rotating_joint_keeps_global_rotations_and_reports_the_erro
 
 def test_removal_of_a_joint_turned_but_still_is_exact():
     # The same pelvis turned 30 deg in every frame (an exporter's constant rest-frame rotation): its
-    # turn folds into Spine's offset (pipeline.policy.still_turns), so FK is exact.
+    # turn folds into Spine's offset (pipeline.rig.policy.still_turns), so FK is exact.
     skel = chain(["Hips", "Pelvis", "Spine", "Neck"], [[0, 0, 0], [0, 0, 0], [0, 10, 0], [0, 10, 0]])
     motion = rest_motion(skel, 5)
     motion.rotations[:, 1] = euler_to_matrix(np.array([0.0, 0.0, 30.0]), "XYZ")
@@ -237,7 +238,7 @@ def test_ingest_and_reading_api(library, tmp_path):
 
 
 def test_a_rig_is_its_skeleton_row(library, tmp_path):
-    # pipeline.rig.Rig is what a skeletons.parquet row describes: read back, it gives the row again
+    # pipeline.rig.character.Rig is what a skeletons.parquet row describes: read back, it gives the row again
     # exactly (RESULTS/targets.parquet and the targets' identities are made from it).
     ds = open_dataset(ingest([library], tmp_path / "ds", MIXAMO, split="san").dataset)
     rows = ds.skeleton_rows()

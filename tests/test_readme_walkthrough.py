@@ -131,7 +131,7 @@ def test_the_real_data_walkthrough_prints_what_the_readme_says(shared_data, tmp_
     assert _masked("\n".join(again)) == _masked("\n".join(rerun))
 
     # The numbers and claims of the prose.
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
 
     dataset = open_dataset(home / "data" / "mixamo")
     text = " ".join(section.split())

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.bvh import parse_bvh_bytes, read_bvh
-from pipeline.dataset import open_dataset
-from pipeline.groups import GROUP_NAMES, body_part_groups
-from pipeline.ingest import ingest
-from pipeline.policy import apply_policy, load_policy, removal_fk_error
-from pipeline.bone_split import san_split
+from pipeline.bvh.read import parse_bvh_bytes, read_bvh
+from pipeline.store.dataset import open_dataset
+from pipeline.rig.joint_words import GROUP_NAMES
+from pipeline.rig.groups import body_part_groups
+from pipeline.store.ingest import ingest
+from pipeline.rig.policy import apply_policy, load_policy, removal_fk_error
+from pipeline.rig.bone_split import san_split
 
 pytestmark = pytest.mark.realdata
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
-"""Rest poses and joint names as data (pipeline/repose.py, `palum-batch repose`).
+"""Rest poses and joint names as data (pipeline/rig/repose.py, `palum-batch repose`).
 
-Skeletons and motions come from pipeline/synthetic.py, with every joint given its own Euler
+Skeletons and motions come from pipeline/rig/synthetic.py, with every joint given its own Euler
 order and one non-root joint given position channels, so the conjugation, the channel
 orders and per-frame translations are all exercised. One real Mixamo file (../shared/data)
 is checked where present.
@@ -17,27 +17,15 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.bvh import BvhError, format_bvh, parse_bvh_text, read_bvh, write_bvh
-from pipeline.repose import (
-    MIXAMO_BODY,
-    RIGIFY_NAMES,
-    UE5_NAMES,
-    ReposeError,
-    a_pose_rotations,
-    axis_angle_matrix,
-    body_axes,
-    global_positions,
-    inverse_rest_rotations,
-    limb_elevation,
-    limb_roots,
-    load_rename_mapping,
-    random_rest_rotations,
-    rename_joints,
-    repose,
-    rest_extent,
+from pipeline.bvh.read import BvhError, parse_bvh_text, read_bvh
+from pipeline.bvh.write import format_bvh, write_bvh
+from pipeline.rig.rename import MIXAMO_BODY, RIGIFY_NAMES, UE5_NAMES, ReposeError, load_rename_mapping, rename_joints
+from pipeline.rig.repose import (
+    a_pose_rotations, axis_angle_matrix, body_axes, global_positions, inverse_rest_rotations, limb_elevation,
+    limb_roots, random_rest_rotations, repose, rest_extent,
 )
-from pipeline.skeleton import Motion, Skeleton
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.rig.skeleton import Motion, Skeleton
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
 ORDERS = ["".join(p) for p in itertools.permutations("XYZ")]
 _POSITION = ("Xposition", "Yposition", "Zposition")
@@ -396,7 +384,7 @@ def test_command_on_a_rig_without_arms_names_the_file(tmp_path):
 
 def test_bvh_error_is_a_bvh_error(tmp_path):
     """The library raises BvhError (a ValueError naming the file) for a non-BVH input file."""
-    from pipeline.repose_file import repose_bvh_file
+    from pipeline.rig.repose_file import repose_bvh_file
 
     bad = tmp_path / "x.bvh"
     bad.write_bytes(b"\x00\x01binary")

@@ -1,16 +1,16 @@
-"""The model sees every rig in a T-pose (palum/rest_pose.py, pipeline.repose.t_pose_rotations)."""
+"""The model sees every rig in a T-pose (palum/model/rest_pose.py, pipeline.rig.repose.t_pose_rotations)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from palum.metrics import fk_positions
-from palum.rest_pose import TPosed, t_posed
-from palum.skeleton_batch import SkeletonInput
-from pipeline.groups import body_part_groups
+from palum.evaluate.metrics import fk_positions
+from palum.model.rest_pose import TPosed, t_posed
+from palum.model.skeleton_batch import SkeletonInput
+from pipeline.rig.groups import body_part_groups
 from pipeline.names import BuiltinNameEncoder
-from pipeline.repose import (
+from pipeline.rig.repose import (
     a_pose_rotations,
     axis_angle_matrix,
     body_axes,
@@ -18,8 +18,8 @@ from pipeline.repose import (
     repose,
     t_pose_rotations,
 )
-from pipeline.rotations import matrix_to_rotation_6d
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.rig.rotations import matrix_to_rotation_6d
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
 
 def _input(skeleton) -> SkeletonInput:

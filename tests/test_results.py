@@ -1,4 +1,4 @@
-"""pipeline/results.py: the results folder's parts, manifest and rows (retarget, evaluate, render and
+"""pipeline/store/results.py: the results folder's parts, manifest and rows (retarget, evaluate, render and
 export-bvh all read it through this module)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.results import (
+from pipeline.store.results import (
     ResultsError, is_results_folder, part_file_name, part_files, read_manifest, read_result_rows, read_results,
     recorded_dataset, recorded_method, result_parts, write_manifest, write_result_rows,
 )

@@ -1,4 +1,4 @@
-"""Mass retargeting (palum.retarget), targets (pipeline.targets) and BVH export (pipeline.export)
+"""Mass retargeting (palum.retarget.library), targets (pipeline.store.targets) and BVH export (pipeline.store.export)
 on generated fixtures: a tiny random-weight checkpoint, two characters, a few short clips."""
 
 from __future__ import annotations
@@ -16,24 +16,27 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import palum.retarget as retarget_module
+import palum.retarget.library as retarget_module
 from cli.export_bvh import export_bvh_command
 from cli.retarget import retarget_command
-from palum.checkpoint import save_checkpoint
-from palum.config import PalumConfig
-from palum.model import PalumModel
-from palum.retarget import (ClipItem, RetargetError, RetargetTask, clear_model_cache, longest_first, read_results,
-                            result_arrays, retarget_library)
-from pipeline.bvh import read_bvh, write_bvh
-from pipeline.dataset import open_dataset
-from pipeline.export import export_results
-from pipeline.ingest import ingest
+from palum.model.checkpoint import save_checkpoint
+from palum.model.config import PalumConfig
+from palum.model.network import PalumModel
+from palum.retarget.plan import ClipItem, RetargetError, RetargetTask, longest_first
+from palum.retarget.worker import clear_model_cache
+from pipeline.store.results import read_results, result_arrays
+from palum.retarget.library import retarget_library
+from pipeline.bvh.read import read_bvh
+from pipeline.bvh.write import write_bvh
+from pipeline.store.dataset import open_dataset
+from pipeline.store.export import export_results
+from pipeline.store.ingest import ingest
 from pipeline.names import embed_dataset_names
-from pipeline.policy import load_policy
-from pipeline.shards import atomic_write_table
-from pipeline.skeleton import motion_positions, rest_motion
-from pipeline.synthetic import BUILTIN_CLIPS, humanoid_skeleton, procedural_motion, write_example_library
-from pipeline.targets import TargetError, resolve_targets
+from pipeline.rig.policy import load_policy
+from pipeline.store.shards import atomic_write_table
+from pipeline.rig.skeleton import motion_positions, rest_motion
+from pipeline.rig.synthetic import BUILTIN_CLIPS, humanoid_skeleton, procedural_motion, write_example_library
+from pipeline.store.targets import TargetError, resolve_targets
 
 KEY = ("source_character", "clip", "target")
 SCALARS = ("method", "checkpoint_id", "status", "error", "frames", "joints", "fps", "frame_time")
@@ -371,7 +374,7 @@ def test_t5_checkpoint_needs_its_encoder_for_new_target_names(fixture, tmp_path,
 
 
 def test_foot_lock_bends_only_the_legs_and_is_part_of_the_plan(fixture, serial_run, tmp_path):
-    """palum's default holds planted feet (palum.foot_lock): same roots, same upper body, other legs;
+    """palum's default holds planted feet (palum.retarget.foot_lock): same roots, same upper body, other legs;
     an unlocked run is another plan (other part names), recorded in the manifest."""
     import json
 
@@ -400,10 +403,10 @@ def test_foot_lock_bends_only_the_legs_and_is_part_of_the_plan(fixture, serial_r
 
 def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
     """palum re-poses an A-posed target onto the T-pose it came from for the model and back
-    (palum.rest_pose): the same global positions as onto the T-pose file; --no-t-pose differs."""
+    (palum.model.rest_pose): the same global positions as onto the T-pose file; --no-t-pose differs."""
     import json
 
-    from pipeline.repose_file import repose_bvh_file
+    from pipeline.rig.repose_file import repose_bvh_file
 
     a_posed = tmp_path / "rigs" / "MiniA.bvh"
     a_posed.parent.mkdir()
@@ -425,7 +428,7 @@ def test_an_a_posed_target_gets_the_motion_of_its_t_pose(fixture, tmp_path):
 def test_role_names_bring_a_renamed_target_nearer_its_mixamo_original(fixture, tmp_path):
     """With --role-names (the default) a UE5-named copy of a target is read under Mixamo names for
     its role joints: its output is nearer the original's than with --raw-names."""
-    from pipeline.repose_file import repose_bvh_file
+    from pipeline.rig.repose_file import repose_bvh_file
 
     renamed = tmp_path / "rigs" / "MiniUe5.bvh"
     renamed.parent.mkdir()

@@ -1,4 +1,4 @@
-"""Rig augmentation of paired samples (palum/rig_augment.py): other rest poses and joint names,
+"""Rig augmentation of paired samples (palum/train/rig_augment.py): other rest poses and joint names,
 the ground truth exact."""
 
 from __future__ import annotations
@@ -6,18 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from palum.config import PalumConfig
-from palum.data import CharacterBank, Window
-from palum.metrics import fk_positions
-from palum.paired import collate_pairs
-from palum.rig_augment import RigAugment, renamed_embeddings, repose_window
-from palum.skeleton_batch import SkeletonInput
-from palum.train import TrainOptions, train
-from pipeline.groups import body_part_groups
+from palum.model.config import PalumConfig
+from palum.train.data import CharacterBank, Window
+from palum.evaluate.metrics import fk_positions
+from palum.train.paired import collate_pairs
+from palum.train.rig_augment import RigAugment, renamed_embeddings, repose_window
+from palum.model.skeleton_batch import SkeletonInput
+from palum.train.loop import TrainOptions, train
+from pipeline.rig.groups import body_part_groups
 from pipeline.names import BuiltinNameEncoder
-from pipeline.rotations import matrix_to_rotation_6d
-from pipeline.skeleton import Skeleton
-from pipeline.synthetic import build_example_dataset, humanoid_skeleton, procedural_motion
+from pipeline.rig.rotations import matrix_to_rotation_6d
+from pipeline.rig.skeleton import Skeleton
+from pipeline.rig.synthetic import build_example_dataset, humanoid_skeleton, procedural_motion
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Joint roles (pipeline/roles.py) on every convention's rig, built here from the procedural
+"""Joint roles (pipeline/rig/roles.py) on every convention's rig, built here from the procedural
 Mixamo-named humanoid by renaming and inserting the bones each convention adds; the ``auto``
 policy; real Mixamo and CMU files (skipped where ../shared/data is absent)."""
 
@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.bvh import read_bvh
-from pipeline.policy import apply_policy, load_policy, policy_from_dict, reduce_skeleton, removal_fk_error, select_joints
-from pipeline.repose import RIGIFY_NAMES, UE5_NAMES
-from pipeline.roles import REQUIRED_ROLES, RoleError, RolePolicy, find_roles
-from pipeline.skeleton import Skeleton
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.bvh.read import read_bvh
+from pipeline.rig.policy import apply_policy, load_policy, policy_from_dict, reduce_skeleton, removal_fk_error, select_joints
+from pipeline.rig.rename import RIGIFY_NAMES, UE5_NAMES
+from pipeline.rig.roles import REQUIRED_ROLES, RoleError, RolePolicy, find_roles
+from pipeline.rig.skeleton import Skeleton
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
@@ -334,7 +334,7 @@ def test_missing_arm_is_a_clear_error():
         assert role in message
     assert "left_hand" not in message and "--policy FILE.toml" in message and "'Hips'" in message
     # through the policy machinery it is a PolicyError naming the policy
-    from pipeline.policy import PolicyError
+    from pipeline.rig.policy import PolicyError
     with pytest.raises(PolicyError, match="policy 'auto'.*right_hand"):
         apply_policy(skeleton, None, load_policy("auto"))
 
@@ -400,8 +400,8 @@ def test_real_cmu_files_every_role_and_the_cmu_joints():
 
 
 def _write(tmp_path, skeleton: Skeleton, name: str) -> Path:
-    from pipeline.bvh import write_bvh
-    from pipeline.skeleton import rest_motion
+    from pipeline.bvh.write import write_bvh
+    from pipeline.rig.skeleton import rest_motion
 
     path = tmp_path / name
     write_bvh(path, skeleton, rest_motion(skeleton, 2))
@@ -414,7 +414,7 @@ def test_rig_command_text_and_json(tmp_path):
     from click.testing import CliRunner
 
     from cli.main import cli
-    from pipeline.features import root_rest_height, skeleton_height
+    from pipeline.rig.features import root_rest_height, skeleton_height
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     path = _write(tmp_path, skeleton, "Robo.bvh")
@@ -467,7 +467,8 @@ def test_rig_command_missing_arm_is_an_error_naming_the_file(tmp_path):
 
 
 def test_groups_from_roles_for_rigify_and_the_same_as_names_elsewhere():
-    from pipeline.groups import GROUP_NAMES, _groups_from_roles, body_part_groups
+    from pipeline.rig.joint_words import GROUP_NAMES
+    from pipeline.rig.groups import _groups_from_roles, body_part_groups
 
     mixamo = mixamo_rig().skeleton()
     rigify = mixamo_rig().rename(RIGIFY_NAMES).skeleton()
@@ -484,9 +485,9 @@ def test_policy_auto_ingests_ue5_and_rigify_libraries_and_targets(tmp_path):
     from click.testing import CliRunner
 
     from cli.main import cli
-    from pipeline.bvh import write_bvh
-    from pipeline.dataset import open_dataset
-    from pipeline.targets import resolve_targets
+    from pipeline.bvh.write import write_bvh
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.targets import resolve_targets
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     motion = procedural_motion(skeleton, frames=24)
@@ -518,12 +519,12 @@ def test_other_conventions_are_targets_of_a_mixamo_library_with_no_flags(tmp_pat
     """A library ingested with the mixamo policy takes UE5, Rigify and A-posed rigs as BVH targets
     (the automatic role policy reads what the dataset's cannot); a rig neither can read is an error
     giving both reasons."""
-    from pipeline.bvh import write_bvh
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
-    from pipeline.repose import a_pose_rotations, repose
-    from pipeline.skeleton import rest_motion
-    from pipeline.targets import TargetError, resolve_targets
+    from pipeline.bvh.write import write_bvh
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
+    from pipeline.rig.repose import a_pose_rotations, repose
+    from pipeline.rig.skeleton import rest_motion
+    from pipeline.store.targets import TargetError, resolve_targets
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     (tmp_path / "lib" / "Mix").mkdir(parents=True)
@@ -559,8 +560,8 @@ def test_ingest_with_no_policy_is_auto_and_extends_a_dataset_with_its_own(tmp_pa
     from click.testing import CliRunner
 
     from cli.main import cli
-    from pipeline.bvh import write_bvh
-    from pipeline.dataset import open_dataset
+    from pipeline.bvh.write import write_bvh
+    from pipeline.store.dataset import open_dataset
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     motion = procedural_motion(skeleton, frames=24)
@@ -585,8 +586,8 @@ def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
     manifest's options.policy aside)."""
     import pyarrow.parquet as pq
 
-    from pipeline.dataset import open_dataset
-    from pipeline.ingest import ingest
+    from pipeline.store.dataset import open_dataset
+    from pipeline.store.ingest import ingest
 
     files = _real("mixamo/std_bvhs/*.bvh")
     for policy in ("mixamo", "auto"):
@@ -604,7 +605,7 @@ def test_real_mixamo_ingest_auto_equals_mixamo(tmp_path):
 
 
 def test_role_names_spell_every_role_joint_the_mixamo_way():
-    from pipeline.roles import role_names
+    from pipeline.rig.roles import role_names
 
     mixamo = mixamo_rig().skeleton()
     assert role_names(mixamo) == list(mixamo.names)  # unchanged, namespaces and all
@@ -617,7 +618,7 @@ def test_role_names_spell_every_role_joint_the_mixamo_way():
     assert [n for n in names if n.startswith("Spine")] == ["Spine", "Spine1", "Spine2"]  # numbered from the hips
     assert "index_01_l" in names  # joints without a role keep their names
     # a SAN-split rig's split joint keeps its name, the spine around it is numbered without it
-    from pipeline.bone_split import split_bone
+    from pipeline.rig.bone_split import split_bone
 
     split, _ = split_bone(ue5, None, "spine_02")
     assert [n for n in role_names(split) if "pine" in n] == ["Spine", "Spine1", "spine_02_split", "Spine2"]
@@ -636,8 +637,8 @@ def test_rig_command_shows_what_retarget_uses_when_roles_are_missing(tmp_path, m
     from click.testing import CliRunner
 
     from cli.main import cli
-    from pipeline.policy import load_policy
-    from pipeline.targets import target_from_any_bvh
+    from pipeline.rig.policy import load_policy
+    from pipeline.store.targets import target_from_any_bvh
 
     full = humanoid_skeleton(fingers=False, accessories=False)
     skeleton = reduce_skeleton(full, np.array([j for j, n in enumerate(full.names) if n not in missing]))

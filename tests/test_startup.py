@@ -60,14 +60,14 @@ def test_reading_a_bvh_file_imports_no_pandas(tmp_path):
     """`palum-batch rig FILE.bvh` and every other reader of one file: the frame parser hands
     pyarrow's float64 buffer to numpy itself, as ``Array.to_numpy()`` imports pandas on its first
     call (0.17 s; `rig` took 0.46 s with it, 0.24 s without: benchmarks/RESULTS-startup.md)."""
-    from pipeline.bvh import write_bvh
-    from pipeline.synthetic import humanoid_skeleton, procedural_motion
+    from pipeline.bvh.write import write_bvh
+    from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 
     skeleton = humanoid_skeleton()
     write_bvh(tmp_path / "a.bvh", skeleton, procedural_motion(skeleton, frames=3))
     code = _LOADED + """
-from pipeline.bvh import read_bvh
-import pipeline.bvh as bvh
+from pipeline.bvh.read import read_bvh
+import pipeline.bvh.read as bvh
 answers = []
 real = bvh._frame_values_fast
 bvh._frame_values_fast = lambda *a: answers.append(real(*a)) or answers[-1]
@@ -80,7 +80,7 @@ print(json.dumps({"loaded": loaded(), "fast": answers[-1] is not None, "frames":
 
 
 def test_ingest_imports_no_torch(tmp_path):
-    from pipeline.synthetic import write_example_library
+    from pipeline.rig.synthetic import write_example_library
 
     library = write_example_library(tmp_path / "library", frames=20)
     code = _LOADED + """
@@ -132,8 +132,8 @@ def test_command_modules_import_heavy_libraries_only_inside_functions(path):
     """Module-level imports of cli/*.py stay light, so `palum-batch CMD --help` is fast."""
     tree = ast.parse((REPO / "cli" / path).read_text())
     light = {"__future__", "click", "json", "sys", "time", "shutil", "pathlib", "tomllib", "importlib", "dataclasses",
-             "collections", "gettext", "pipeline", "cli", "cli.palum_options", "cli.shared_options", "palum.options",
-             "pipeline.options"}
+             "collections", "gettext", "pipeline", "cli", "cli.palum_options", "cli.shared_options", "palum.evaluate.options",
+             "pipeline.rig.policy_names"}
     for node in tree.body:
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("palum", "pipeline")
-TORCH_FREE = ("pipeline.results", "pipeline.export", "palum.metrics", "palum.report", "palum.render")
+TORCH_FREE = ("pipeline.store.results", "pipeline.store.export", "palum.evaluate.metrics", "palum.evaluate.report", "palum.evaluate.render")
 MAX_LINES = 600
 
 
@@ -78,19 +78,19 @@ def test_import_graph_has_no_cycle():
     modules = _modules()
     graph = {name: _imports(name, path, set(modules)) for name, path in modules.items()}
     # the parser sees what the issue named
-    assert "pipeline.results" in graph["palum.retarget"] and "pipeline.results" in graph["pipeline.export"]
-    assert {"pipeline.results", "palum.metrics"} <= graph["palum.render"]
-    assert {"palum.metrics", "palum.report", "palum.render"} <= graph["palum.evaluate"]
-    assert "pipeline.rotations" in graph["pipeline.skeleton"]  # `from . import rotations`
+    assert "pipeline.store.results" in graph["palum.retarget.library"] and "pipeline.store.results" in graph["pipeline.store.export"]
+    assert {"pipeline.store.results", "palum.evaluate.metrics"} <= graph["palum.evaluate.render"]
+    assert {"palum.evaluate.metrics", "palum.evaluate.report", "palum.evaluate.render"} <= graph["palum.evaluate.run"]
+    assert "pipeline.rig.rotations" in graph["pipeline.rig.skeleton"]  # `from . import rotations`
     assert {"pipeline.names.cache", "pipeline.names.normalise"} <= graph["pipeline.names"]
     assert {"pipeline.splits.spec", "pipeline.splits.manifest"} <= graph["pipeline.splits"]
-    assert {"palum.retarget_plan", "palum.retarget_worker"} <= graph["palum.retarget"]  # `from . import x as y`
-    assert "pipeline.skeleton" in graph["pipeline.names.normalise"]  # `from ..skeleton import ...`
+    assert {"palum.retarget.plan", "palum.retarget.worker"} <= graph["palum.retarget.library"]  # `from . import x as y`
+    assert "pipeline.rig.skeleton" in graph["pipeline.names.normalise"]  # `from ..skeleton import ...`
     cycles = _cycles(graph)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
-    # palum.options is the light module of plain option values (EvalOptions), nothing else of palum
-    assert not any(m.startswith("palum") and m != "palum.options"
-                   for m in graph["pipeline.results"] | graph["palum.metrics"])
+    # palum.evaluate.options is the light module of plain option values (EvalOptions), nothing else of palum
+    assert not any(m.startswith("palum") and m != "palum.evaluate.options"
+                   for m in graph["pipeline.store.results"] | graph["palum.evaluate.metrics"])
 
 
 def test_cycle_finder_finds_one():
@@ -107,10 +107,10 @@ def test_results_metrics_report_render_load_no_torch():
 
 
 def test_the_san_bone_split_has_one_name():
-    """pipeline/bone_split.py is the SAN bone split; the old pipeline/split.py (beside
+    """pipeline/rig/bone_split.py is the SAN bone split; the old pipeline/split.py (beside
     pipeline/splits/, the evaluation splits) is gone and nothing imports it."""
     modules = _modules()
-    assert "pipeline.split" not in modules and "pipeline.bone_split" in modules
+    assert "pipeline.split" not in modules and "pipeline.rig.bone_split" in modules
     assert not [name for name, path in modules.items() if "pipeline.split" in _imports(name, path, set(modules))]
 
 
@@ -120,3 +120,77 @@ def test_no_module_is_longer_than_max_lines():
     assert len(lengths) > 40 and "pipeline/splits/spec.py" in lengths  # it sees subpackages
     long = {name: n for name, n in lengths.items() if n > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines (split them along their seams): {long}"
+
+
+#: The stages (issue 19): every module of pipeline/ and palum/ lives in one of these folders.
+STAGES = {"pipeline": {"bvh", "rig", "scene", "store", "names", "splits"},
+          "palum": {"model", "train", "retarget", "evaluate"}}
+
+
+def test_the_folders_show_the_stages():
+    """pipeline/ and palum/ hold no module of their own, only their stage folders, each with a
+    docstring that says what it holds."""
+    for package, stages in STAGES.items():
+        root = REPO / package
+        loose = sorted(p.name for p in root.glob("*.py") if p.name != "__init__.py")
+        assert not loose, f"{package}/ modules outside a stage folder: {loose}"
+        folders = {p.name for p in root.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+        assert folders == stages, (package, folders ^ stages)
+        for stage in stages:
+            doc = ast.get_docstring(ast.parse((root / stage / "__init__.py").read_text(encoding="utf-8")))
+            assert doc and len(doc) > 30, f"{package}/{stage}/__init__.py says nothing of what it holds"
+
+
+def test_no_pipeline_module_loads_torch():
+    """Every module of pipeline/ imports without torch (the data side never needs it; the name
+    encoder's T5 path loads it inside functions)."""
+    names = sorted(m for m in _modules() if m.startswith("pipeline"))
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in names)
+            + "loaded = sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.'))\n"
+            "assert not loaded, loaded[:5]\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+#: The modules that read Parquet files themselves: the dataset's and results' one reader, and the
+#: name cache's own file.
+PARQUET_READERS = {"pipeline/store/shards.py", "pipeline/names/cache.py"}
+_READ_CALLS = {("pq", "read_table"), ("pq", "read_schema"), ("pq", "read_metadata"), ("pq", "ParquetFile"),
+               ("pads", "dataset"), ("pd", "read_parquet"), ("pandas", "read_parquet")}
+
+
+def test_only_the_store_reads_parquet_files():
+    """Clip shards, skeleton rows and result parts are read through pipeline.store.shards
+    (read_table, read_schema, row_count), nowhere else."""
+    offenders = []
+    for package in (*PACKAGES, "cli"):
+        for path in sorted((REPO / package).rglob("*.py")):
+            name = path.relative_to(REPO).as_posix()
+            if name in PARQUET_READERS:
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                        and (node.value.id, node.attr) in _READ_CALLS):
+                    offenders.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
+    assert not offenders, "Parquet read outside pipeline.store.shards: " + ", ".join(offenders)
+
+
+#: The modules that rename files into place themselves: the one atomic-write helper, the landing of
+#: a staged shard already flushed to disk, and Blender's writer (a .gltf is several files).
+RENAMERS = {"pipeline/store/atomic.py", "pipeline/store/shards.py", "pipeline/scene/write.py"}
+
+
+def test_files_are_written_through_the_one_atomic_helper():
+    """Every other writer goes through pipeline.store.atomic (atomic_path, atomic_write_bytes,
+    atomic_write_text): no os.replace or os.rename of its own."""
+    offenders = []
+    for package in (*PACKAGES, "cli"):
+        for path in sorted((REPO / package).rglob("*.py")):
+            name = path.relative_to(REPO).as_posix()
+            if name in RENAMERS:
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "os"
+                        and node.attr in ("replace", "rename")):
+                    offenders.append(f"{name}:{node.lineno} os.{node.attr}")
+    assert not offenders, "renames outside pipeline.store.atomic: " + ", ".join(offenders)

@@ -1,4 +1,4 @@
-"""The training loop (palum.train) on generated fixtures: one DDP step (2 gloo processes) equals
+"""The training loop (palum.train.loop) on generated fixtures: one DDP step (2 gloo processes) equals
 one process on the whole batch, bit-exact resume, checkpoint contents and export, the CLI.
 
 Everything runs the tiny preset on 16-frame windows, batches of 2, a handful of steps, one thread.
@@ -24,9 +24,9 @@ from click.testing import CliRunner
 from torch import nn
 
 from cli.train import train_command
-from palum.config import PalumConfig
-from palum.data import CharacterBank, WindowStream, collate_windows, open_training_data
-from palum.checkpoint import (
+from palum.model.config import PalumConfig
+from palum.train.data import CharacterBank, WindowStream, collate_windows, open_training_data
+from palum.model.checkpoint import (
     CheckpointError,
     checkpoint_id,
     export_checkpoint,
@@ -34,11 +34,11 @@ from palum.checkpoint import (
     model_from_checkpoint,
     save_checkpoint,
 )
-from palum.kinematics import FEATURE_DIM
-from palum.model import PalumModel
-from palum.skeleton_batch import SkeletonBatch, TrainingBatch
-from palum.train import TrainingError, TrainingObjective, TrainOptions, train, train_step
-from pipeline.synthetic import build_example_dataset, write_example_splits
+from palum.model.kinematics import FEATURE_DIM
+from palum.model.network import PalumModel
+from palum.model.skeleton_batch import SkeletonBatch, TrainingBatch
+from palum.train.loop import TrainingError, TrainingObjective, TrainOptions, train, train_step
+from pipeline.rig.synthetic import build_example_dataset, write_example_splits
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -98,7 +98,7 @@ def fixed_batch(data, config: PalumConfig) -> TrainingBatch:
 
 
 def one_step(objective: nn.Module, model: PalumModel, batch: TrainingBatch) -> dict[str, float]:
-    """The loop's own step (palum.train.train_step) with AdamW at the config's lr."""
+    """The loop's own step (palum.train.loop.train_step) with AdamW at the config's lr."""
     config = model.config
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, betas=config.betas,
                                   weight_decay=config.weight_decay)
@@ -338,7 +338,9 @@ def test_damaged_checkpoints_name_their_path(data, straight, tmp_path):
 
 
 def test_export_checkpoint_is_smaller_and_gives_identical_outputs(data, straight, tmp_path):
-    from palum.retarget import cached_model, clear_model_cache, read_results, retarget_library
+    from palum.retarget.worker import cached_model, clear_model_cache
+    from pipeline.store.results import read_results
+    from palum.retarget.library import retarget_library
 
     src = straight["out"] / "checkpoint.pt"
     dst = tmp_path / "exported" / "model.pt"

@@ -1,6 +1,6 @@
-"""Evaluation variants of the test characters (pipeline/variants.py, `palum-batch variants`).
+"""Evaluation variants of the test characters (pipeline/store/variants.py, `palum-batch variants`).
 
-Built on the procedural example dataset (pipeline/synthetic.py, SAN split: its test character
+Built on the procedural example dataset (pipeline/rig/synthetic.py, SAN split: its test character
 is Stretch_m, with a namespace and split bones): the variant dataset's clips keep the original
 global positions, the variant manifests only swap targets, and bad specs fail naming the file
 and the key.
@@ -15,13 +15,13 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from palum.evaluate import limit_pairs, manifest_pairs
-from pipeline.dataset import open_dataset
-from pipeline.repose import limb_elevation
+from palum.evaluate.run import limit_pairs, manifest_pairs
+from pipeline.store.dataset import open_dataset
+from pipeline.rig.repose import limb_elevation
 from pipeline.splits import SplitManifest, read_manifest
 from pipeline.splits.validate import manifest_counts
-from pipeline.synthetic import build_example_dataset
-from pipeline.variants import (
+from pipeline.rig.synthetic import build_example_dataset
+from pipeline.store.variants import (
     VariantError, build_variants, load_variant_spec, target_test_pairs, variant_manifest,
 )
 
@@ -84,8 +84,8 @@ def test_variant_targets_keep_the_original_positions(example):
 def test_a_world_variant_is_the_positions_turned(example):
     """world_rotate turns the whole rig: its clips are the stored positions turned (Y:90 then X:90:
     +Y -> +Z up, facing +Z -> +X -> ... ), and its rest pose stands Z-up."""
-    from pipeline.repose import parse_world_rotation
-    from pipeline.world import body_frame
+    from pipeline.rig.repose import parse_world_rotation
+    from pipeline.rig.world import body_frame
 
     original, rebuilt = open_dataset(example["dataset"]), open_dataset(example["summary"]["dataset"])
     world = parse_world_rotation("X:90") @ parse_world_rotation("Y:90")
@@ -111,7 +111,7 @@ def test_a_rest_none_variant_is_exact_and_read_from_a_bind(example):
 
 
 def test_a_bad_world_rotation_names_the_variant(tmp_path):
-    from pipeline.variants import parse_variant_spec
+    from pipeline.store.variants import parse_variant_spec
 
     with pytest.raises(VariantError, match=r"variant\[0\].world_rotate: .*the axis must be"):
         parse_variant_spec({"variant": [{"name": "w", "world_rotate": ["Q:90"]}]}, "spec.toml")

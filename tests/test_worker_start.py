@@ -1,4 +1,4 @@
-"""How local Dask workers start (pipeline.distributed.worker_start_method): forked from a driver
+"""How local Dask workers start (pipeline.store.distributed.worker_start_method): forked from a driver
 without torch, spawned otherwise, and a forked worker never holds the folder lock of its driver."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.distributed import worker_start_method
-from pipeline.shards import FolderBusy, FolderLock
+from pipeline.store.distributed import worker_start_method
+from pipeline.store.shards import FolderBusy, FolderLock
 
 REPO = Path(__file__).resolve().parents[1]
 LINUX = sys.platform.startswith("linux")
@@ -42,11 +42,11 @@ def test_a_start_method_set_in_dasks_config_is_used_as_it_is():
 def test_an_ingest_driver_forks_its_workers_and_gets_the_serial_dataset(tmp_path):
     done = _python("""
         import sys
-        from pipeline.dataset import open_dataset
-        from pipeline.distributed import worker_start_method
-        from pipeline.ingest import ingest
-        from pipeline.policy import load_policy
-        from pipeline.synthetic import write_example_library
+        from pipeline.store.dataset import open_dataset
+        from pipeline.store.distributed import worker_start_method
+        from pipeline.store.ingest import ingest
+        from pipeline.rig.policy import load_policy
+        from pipeline.rig.synthetic import write_example_library
 
         library = write_example_library(sys.argv[1] + "/library", frames=40)
         policy = load_policy("mixamo")
@@ -74,7 +74,7 @@ def test_a_forked_child_does_not_keep_its_parents_folder_lock(tmp_path):
     child still runs."""
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
         import os, sys, time
-        from pipeline.shards import FolderLock
+        from pipeline.store.shards import FolderLock
         FolderLock(sys.argv[1], "ingest").acquire()
         child = os.fork()
         if child == 0:  # the fork hook has run by now: say so, then live on
@@ -119,7 +119,7 @@ def test_local_workers_get_dasks_environment_less_the_malloc_trim_threshold():
     import dask
     from dask.distributed import Client
 
-    from pipeline.distributed import local_cluster, worker_environment
+    from pipeline.store.distributed import local_cluster, worker_environment
 
     assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
     assert "MALLOC_TRIM_THRESHOLD_" not in worker_environment()
@@ -142,7 +142,7 @@ def test_a_slow_item_does_not_hold_up_the_items_behind_it():
     """Items go to a worker when it is free, not all at once: handed out together, Dask gave each
     worker its share at once, so the item behind a slow one waited while the other worker sat
     idle (ingest chunks of one character take longer than another's; retarget tasks differ 2x)."""
-    from pipeline.distributed import map_in_order
+    from pipeline.store.distributed import map_in_order
 
     pids = list(map_in_order(_pid_after, [2.0, 0.1, 0.1, 0.1, 0.1], workers=2, window=5))
     assert pids[0] not in pids[1:], pids
@@ -162,7 +162,7 @@ def test_workers_that_join_a_running_cluster_are_given_items():
 
     from dask.distributed import LocalCluster
 
-    from pipeline.distributed import map_in_order
+    from pipeline.store.distributed import map_in_order
 
     cluster = LocalCluster(n_workers=0, processes=False, threads_per_worker=1, dashboard_address=":0",
                            silence_logs=40)
@@ -177,7 +177,7 @@ def test_workers_that_join_a_running_cluster_are_given_items():
 
 
 def test_a_window_below_one_is_refused():
-    from pipeline.distributed import map_in_order
+    from pipeline.store.distributed import map_in_order
 
     with pytest.raises(ValueError, match="window"):
         list(map_in_order(_pid_after, [0.0], workers=2, window=-1))
@@ -187,7 +187,7 @@ def test_a_failing_task_is_reported_once_by_the_driver():
     """A task that raises on a local cluster: map_in_order raises its exception in the driver (the
     command reports it), and the worker no longer also prints "Compute Failed" with the traceback."""
     done = _python("""
-        from pipeline.distributed import map_in_order
+        from pipeline.store.distributed import map_in_order
 
         def fails_on_three(x):
             if x == 3:
@@ -206,12 +206,12 @@ def test_a_failing_task_is_reported_once_by_the_driver():
 
 
 def test_a_restarted_worker_is_quiet_too(tmp_path):
-    """A worker that dies is restarted by its nanny, which preloads ``pipeline.worker_setup`` in it
+    """A worker that dies is restarted by its nanny, which preloads ``pipeline.store.worker_setup`` in it
     as in the first one, so a task failing there is not logged twice either."""
     done = _python("""
         import logging, os, sys, time
         from pathlib import Path
-        from pipeline.distributed import _TaskFailureFilter, map_in_order
+        from pipeline.store.distributed import _TaskFailureFilter, map_in_order
 
         marker = Path(sys.argv[1])
 

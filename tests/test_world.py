@@ -1,4 +1,4 @@
-"""World conventions (pipeline/world.py, issue 17): a rig rotated in its world is the same rig.
+"""World conventions (pipeline/rig/world.py, issue 17): a rig rotated in its world is the same rig.
 
 - the body frame is found from the anatomy: a Y-up rig facing +Z is canonical, the same rig turned
   by any of the 24 axis-aligned rotations is found turned by exactly that rotation, a rig turned by a
@@ -23,13 +23,14 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-from pipeline.bvh import read_bvh, write_bvh
-from pipeline.features import root_rest_height
-from pipeline.repose import parse_world_rotation, rotate_world
-from pipeline.rig import rest_root_height
-from pipeline.skeleton import Motion
-from pipeline.synthetic import humanoid_skeleton, procedural_motion
-from pipeline.world import (
+from pipeline.bvh.read import read_bvh
+from pipeline.bvh.write import write_bvh
+from pipeline.rig.features import root_rest_height
+from pipeline.rig.repose import parse_world_rotation, rotate_world
+from pipeline.rig.character import rest_root_height
+from pipeline.rig.skeleton import Motion
+from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
+from pipeline.rig.world import (
     SNAP_DEGREES, BodyFrameError, _pose_directions, body_frame, body_landmarks, from_canonical_world,
     to_canonical_world,
 )
@@ -115,7 +116,7 @@ def test_a_leaning_rest_pose_keeps_its_axis_world():
 def test_canonical_world_round_trip_is_exact_for_axis_worlds():
     skeleton = humanoid_skeleton()
     motion = procedural_motion(skeleton, frames=10)
-    from pipeline.rotations import matrix_to_rotation_6d
+    from pipeline.rig.rotations import matrix_to_rotation_6d
     root, rot = motion.root_position, matrix_to_rotation_6d(motion.rotations)
     world = parse_world_rotation("X:90")
     turned_skeleton, turned_motion = rotate_world(skeleton, motion, world)
@@ -131,7 +132,7 @@ def test_canonical_world_round_trip_is_exact_for_axis_worlds():
 def no_pose(skeleton, motion):
     """The rig re-expressed with every bone along its parent's +X axis at rest (the MotionBuilder
     layout's shape, without its channels): a rest pose that is no pose, the same global positions."""
-    from pipeline.repose import repose
+    from pipeline.rig.repose import repose
 
     rest = skeleton.rest_positions()
     children = skeleton.children()
@@ -155,7 +156,7 @@ def test_a_rest_pose_that_is_no_pose_takes_its_frame_from_the_frames():
     skeleton = humanoid_skeleton()
     motion = procedural_motion(skeleton, frames=30)
     line, line_motion = no_pose(skeleton, motion)
-    from pipeline.repose import global_positions
+    from pipeline.rig.repose import global_positions
     np.testing.assert_allclose(global_positions(line, line_motion), global_positions(skeleton, motion), atol=1e-9)
     with pytest.raises(BodyFrameError, match="does not stand"):
         body_frame(line)
@@ -192,9 +193,9 @@ def test_a_rig_without_a_left_leg_names_it():
 def worlds(tmp_path_factory, single_thread):
     """A library of two upright procedural characters (Robo, Stretch: Mixamo names), Robo also in a
     Z-up world, a random world and a +X-facing one; the targets as BVH files in the same worlds."""
-    from pipeline.ingest import ingest
+    from pipeline.store.ingest import ingest
     from pipeline.names import embed_dataset_names
-    from pipeline.policy import load_policy
+    from pipeline.rig.policy import load_policy
 
     root = tmp_path_factory.mktemp("worlds")
     turns = {"zup": parse_world_rotation("X:90"), "px": parse_world_rotation("Y:90"),
@@ -222,7 +223,7 @@ def worlds(tmp_path_factory, single_thread):
 
 
 def test_rotated_sources_ingest_with_their_heights(worlds):
-    from pipeline.dataset import open_dataset
+    from pipeline.store.dataset import open_dataset
 
     dataset = open_dataset(worlds["dataset"])
     plain = dataset.character("Robo")
@@ -233,7 +234,7 @@ def test_rotated_sources_ingest_with_their_heights(worlds):
 
 
 def _outputs(results) -> dict:
-    from pipeline.results import read_results, result_arrays
+    from pipeline.store.results import read_results, result_arrays
 
     out = {}
     for row in read_results(results):
@@ -244,8 +245,8 @@ def _outputs(results) -> dict:
 
 @pytest.mark.parametrize("method", ["copy", "palum"])
 def test_output_is_invariant_to_the_source_world_and_turns_with_the_target(worlds, method, tmp_path):
-    from palum.retarget import retarget_library
-    from pipeline.dataset import open_dataset
+    from palum.retarget.library import retarget_library
+    from pipeline.store.dataset import open_dataset
 
     if method == "palum" and not CHECKPOINT.exists():
         pytest.skip(f"{CHECKPOINT} is not there")
@@ -281,7 +282,7 @@ def test_repose_world_rotate_and_rig_report_the_axes(tmp_path):
     result = runner.invoke(cli, ["repose", str(source), str(tmp_path / "zup.bvh"), "--world-rotate", "X:90"])
     assert result.exit_code == 0, result.output
     assert "world turned by X:90" in result.output
-    from pipeline.repose import global_positions
+    from pipeline.rig.repose import global_positions
     turned_skeleton, turned_motion = read_bvh(tmp_path / "zup.bvh")
     np.testing.assert_allclose(global_positions(turned_skeleton, turned_motion),
                                global_positions(skeleton, motion) @ parse_world_rotation("X:90").T, atol=1e-4)
@@ -320,9 +321,9 @@ def test_real_motionbuilder_files_are_y_up_from_their_frames(tmp_path):
 def test_a_file_target_takes_its_body_by_roles(tmp_path):
     """A Mixamo-named target with a long accessory chain under the head named like a body part
     (HeadHair001 ...): the mixamo policy's name match keeps it, the target takes the body by roles."""
-    from pipeline.policy import load_policy, select_joints
-    from pipeline.skeleton import Skeleton
-    from pipeline.targets import target_from_any_bvh
+    from pipeline.rig.policy import load_policy, select_joints
+    from pipeline.rig.skeleton import Skeleton
+    from pipeline.store.targets import target_from_any_bvh
 
     skeleton = humanoid_skeleton(fingers=False, accessories=False)
     names, parents, offsets = list(skeleton.names), list(skeleton.parents), list(skeleton.offsets)

@@ -10,16 +10,16 @@ Parquet cache, :func:`embed_dataset_names`), :mod:`.errors`. Everything public i
 
 from __future__ import annotations
 
-from .builtin import BUILTIN_DIM, BUILTIN_ID, BuiltinNameEncoder
-from .cache import (
+from pipeline.names.builtin import BUILTIN_DIM, BUILTIN_ID, BuiltinNameEncoder
+from pipeline.names.cache import (
     CACHE_FILENAME,
     NameEmbeddingCache,
     cache_path,
     embed_dataset_names,
     read_skeleton_joint_names,
 )
-from .encoders import check_encoder_compatible, encoder_meta, load_encoder
-from .errors import (
+from pipeline.names.encoders import check_encoder_compatible, encoder_meta, load_encoder
+from pipeline.names.errors import (
     EncoderMismatch,
     EncoderSpecError,
     EncoderUnavailable,
@@ -28,13 +28,14 @@ from .errors import (
     NameEmbeddingError,
     NameEncoder,
 )
-from .normalise import PARTS, JointName, normalize_name, parse_joint_name, strip_namespace
-from .t5 import T5NameEncoder, load_t5_encoder
+from pipeline.names.normalise import PARTS, JointName, normalize_name, parse_joint_name
+from pipeline.rig.skeleton import strip_namespace
+from pipeline.names.t5 import T5NameEncoder, load_t5_encoder
 
 # also importable from here, as before the split (not in __all__, as before)
-from .cache import SKELETONS_FILENAME  # noqa: F401,E402
-from .encoders import META_ENCODER_DIM, META_ENCODER_ID  # noqa: F401,E402
-from .normalise import (  # noqa: F401,E402
+from pipeline.names.cache import SKELETONS_FILENAME  # noqa: F401,E402
+from pipeline.names.encoders import META_ENCODER_DIM, META_ENCODER_ID  # noqa: F401,E402
+from pipeline.names.normalise import (  # noqa: F401,E402
     CENTRE_WORDS, FILLER_WORDS, MODIFIER_WORDS, MODIFIERS, PART_SYNONYMS, SIDE_WORDS, split_words,
 )
 

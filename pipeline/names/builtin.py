@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .normalise import MODIFIERS, PARTS, parse_joint_name
+from pipeline.names.normalise import MODIFIERS, PARTS, parse_joint_name
 
 __all__ = ["BUILTIN_ID", "BUILTIN_DIM", "BuiltinNameEncoder"]
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -13,9 +12,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .encoders import load_encoder
-from .errors import MissingNameEmbeddings, NameCacheError, NameEmbeddingError, NameEncoder
-from .normalise import normalize_name
+from pipeline.names.encoders import load_encoder
+from pipeline.names.errors import MissingNameEmbeddings, NameCacheError, NameEmbeddingError, NameEncoder
+from pipeline.names.normalise import normalize_name
+from pipeline.store.atomic import atomic_path
 
 __all__ = ["CACHE_FILENAME", "SKELETONS_FILENAME", "NameEmbeddingCache", "cache_path",
            "read_skeleton_joint_names", "embed_dataset_names"]
@@ -196,31 +196,9 @@ class NameEmbeddingCache:
             "vector": pa.array([self._rows[k][1].tolist() for k in keys], pa.list_(pa.float32())),
             "dim": pa.array([self._rows[k][1].size for k in keys], pa.int32()),
         }, schema=_CACHE_SCHEMA)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        try:
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; the cache is shared like the dataset
+        with atomic_path(self.path) as tmp:  # created as open() does: shared like the dataset
             pq.write_table(table, tmp, compression="zstd")
-            os.replace(tmp, self.path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         self._mtime = self._version()
-
-
-def _umask() -> int:
-    try:  # read it without setting it (os.umask is process-wide)
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 @contextlib.contextmanager

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from .builtin import BUILTIN_ID, BuiltinNameEncoder
-from .errors import EncoderMismatch, EncoderSpecError, NameEncoder
-from .t5 import load_t5_encoder
+from pipeline.names.builtin import BUILTIN_ID, BuiltinNameEncoder
+from pipeline.names.errors import EncoderMismatch, EncoderSpecError, NameEncoder
+from pipeline.names.t5 import load_t5_encoder
 
 __all__ = ["META_ENCODER_ID", "META_ENCODER_DIM", "load_encoder", "encoder_meta", "check_encoder_compatible"]
 

@@ -7,7 +7,7 @@ import re
 from dataclasses import dataclass
 from functools import lru_cache
 
-from ..skeleton import strip_namespace
+from pipeline.rig.skeleton import strip_namespace
 
 __all__ = ["PARTS", "PART_SYNONYMS", "MODIFIERS", "JointName", "strip_namespace", "split_words",
            "normalize_name", "parse_joint_name"]
@@ -75,7 +75,7 @@ def split_words(name: str, *, ascii_only: bool = False) -> list[str]:
 
     ``ascii_only=False`` (normalisation): any non-word character or ``_`` separates and
     non-ASCII letters and digits are kept (``Ärm`` -> ``ärm``). ``ascii_only=True``
-    (:func:`pipeline.groups.name_tokens`): after lower-casing, every character outside
+    (:func:`pipeline.rig.groups.name_tokens`): after lower-casing, every character outside
     ``[A-Za-z0-9]`` separates, so non-ASCII letters and digits are dropped (``Ärm`` -> ``rm``).
     The two agree on ASCII names.
     """

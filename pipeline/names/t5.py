@@ -14,8 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import EncoderUnavailable
-from .normalise import normalize_name
+from pipeline.names.errors import EncoderUnavailable
+from pipeline.names.normalise import normalize_name
 
 __all__ = ["T5NameEncoder", "load_t5_encoder"]
 

@@ -46,17 +46,17 @@ and ``base`` (names and errors they share). Everything public is importable from
 
 from __future__ import annotations
 
-from .base import (
+from pipeline.splits.base import (
     KINDS, MANIFEST_FORMAT, SCENARIOS, SplitDatasetError, SplitError, SplitManifestError, SplitSpecError,
 )
-from .build import build_split_manifest
-from .inputs import read_split_inputs, split_dataset
-from .manifest import ExcludedPair, SplitManifest, SplitPair, manifest_to_json, read_manifest, write_manifest
-from .spec import (  # noqa: F401  (the policy names: also pipeline.splits.*, not in __all__, as before)
+from pipeline.splits.build import build_split_manifest
+from pipeline.splits.inputs import read_split_inputs, split_dataset
+from pipeline.splits.manifest import ExcludedPair, SplitManifest, SplitPair, manifest_to_json, read_manifest, write_manifest
+from pipeline.splits.spec import (  # noqa: F401  (the policy names: also pipeline.splits.*, not in __all__, as before)
     FRAME_MISMATCH_POLICIES, UNLISTED_POLICIES, UNSEEN_RULES, SplitSpec, UnseenMotions, choose_unseen_motions,
     clip_hash_unit, load_split_spec, parse_split_spec,
 )
-from .validate import validate_manifest
+from pipeline.splits.validate import validate_manifest
 
 __all__ = [
     "MANIFEST_FORMAT",

@@ -9,9 +9,9 @@ from typing import Callable, Mapping
 
 import pandas as pd
 
-from .base import MANIFEST_FORMAT, SCENARIOS, SplitDatasetError, pair_sort_key, _scenario
-from .spec import SplitSpec, _spec_error, choose_unseen_motions
-from .validate import manifest_counts, validate_manifest
+from pipeline.splits.base import MANIFEST_FORMAT, SCENARIOS, SplitDatasetError, pair_sort_key, _scenario
+from pipeline.splits.spec import SplitSpec, _spec_error, choose_unseen_motions
+from pipeline.splits.validate import manifest_counts, validate_manifest
 
 
 def _clip_frames(clips: pd.DataFrame) -> dict[str, dict[str, int]]:

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from .base import SplitDatasetError
-from .build import build_split_manifest
-from .spec import load_split_spec
+from pipeline.splits.base import SplitDatasetError
+from pipeline.splits.build import build_split_manifest
+from pipeline.splits.spec import load_split_spec
 
 
 def read_split_inputs(dataset_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, str], str]:
@@ -23,8 +23,8 @@ def read_split_inputs(dataset_dir: str | os.PathLike) -> tuple[pd.DataFrame, dic
     or the sha256 of that file when it has none.
     """
     import pyarrow as pa
-    import pyarrow.dataset as pads
-    import pyarrow.parquet as pq
+
+    from pipeline.store.shards import read_table
 
     root = Path(dataset_dir)
     shown = os.fspath(dataset_dir)
@@ -48,7 +48,7 @@ def read_split_inputs(dataset_dir: str | os.PathLike) -> tuple[pd.DataFrame, dic
         raise SplitDatasetError(f"{root / 'clips'}: no *.parquet clip files")
     columns = ["character", "clip", "frames"]
     try:
-        table = pads.dataset([os.fspath(f) for f in clip_files], format="parquet").to_table(columns=columns)
+        table = pa.concat_tables([read_table(f, columns=columns) for f in clip_files])
     except (pa.ArrowInvalid, KeyError, OSError) as exc:
         raise SplitDatasetError(f"{root / 'clips'}: cannot read columns {', '.join(columns)}: {exc}") from None
     clips = table.to_pandas()
@@ -57,7 +57,7 @@ def read_split_inputs(dataset_dir: str | os.PathLike) -> tuple[pd.DataFrame, dic
     if not skeletons_path.is_file():
         raise SplitDatasetError(f"{skeletons_path}: not found")
     try:
-        skel = pq.read_table(skeletons_path, columns=["character", "topology"]).to_pandas()
+        skel = read_table(skeletons_path, columns=["character", "topology"]).to_pandas()
     except (pa.ArrowInvalid, KeyError, OSError) as exc:
         raise SplitDatasetError(f"{skeletons_path}: cannot read columns character, topology: {exc}") from None
     topology: dict[str, str] = {}

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Sequence
 
-from .base import SCENARIOS, SplitManifestError
-from .validate import validate_manifest
+from pipeline.splits.base import SCENARIOS, SplitManifestError
+from pipeline.splits.validate import validate_manifest
+from pipeline.store.atomic import atomic_write_text
 
 
 def manifest_to_json(manifest: Mapping[str, Any]) -> str:
@@ -19,27 +19,12 @@ def manifest_to_json(manifest: Mapping[str, Any]) -> str:
 
 
 def write_manifest(manifest: SplitManifest | Mapping[str, Any], path: str | os.PathLike) -> None:
-    """Validate and write the manifest atomically (temporary file + ``os.replace``)."""
+    """Validate and write the manifest atomically (pipeline.store.atomic)."""
     if isinstance(manifest, SplitManifest):
         manifest = manifest.raw
     validate_manifest(manifest)
     text = manifest_to_json(manifest)
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a manifest is meant to be shared
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_text(path, text, mode=0o644)  # a manifest is meant to be shared
 
 
 def read_manifest(path: str | os.PathLike, *, validate: bool = True) -> SplitManifest:

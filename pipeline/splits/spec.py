@@ -20,7 +20,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from .base import SplitSpecError
+from pipeline.splits.base import SplitSpecError
 
 UNSEEN_RULES = ("hash", "hash_rank")
 UNLISTED_POLICIES = ("ignore", "error")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
-from .base import (
+from pipeline.splits.base import (
     KINDS, MANIFEST_FORMAT, SCENARIOS, SplitManifestError, _PAIR_KEYS, pair_sort_key, _scenario,
 )
 

@@ -1,0 +1,1 @@
+"""Evaluation: the run, the paper's metric, per-cell confidence, the report, renders and their options."""

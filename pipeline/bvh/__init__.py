@@ -1,0 +1,1 @@
+"""BVH text: reading (read), the frame table's numbers (frames), writing (write)."""

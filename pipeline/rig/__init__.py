@@ -1,0 +1,1 @@
+"""Rigs: skeletons and forward kinematics, rotations, joint roles and policies, body-part groups, the SAN bone split, re-posing and renaming, the body frame (world) and bind pose of a rig, the stored rig of a character (character), procedural rigs and motions (synthetic)."""

@@ -1,0 +1,1 @@
+"""FBX and glTF/GLB through Blender (the optional blender extra; bpy is imported only inside functions): reading armatures and actions (read), the clips ingest takes of a file (clips), writing actions onto a copy of a target file (write, export), test assets made with bpy (assets)."""
