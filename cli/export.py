@@ -35,6 +35,11 @@ def export_command(results, fmt, out, one_file):
             written = export_scenes(results, out, fmt, one_file=one_file, skipped=skipped)
     except (ExportError, SceneError, BlenderMissing, OSError) as error:
         raise click.ClickException(str(error)) from None
+    echo_written(out, written, results, fmt, skipped)
+
+
+def echo_written(out, written: list, results, fmt: str, skipped: list[dict]) -> None:
+    """The lines an export ends with: how many files, then the error rows it skipped (20 at most)."""
     click.echo(f"{out}: {len(written)} {fmt.upper()} files written from {results}"
                + (f", {len(skipped)} error rows skipped" if skipped else ""))
     for row in skipped[:20]:

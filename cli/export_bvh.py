@@ -18,6 +18,7 @@ def export_bvh_command(results, out):
     would share one (`Walk` and `Walk `; `A` + `B__C` and `A__B` + `C`; letter case), the
     later rows get `~<8 hex digits>` before `.bvh`, so no file overwrites another.
     """
+    from cli.export import echo_written
     from pipeline.store.export import ExportError, export_results
 
     skipped: list[dict] = []
@@ -25,9 +26,4 @@ def export_bvh_command(results, out):
         written = export_results(results, out, skipped=skipped)
     except (ExportError, OSError) as error:
         raise click.ClickException(str(error)) from None
-    click.echo(f"{out}: {len(written)} BVH files written from {results}"
-               + (f", {len(skipped)} error rows skipped" if skipped else ""))
-    for row in skipped[:20]:
-        click.echo(f"  skipped: {row['source_character']}/{row['clip']} -> {row['target']}: {row['reason']}", err=True)
-    if len(skipped) > 20:
-        click.echo(f"  ... and {len(skipped) - 20} more", err=True)
+    echo_written(out, written, results, "bvh", skipped)

@@ -159,19 +159,26 @@ _READ_CALLS = {("pq", "read_table"), ("pq", "read_schema"), ("pq", "read_metadat
                ("pads", "dataset"), ("pd", "read_parquet"), ("pandas", "read_parquet")}
 
 
-def test_only_the_store_reads_parquet_files():
-    """Clip shards, skeleton rows and result parts are read through pipeline.store.shards
-    (read_table, read_schema, row_count), nowhere else."""
-    offenders = []
+def _attribute_uses(pairs: set[tuple[str, str]], allowed: set[str]) -> list[str]:
+    """``module.attribute`` uses (``pq.read_table``) of ``pairs`` in the project's modules outside
+    ``allowed`` (paths), as ``path:line module.attribute``."""
+    found = []
     for package in (*PACKAGES, "cli"):
         for path in sorted((REPO / package).rglob("*.py")):
             name = path.relative_to(REPO).as_posix()
-            if name in PARQUET_READERS:
+            if name in allowed:
                 continue
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
-                        and (node.value.id, node.attr) in _READ_CALLS):
-                    offenders.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
+                        and (node.value.id, node.attr) in pairs):
+                    found.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
+    return found
+
+
+def test_only_the_store_reads_parquet_files():
+    """Clip shards, skeleton rows and result parts are read through pipeline.store.shards
+    (read_table, read_schema, row_count), nowhere else."""
+    offenders = _attribute_uses(_READ_CALLS, PARQUET_READERS)
     assert not offenders, "Parquet read outside pipeline.store.shards: " + ", ".join(offenders)
 
 
@@ -183,14 +190,5 @@ RENAMERS = {"pipeline/store/atomic.py", "pipeline/store/shards.py", "pipeline/sc
 def test_files_are_written_through_the_one_atomic_helper():
     """Every other writer goes through pipeline.store.atomic (atomic_path, atomic_write_bytes,
     atomic_write_text): no os.replace or os.rename of its own."""
-    offenders = []
-    for package in (*PACKAGES, "cli"):
-        for path in sorted((REPO / package).rglob("*.py")):
-            name = path.relative_to(REPO).as_posix()
-            if name in RENAMERS:
-                continue
-            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-                if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "os"
-                        and node.attr in ("replace", "rename")):
-                    offenders.append(f"{name}:{node.lineno} os.{node.attr}")
+    offenders = _attribute_uses({("os", "replace"), ("os", "rename")}, RENAMERS)
     assert not offenders, "renames outside pipeline.store.atomic: " + ", ".join(offenders)
