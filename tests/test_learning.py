@@ -192,15 +192,21 @@ def test_a_fine_tuning_run_scores_its_starting_weights_first(data):
     assert best["step"] == 0
 
 
-def test_validator_scores_a_perfect_copy_model_near_zero_and_a_bad_one_high(data):
-    """The validation error is the evaluation's: a model that outputs the rest pose scores far worse
-    than the copy baseline would, and the score is deterministic."""
+def test_validator_scores_the_truth_zero_copy_low_and_an_untrained_model_high(data, monkeypatch):
+    """The validation error is the evaluation's: the ground truth itself scores exactly 0, the copy
+    baseline (the procedural characters share their motion, so copy is nearly right) far below an
+    untrained model, and every score is deterministic."""
     dataset, encoder_id, _ = open_training_data(data["dataset"])
     bank = CharacterBank.from_dataset(dataset, encoder_id, data["manifest"]["characters"]["train"])
     validator = Validator(data["dataset"], data["manifest"], bank, max_pairs=None)
     model = PalumModel(PalumConfig.preset("tiny", window=16, name_emb_dim=bank.name_dim))
     first, second = validator.score(model), validator.score(model)
-    assert first == second and first["val_mean"] > 1e-3
+    copy = validator.score(None)
+    assert first == second and copy == validator.score(None)
+    assert first["val_mean"] > 1e-3 and first["val_mean"] > 10 * copy["val_mean"]
+    truths = [validator.clips[(p.target, p.clip)].positions for p in validator.pairs]
+    monkeypatch.setattr(validator, "predicted_positions", lambda model, device="cpu": truths)
+    assert validator.score(model)["val_mean"] == 0.0
 
 
 def test_validator_foot_sliding_of_the_truth_is_the_truths_own(data):

@@ -286,18 +286,49 @@ def test_every_parameter_gets_a_gradient(skeletons):
     assert without == []
 
 
+#: Switches that act only while training (the model's eval output is the default's).
+TRAINING_ONLY = {"joint_mask_prob"}
+
+
 @pytest.mark.parametrize("overrides", [dict(shared_joints=False), dict(use_position_features=False),
                                        dict(joint_mask_prob=0.3), dict(attention="joint"),
                                        dict(decoder_joint_memory=True), dict(root_residual=True),
                                        dict(decoder_noise_scale=0.0)])
-def test_ablation_switches_run(skeletons, overrides):
-    model = tiny_model(**overrides)
+def test_each_ablation_switch_trains_and_changes_what_it_names(skeletons, overrides):
+    """The switched model trains (finite losses, gradients), and the switch is wired in: given the
+    default model's weights wherever the shapes agree, its output (rotations and root path) differs
+    from the default's (the tiny preset attends factorised, so ``attention="joint"`` is a switch; the
+    decoder's input noise acts at inference too, seeded; for a training-only switch: its eval output
+    is the same and its training loss, under one seed, is not)."""
+    base = tiny_model()
+    switched = tiny_model(**overrides)
+    own = switched.state_dict()
+    switched.load_state_dict({k: v for k, v in base.state_dict().items() if k in own and own[k].shape == v.shape},
+                             strict=False)
     batch = make_training_batch(skeletons)
-    losses = model.training_step(batch)
+    losses = switched.training_step(batch)
     assert all(torch.isfinite(v) for v in losses.values())
     losses["total"].backward()
-    out = model.retarget(batch.root_pos, batch.rot6d, skeletons, batch.target)
-    assert out["rot6d"].shape == (3, FRAMES, batch.target.max_joints, 6)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in switched.parameters())
+    switched.zero_grad()
+    outputs = []
+    for model in (base, switched):
+        model.eval()
+        with torch.no_grad():
+            out = model.retarget(batch.root_pos, batch.rot6d, skeletons, batch.target)
+            outputs.append(torch.cat([out["rot6d"].flatten(), out["root_pos"].flatten()]))
+            assert out["rot6d"].shape == (3, FRAMES, batch.target.max_joints, 6)
+    if set(overrides) <= TRAINING_ONLY:
+        torch.testing.assert_close(outputs[0], outputs[1])
+        trained = []
+        for model in (base, switched):
+            model.train()
+            torch.manual_seed(7)
+            with torch.no_grad():
+                trained.append(float(model.training_step(batch)["total"]))
+        assert trained[0] != trained[1], overrides
+    else:
+        assert not torch.allclose(outputs[0], outputs[1]), overrides
 
 
 def test_without_position_features_the_encoder_ignores_joint_positions(skeletons):

@@ -94,7 +94,20 @@ def test_config_bounds():
         PalumConfig.preset("tiny", augment_rename_prob=1.5)
 
 
-def test_a_paired_run_trains_with_rig_augmentation(tmp_path):
+def test_a_paired_run_trains_with_rig_augmentation(tmp_path, monkeypatch):
+    """A paired run with rig augmentation on trains, and its batches really carry other rest poses
+    and other joint names: every draw the run made is recorded, and some re-posed a skeleton (its
+    offsets moved) and some renamed one (its name embeddings changed); with it off, none is drawn."""
+    drawn = []
+    real = RigAugment.draw
+
+    def spy(self, character, skeleton, rotation_6d):
+        out = real(self, character, skeleton, rotation_6d)
+        if out is not None:
+            drawn.append((skeleton, out[0], rotation_6d, out[1]))
+        return out
+
+    monkeypatch.setattr(RigAugment, "draw", spy)
     dataset, splits = build_example_dataset(tmp_path / "a")
     config = PalumConfig.preset("tiny", batch_size=4, window=16, lambda_rec=0.0, lambda_cyc=0.0, lambda_root=0.0,
                                 lambda_paired=1.0, augment_rest_degrees=30.0, augment_rename_prob=0.5)
@@ -102,3 +115,14 @@ def test_a_paired_run_trains_with_rig_augmentation(tmp_path):
                                  checkpoint_every=3, log_every=1, progress=False), config)
     assert summary["steps"] == 3 and np.isfinite(summary["final_losses"]["total"])
     assert summary["config"]["augment_rest_degrees"] == 30.0
+    reposed = [d for d in drawn if not np.allclose(d[0].offsets, d[1].offsets)]
+    renamed = [d for d in drawn if not np.array_equal(d[0].name_emb, d[1].name_emb)]
+    assert reposed and renamed, (len(drawn), len(reposed), len(renamed))
+    for before, after, rotations, turned in reposed:  # a re-pose turns the rotations with the offsets
+        assert not np.allclose(rotations, turned)
+    drawn.clear()
+    off = PalumConfig.preset("tiny", batch_size=4, window=16, lambda_rec=0.0, lambda_cyc=0.0, lambda_root=0.0,
+                             lambda_paired=1.0)
+    train(TrainOptions(dataset=dataset, splits=splits, out=str(tmp_path / "off"), steps=2, checkpoint_every=2,
+                       log_every=1, progress=False), off)
+    assert drawn == []
