@@ -158,6 +158,33 @@ def test_fbx_library_ingests_to_its_blender_bvh_dataset(library, tmp_path):
 
 
 @needs_bpy
+def test_fbx_library_on_two_local_dask_workers_gives_the_serial_dataset(library, tmp_path):
+    """--workers 2, local Dask processes that import Blender themselves: spawned from this process,
+    which has loaded bpy (pipeline.store.distributed.worker_start_method; they start with its
+    sys.path, Blender's scripts folders included: pipeline.scene.read.require_bpy), and forked from
+    a `palum-batch ingest` that has not."""
+    root, _ = library
+    serial = ingest([root / "fbx"], tmp_path / "serial", load_policy("mixamo"))
+    spawned = ingest([root / "fbx"], tmp_path / "spawned", load_policy("mixamo"), workers=2)
+    assert (spawned.clips_written, spawned.rejects_written) == (serial.clips_written, serial.rejects_written) \
+        == (4, 0)
+    code = ("import sys; from cli.main import cli; from pipeline.store.distributed import worker_start_method; "
+            "print(worker_start_method(), 'bpy' in sys.modules); cli(sys.argv[1:])")
+    forked = subprocess.run([sys.executable, "-c", code, "ingest", str(root / "fbx"), "--out", str(tmp_path / "forked"),
+                             "--policy", "mixamo", "--workers", "2", "--quiet"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=300)
+    assert forked.returncode == 0, forked.stdout + forked.stderr
+    assert forked.stdout.startswith("fork False")
+    rows = _rows(tmp_path / "serial")
+    skeletons = sorted(pq.read_table(tmp_path / "serial" / "skeletons.parquet").to_pylist(), key=lambda r: r["character"])
+    for name in ("spawned", "forked"):
+        assert _rows(tmp_path / name) == rows, name
+        assert sorted(pq.read_table(tmp_path / name / "skeletons.parquet").to_pylist(),
+                      key=lambda r: r["character"]) == skeletons, name
+        assert not list((tmp_path / name).rglob(".*.tmp*")), name
+
+
+@needs_bpy
 def test_fbx_clip_equals_the_original_motion(library, tmp_path):
     """Rate, length, root motion and every global position of the kept joints, against the BVH-side truth."""
     root, truth = library

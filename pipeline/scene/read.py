@@ -79,9 +79,32 @@ def require_bpy():
     try:
         with quiet():
             import bpy  # noqa: PLC0415  (optional, heavy: imported where an FBX or glTF file is met)
-    except ImportError:
-        raise BlenderMissing(INSTALL_HINT) from None
+    except ImportError as error:
+        if error.name != "_bpy" or not _drop_blender_script_paths():
+            raise BlenderMissing(INSTALL_HINT) from None
+        try:
+            with quiet():
+                import bpy  # noqa: PLC0415
+        except ImportError:
+            raise BlenderMissing(INSTALL_HINT) from None
     return bpy
+
+
+def _drop_blender_script_paths() -> bool:
+    """Take Blender's own scripts folders off ``sys.path``; True when there were any.
+
+    Blender puts them there as it starts, and one holds a pure-Python ``bpy`` package that only
+    works inside a running Blender. A process spawned by one that had loaded bpy (a Dask worker,
+    any multiprocessing child: they start with the parent's ``sys.path``) finds that package
+    before the ``bpy`` extension module and fails on ``import _bpy``; without those folders it
+    imports the real one, which puts them back."""
+    scripts = {Path(p).parent for p in sys.path if p and os.path.isfile(os.path.join(p, "bpy", "__init__.py"))}
+    if not scripts:
+        return False
+    sys.path[:] = [p for p in sys.path if not any(Path(p) == root or root in Path(p).parents for root in scripts)]
+    for name in [n for n in sys.modules if n == "bpy" or n.startswith("bpy.")]:
+        del sys.modules[name]
+    return True
 
 
 def _reset(bpy) -> None:

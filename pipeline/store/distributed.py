@@ -18,6 +18,11 @@ start with the driver's imports in place (a 2-worker cluster is ready in 0.10-0.
 of 0.49-0.54 s, and closes in 0.04 s instead of 0.13 s, on the 2-core machine of
 benchmarks/RESULTS-ingest.md); otherwise they are spawned, Dask's default, because a fork
 of a process whose OpenMP runtime (torch's) has started threads can hang in the child.
+They are spawned too from a driver that has loaded Blender's ``bpy`` (one that has read an
+FBX or glTF file, as a test or a script may before ``ingest``): a forked child inherits the
+driver's Blender, bound to a thread it does not run its tasks on, and the first Blender operator
+a task calls there kills the worker (SIGSEGV, measured with bpy 5.0.1; a fork whose task thread
+imports bpy itself works, as does a spawned worker).
 A method set in Dask's config (``distributed.worker.multiprocessing-method``, other than
 the default ``spawn``) is always used as it is.
 """
@@ -33,15 +38,15 @@ from typing import Callable, Iterable, Iterator
 
 def worker_start_method() -> str:
     """The multiprocessing start method for a local cluster's workers: Dask's configured one
-    when it is not the default ``spawn``; else ``fork`` on Linux when this process has not
-    imported torch; else ``spawn``."""
+    when it is not the default ``spawn``; else ``fork`` on Linux when this process has
+    imported neither torch nor bpy; else ``spawn``."""
     import dask
     import distributed  # noqa: F401  (loads distributed's config defaults)
 
     configured = dask.config.get("distributed.worker.multiprocessing-method", "spawn")
     if configured != "spawn":
         return configured
-    if sys.platform.startswith("linux") and "torch" not in sys.modules:
+    if sys.platform.startswith("linux") and "torch" not in sys.modules and "bpy" not in sys.modules:
         return "fork"
     return "spawn"
 
