@@ -57,7 +57,8 @@ def embed_names_command(dataset: Path, encoder_spec: str, allow_download: bool,
     except OSError as e:  # e.g. a read-only dataset directory
         raise click.ClickException(f"{dataset / CACHE_FILENAME}: {e}") from e
     click.echo(
-        f"embedded {summary['names']} joint names of {summary['characters']} characters "
+        f"embedded {summary['names']} joint name{'' if summary['names'] == 1 else 's'} of {summary['characters']} "
+        f"character{'' if summary['characters'] == 1 else 's'} "
         f"with {summary['encoder_id']} (dim {summary['dim']}): {summary['computed']} computed, "
         f"{summary['cached']} already cached -> {summary['cache']}"
     )

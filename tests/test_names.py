@@ -503,3 +503,12 @@ def test_cli_help():
     assert res.exit_code == 0
     for text in ["DATASET", "--encoder", "t5:/path/to/dir", "--allow-download", "builtin"]:
         assert text in res.output
+
+
+def test_cli_embed_names_counts_one_character_as_one(tmp_path):
+    table = pa.table({"character": pa.array(["Aj"], pa.string()),
+                      "joint_names": pa.array([["mixamorig:Hips", "mixamorig:Head"]], pa.list_(pa.string()))})
+    pq.write_table(table, tmp_path / "skeletons.parquet")
+    res = CliRunner().invoke(embed_names_command, [str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert "embedded 2 joint names of 1 character with builtin:v1" in res.output
