@@ -36,7 +36,7 @@ def main() -> None:
     from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
     from palum.train.data import CharacterBank
     from palum.retarget.infer import RetargetJob, retarget_clips
-    from palum.evaluate.metrics import clip_error, fk_positions
+    from palum.evaluate.metrics import clip_error, clip_positions
     from pipeline.store.dataset import open_dataset
     from pipeline.splits import read_manifest
 
@@ -63,7 +63,7 @@ def main() -> None:
         target, truth, source = info[t], clips[(t, k)], clips[(s, k)]
 
         def error(root, rot):
-            return clip_error(fk_positions(target.skeleton, root, rot), truth.positions, target.height)
+            return clip_error(clip_positions(target.skeleton, root, rot), truth.positions, target.height)
 
         copy_root, copy_rot = copy_rotation_retarget(info[s].skeleton, target.skeleton,
                                                      source.root_position, source.rotation_6d,

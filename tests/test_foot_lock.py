@@ -15,7 +15,7 @@ from palum.retarget.foot_lock import (
     rotation_towards,
     source_contacts,
 )
-from palum.evaluate.metrics import fk_positions
+from palum.evaluate.metrics import clip_positions
 from pipeline.rig.groups import body_part_groups
 from pipeline.rig.rotations import matrix_to_rotation_6d
 from pipeline.rig.skeleton import forward_kinematics
@@ -74,11 +74,11 @@ def test_a_planted_foot_stops_sliding_and_nothing_else_moves(walker):
     ankle = left[0]
     contact = np.zeros(len(root), dtype=bool)
     contact[20:30] = True
-    before = fk_positions(skeleton, root, rot6d)
+    before = clip_positions(skeleton, root, rot6d)
     assert np.linalg.norm(np.diff(before[20:30, ankle], axis=0), axis=1).mean() > 0.5  # cm a frame: it slides
 
     locked = lock_feet(skeleton, groups, root, rot6d, {ankle: contact}, FootLockOptions(blend=3))
-    after = fk_positions(skeleton, root, locked)
+    after = clip_positions(skeleton, root, locked)
     drift = np.linalg.norm(after[20:30, ankle] - after[20:30, ankle].mean(axis=0), axis=1)
     assert drift.max() < 0.05  # centimetres: held in place
     leg = set(groups[1]) - {0}
@@ -102,8 +102,8 @@ def test_a_planted_toe_is_held_while_the_ankle_is_free(walker):
     contact[50:60] = True
     locked = lock_feet(skeleton, groups, root, rot6d, {ankle: np.zeros_like(contact), toe: contact},
                        FootLockOptions(blend=2))
-    before = fk_positions(skeleton, root, rot6d)[50:60, toe]
-    after = fk_positions(skeleton, root, locked)[50:60, toe]
+    before = clip_positions(skeleton, root, rot6d)[50:60, toe]
+    after = clip_positions(skeleton, root, locked)[50:60, toe]
     spread_before = np.linalg.norm(before - before.mean(axis=0), axis=1).max()
     spread_after = np.linalg.norm(after - after.mean(axis=0), axis=1).max()
     assert spread_before > 5 and spread_after < 0.5  # centimetres (CCD: close, not exact)
@@ -118,7 +118,7 @@ def test_no_contact_changes_nothing(walker):
 
 def test_source_contacts_are_read_off_the_source_and_matched_to_the_target(walker):
     skeleton, groups, root, rot6d = walker
-    standing = np.repeat(fk_positions(skeleton, root[:1], rot6d[:1]), 40, axis=0)
+    standing = np.repeat(clip_positions(skeleton, root[:1], rot6d[:1]), 40, axis=0)
     left, right = leg_feet(skeleton.names, skeleton.parents, groups)
     moving = standing.copy()
     moving[20:, left] += np.linspace(0, 400, 20)[:, None, None] * np.array([0.0, 1.0, 1.0])  # the left foot lifts off

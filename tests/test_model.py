@@ -121,31 +121,21 @@ def test_forward_kinematics_of_identity_is_cumulative_offsets(skeletons):
     torch.testing.assert_close(rotations, identity)
 
 
-def numpy_forward_kinematics(local_rot, root_pos, offsets, parents):
-    """Slow reference for one skeleton: local_rot (T, J, 3, 3), root_pos (T, 3), offsets (J, 3)."""
-    frames, num_joints = local_rot.shape[:2]
-    positions, rotations = np.zeros((frames, num_joints, 3)), np.zeros((frames, num_joints, 3, 3))
-    for t in range(frames):
-        for j in range(num_joints):
-            if j == 0:
-                rotations[t, 0], positions[t, 0] = local_rot[t, 0], root_pos[t]
-            else:
-                p = parents[j]
-                rotations[t, j] = rotations[t, p] @ local_rot[t, j]
-                positions[t, j] = positions[t, p] + rotations[t, p] @ offsets[j]
-    return positions, rotations
+def test_forward_kinematics_matches_the_project_numpy_fk(skeletons):
+    """The model's torch FK and the pipeline's numpy FK (pipeline.rig.skeleton.forward_kinematics:
+    the same column-vector convention, G[j] = G[p] @ L[j], p[j] = p[p] + G[p] @ o[j]) agree."""
+    from pipeline.rig.skeleton import forward_kinematics as numpy_forward_kinematics
 
-
-def test_forward_kinematics_matches_numpy_reference(skeletons):
     root_pos, rot6d = periodic_motion(skeletons, seed=3, frames=3)
     local_rot = rotation_6d_to_matrix(rot6d).double()
     positions, rotations = forward_kinematics(local_rot, root_pos.double(), skeletons.offsets.double(),
                                               skeletons.parents)
     for b in range(skeletons.batch_size):
         n = int(skeletons.joint_mask[b].sum())
-        ref_pos, ref_rot = numpy_forward_kinematics(local_rot[b, :, :n].numpy(), root_pos[b].double().numpy(),
-                                                    skeletons.offsets[b, :n].double().numpy(),
-                                                    skeletons.parents[b, :n].numpy())
+        translations = np.broadcast_to(skeletons.offsets[b, :n].double().numpy(), (3, n, 3)).copy()
+        translations[:, 0] = root_pos[b].double().numpy()
+        ref_pos, ref_rot = numpy_forward_kinematics(skeletons.parents[b, :n].numpy(), local_rot[b, :, :n].numpy(),
+                                                    translations)
         np.testing.assert_allclose(positions[b, :, :n].numpy(), ref_pos, atol=1e-10)
         np.testing.assert_allclose(rotations[b, :, :n].numpy(), ref_rot, atol=1e-10)
 

@@ -22,7 +22,7 @@ from pipeline.bvh.read import read_bvh
 from pipeline.bvh.write import write_bvh
 from pipeline.rig.joint_words import joint_side
 from pipeline.rig.no_pose import FLOOR_NAME, SIX_CHANNELS, no_pose_layout
-from pipeline.rig.repose import global_positions
+from pipeline.rig.repose import positions_with_end_sites
 from pipeline.rig.skeleton import Motion
 from pipeline.rig.synthetic import humanoid_skeleton, procedural_motion
 from pipeline.rig.world import body_frame
@@ -42,7 +42,7 @@ def test_the_layout_keeps_every_global_position(floor):
     lined, lined_motion = no_pose_layout(skeleton, motion, floor=floor, twist_seed=3)
     assert lined.names[0] == FLOOR_NAME and lined.names[1:] == skeleton.names
     assert all(c == SIX_CHANNELS for c in lined.channels)
-    np.testing.assert_allclose(global_positions(lined, lined_motion)[:, 1:], global_positions(skeleton, motion),
+    np.testing.assert_allclose(positions_with_end_sites(lined, lined_motion)[:, 1:], positions_with_end_sites(skeleton, motion),
                                atol=1e-9)
     children = lined.children()
     for j in range(1, lined.num_joints):  # every bone along its parent's X axis, -X on the right
@@ -153,7 +153,7 @@ def test_retarget_from_and_onto_no_pose_rigs(library, method, tmp_path):
         assert skeleton.names[0] == FLOOR_NAME and np.abs(motion.translations[:, 0]).max() == 0.0
         source, clip = path.stem.split("__")
         kept = result_arrays(rows[(source, clip)])[2].astype(np.float64)
-        exported = global_positions(skeleton, motion)[:, 1:kept.shape[1] + 1]
+        exported = positions_with_end_sites(skeleton, motion)[:, 1:kept.shape[1] + 1]
         np.testing.assert_allclose(exported, kept, atol=1e-3)
 
 
@@ -378,5 +378,5 @@ def test_a_removed_joint_turned_by_the_layout_keeps_its_children_exact(tmp_path)
     (path,) = export_results(tmp_path / "out", tmp_path / "bvh")
     exported_skeleton, exported_motion = read_bvh(path)
     assert exported_skeleton.names == lined.names
-    exported = global_positions(exported_skeleton, exported_motion)[:, target.kept_index]
+    exported = positions_with_end_sites(exported_skeleton, exported_motion)[:, target.kept_index]
     np.testing.assert_allclose(exported, result_arrays(row)[2].astype(np.float64), atol=1e-3)

@@ -21,7 +21,7 @@ from pipeline.bvh.read import BvhError, parse_bvh_text, read_bvh
 from pipeline.bvh.write import format_bvh, write_bvh
 from pipeline.rig.rename import MIXAMO_BODY, RIGIFY_NAMES, UE5_NAMES, ReposeError, load_rename_mapping, rename_joints
 from pipeline.rig.repose import (
-    a_pose_rotations, axis_angle_matrix, body_axes, global_positions, inverse_rest_rotations, limb_elevation,
+    a_pose_rotations, axis_angle_matrix, body_axes, positions_with_end_sites, inverse_rest_rotations, limb_elevation,
     limb_roots, random_rest_rotations, repose, rest_extent,
 )
 from pipeline.rig.skeleton import Motion, Skeleton
@@ -74,10 +74,10 @@ def test_reposed_clip_keeps_every_global_position_through_bvh_text(which):
     read_skeleton, read_motion = through_bvh(new_skeleton, new_motion)
 
     height = rest_extent(skeleton)
-    before = global_positions(skeleton, motion)  # joints, then End Sites
+    before = positions_with_end_sites(skeleton, motion)  # joints, then End Sites
     assert before.shape[1] == skeleton.num_joints + len(skeleton.end_sites) > skeleton.num_joints
-    assert np.abs(global_positions(new_skeleton, new_motion) - before).max() < 1e-9 * height
-    assert np.abs(global_positions(read_skeleton, read_motion) - before).max() < 1e-5 * height
+    assert np.abs(positions_with_end_sites(new_skeleton, new_motion) - before).max() < 1e-9 * height
+    assert np.abs(positions_with_end_sites(read_skeleton, read_motion) - before).max() < 1e-5 * height
     # Only the rest pose changed: names, parents and channel layouts (Euler orders) are kept.
     assert read_skeleton.names == skeleton.names
     assert read_skeleton.parents.tolist() == skeleton.parents.tolist()
@@ -103,7 +103,7 @@ def test_new_offsets_and_rotations_follow_the_derivation():
     np.testing.assert_allclose(new_motion.rotations[0, 1], local[0, 1] @ turn.T, atol=1e-12)
     np.testing.assert_allclose(new_motion.rotations[0, 2], turn @ local[0, 2] @ turn.T, atol=1e-12)
     np.testing.assert_allclose(new_motion.translations[0, 0], [5, 1, 2])  # the root's position channels
-    np.testing.assert_allclose(global_positions(new_skeleton, new_motion), global_positions(skeleton, motion),
+    np.testing.assert_allclose(positions_with_end_sites(new_skeleton, new_motion), positions_with_end_sites(skeleton, motion),
                                atol=1e-12)
     # A rotated root turns every child offset by itself: L'[0] = L[0] R0^-1.
     root_turn = axis_angle_matrix([1, 1, 0], 30)
@@ -111,7 +111,7 @@ def test_new_offsets_and_rotations_follow_the_derivation():
     np.testing.assert_allclose(rooted.offsets[1:], (root_turn @ skeleton.offsets[1:].T).T, atol=1e-12)
     np.testing.assert_allclose(rooted.offsets[0], skeleton.offsets[0])
     np.testing.assert_allclose(rooted_motion.rotations[0, 0], local[0, 0] @ root_turn.T, atol=1e-12)
-    np.testing.assert_allclose(global_positions(rooted, rooted_motion), global_positions(skeleton, motion),
+    np.testing.assert_allclose(positions_with_end_sites(rooted, rooted_motion), positions_with_end_sites(skeleton, motion),
                                atol=1e-12)
 
 
@@ -222,7 +222,7 @@ def test_random_rest_rotations_are_reproducible_and_keep_positions():
         angle = np.rad2deg(np.arccos(np.clip((np.trace(one[name]) - 1) / 2, -1, 1)))
         assert angle <= 40.0 + 1e-9
     new_skeleton, new_motion = repose(skeleton, motion, one)
-    np.testing.assert_allclose(global_positions(new_skeleton, new_motion), global_positions(skeleton, motion),
+    np.testing.assert_allclose(positions_with_end_sites(new_skeleton, new_motion), positions_with_end_sites(skeleton, motion),
                                atol=1e-9)
     with pytest.raises(ReposeError, match="unknown limb 'tail'"):
         random_rest_rotations(skeleton, np.random.default_rng(0), limbs=("tail",))
@@ -241,7 +241,7 @@ def test_renaming_keeps_positions_and_changes_only_names(table):
     assert read_skeleton.parents.tolist() == skeleton.parents.tolist()
     assert read_skeleton.channels == skeleton.channels
     np.testing.assert_allclose(read_skeleton.offsets, skeleton.offsets, atol=1e-6)
-    assert np.abs(global_positions(read_skeleton, read_motion) - global_positions(skeleton, motion)).max() \
+    assert np.abs(positions_with_end_sites(read_skeleton, read_motion) - positions_with_end_sites(skeleton, motion)).max() \
         < 1e-5 * rest_extent(skeleton)
     if table == "ue5":
         assert {"pelvis", "spine_01", "spine_03", "neck_01", "clavicle_l", "upperarm_r", "lowerarm_l", "hand_r",
@@ -335,7 +335,7 @@ def test_command_reposes_and_renames_a_file(tmp_path):
     out_skeleton, out_motion = read_bvh(tmp_path / "out.bvh")
     assert out_skeleton.names[skeleton.index("LeftArm")] == "upperarm_l"
     assert out_skeleton.channels == skeleton.channels
-    assert np.abs(global_positions(out_skeleton, out_motion) - global_positions(skeleton, motion)).max() \
+    assert np.abs(positions_with_end_sites(out_skeleton, out_motion) - positions_with_end_sites(skeleton, motion)).max() \
         < 1e-5 * rest_extent(skeleton)
     assert limb_elevation(out_skeleton) == pytest.approx(-45.0, abs=1e-4)
 
@@ -405,7 +405,7 @@ def test_real_mixamo_file(shared_data):
     new_skeleton, new_motion = repose(skeleton, motion, a_pose_rotations(skeleton, 45.0))
     read_skeleton, read_motion = through_bvh(new_skeleton, new_motion)
     height = rest_extent(skeleton)
-    assert np.abs(global_positions(read_skeleton, read_motion) - global_positions(skeleton, motion)).max() \
+    assert np.abs(positions_with_end_sites(read_skeleton, read_motion) - positions_with_end_sites(skeleton, motion)).max() \
         < 1e-5 * height
     assert limb_elevation(read_skeleton) == pytest.approx(limb_elevation(skeleton) - 45.0, abs=1.0)
     undo = inverse_rest_rotations(skeleton, a_pose_rotations(skeleton, 45.0))

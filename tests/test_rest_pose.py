@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from palum.evaluate.metrics import fk_positions
+from palum.evaluate.metrics import clip_positions
 from palum.model.rest_pose import TPosed, t_posed
 from palum.model.skeleton_batch import SkeletonInput
 from pipeline.rig.groups import body_part_groups
@@ -59,7 +59,7 @@ def test_an_a_pose_rig_is_seen_as_the_t_pose_it_came_from(rigs):
     np.testing.assert_allclose(seen, matrix_to_rotation_6d(rigs["motion"].rotations), atol=1e-9)
     np.testing.assert_allclose(posed.from_model(seen), a_rot, atol=1e-9)
     root = rigs["motion"].translations[:, 0]
-    np.testing.assert_allclose(fk_positions(rigs["t"], root, seen), fk_positions(rigs["a"], root, a_rot), atol=1e-9)
+    np.testing.assert_allclose(clip_positions(rigs["t"], root, seen), clip_positions(rigs["a"], root, a_rot), atol=1e-9)
 
 
 def test_hanging_arms_and_splayed_legs_go_to_the_t_pose():

@@ -8,7 +8,7 @@ import pytest
 
 from palum.model.config import PalumConfig
 from palum.train.data import CharacterBank, Window
-from palum.evaluate.metrics import fk_positions
+from palum.evaluate.metrics import clip_positions
 from palum.train.paired import collate_pairs
 from palum.train.rig_augment import RigAugment, renamed_embeddings, repose_window
 from palum.model.skeleton_batch import SkeletonInput
@@ -39,7 +39,7 @@ def rig():
 def _positions(skeleton: Skeleton, skeleton_input: SkeletonInput, root, rot6d) -> np.ndarray:
     moved = skeleton.copy()
     moved.offsets = np.asarray(skeleton_input.offsets, dtype=np.float64)
-    return fk_positions(moved, root, rot6d)
+    return clip_positions(moved, root, rot6d)
 
 
 def test_a_reposed_window_keeps_every_global_position(rig):

@@ -156,8 +156,8 @@ def test_a_rest_pose_that_is_no_pose_takes_its_frame_from_the_frames():
     skeleton = humanoid_skeleton()
     motion = procedural_motion(skeleton, frames=30)
     line, line_motion = no_pose(skeleton, motion)
-    from pipeline.rig.repose import global_positions
-    np.testing.assert_allclose(global_positions(line, line_motion), global_positions(skeleton, motion), atol=1e-9)
+    from pipeline.rig.repose import positions_with_end_sites
+    np.testing.assert_allclose(positions_with_end_sites(line, line_motion), positions_with_end_sites(skeleton, motion), atol=1e-9)
     with pytest.raises(BodyFrameError, match="does not stand"):
         body_frame(line)
     frame = body_frame(line, line_motion.rotations, line_motion.translations)
@@ -282,10 +282,10 @@ def test_repose_world_rotate_and_rig_report_the_axes(tmp_path):
     result = runner.invoke(cli, ["repose", str(source), str(tmp_path / "zup.bvh"), "--world-rotate", "X:90"])
     assert result.exit_code == 0, result.output
     assert "world turned by X:90" in result.output
-    from pipeline.rig.repose import global_positions
+    from pipeline.rig.repose import positions_with_end_sites
     turned_skeleton, turned_motion = read_bvh(tmp_path / "zup.bvh")
-    np.testing.assert_allclose(global_positions(turned_skeleton, turned_motion),
-                               global_positions(skeleton, motion) @ parse_world_rotation("X:90").T, atol=1e-4)
+    np.testing.assert_allclose(positions_with_end_sites(turned_skeleton, turned_motion),
+                               positions_with_end_sites(skeleton, motion) @ parse_world_rotation("X:90").T, atol=1e-4)
     result = runner.invoke(cli, ["rig", str(tmp_path / "zup.bvh")])
     assert result.exit_code == 0, result.output
     assert "world: up +Z, forward -Y (from the rest pose; rest pose: stance" in result.output

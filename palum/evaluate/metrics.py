@@ -17,7 +17,7 @@ from pipeline.rig.skeleton import Skeleton, forward_kinematics
 from palum.evaluate.options import EvalOptions
 
 __all__ = ["EvalOptions", "clip_error", "end_effector_joints", "foot_joints", "foot_contacts", "foot_sliding",
-           "fk_positions"]
+           "clip_positions"]
 
 
 def clip_error(pred: np.ndarray, gt: np.ndarray, height: float, joints: Sequence[int] | None = None) -> float:
@@ -105,7 +105,7 @@ def foot_sliding(pred: np.ndarray, gt: np.ndarray, feet: Sequence[int], fps: flo
     return float(pred_speed[contact].mean()), float(gt_speed[contact].mean()), n
 
 
-def fk_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
+def clip_positions(skeleton: Skeleton, root_position: np.ndarray, rotation_6d: np.ndarray) -> np.ndarray:
     """(F, J, 3) global positions from a root trajectory and local 6D rotations on ``skeleton``."""
     rot = rotation_6d_to_matrix(np.asarray(rotation_6d, dtype=np.float64))
     frames = rot.shape[0]

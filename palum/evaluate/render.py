@@ -35,7 +35,7 @@ from pipeline.rig.joint_words import GROUP_NAMES
 from pipeline.store.results import is_results_folder, read_result_rows, read_targets, recorded_dataset
 from pipeline.rig.character import Rig
 
-from palum.evaluate.metrics import fk_positions
+from palum.evaluate.metrics import clip_positions
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -374,7 +374,7 @@ def address_panels(address: Address | str, *, dataset: str | os.PathLike | None 
     if row["positions"].size:
         positions = row["positions"].reshape(frames, -1, 3)
     else:
-        positions = fk_positions(skel, row["root_position"].reshape(frames, 3),
+        positions = clip_positions(skel, row["root_position"].reshape(frames, 3),
                                  row["rotation_6d"].reshape(frames, -1, 6))
     fps = float(row.get("fps") or 30.0)
     method = row.get("method") or "result"

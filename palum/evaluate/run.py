@@ -67,7 +67,7 @@ from palum.model.checkpoint import checkpoint_id
 from palum.evaluate.confidence import confidence_metrics
 from palum.evaluate.options import EvalOptions
 from palum.evaluate.metrics import (
-    clip_error, end_effector_joints, fk_positions, foot_contacts, foot_joints, foot_sliding,
+    clip_error, end_effector_joints, clip_positions, foot_contacts, foot_joints, foot_sliding,
 )
 from palum.evaluate.report import (
     COLUMNS, PAPER_TABLE1, count_json, format_value, nan_to_none, plot_table, report_markdown, table_json,
@@ -77,7 +77,7 @@ from palum.evaluate.report import (
 __all__ = [
     "METHODS", "PAPER_TABLE1", "EvaluationError", "EvalOptions", "EvaluationReport",
     "clip_error", "end_effector_joints", "foot_joints", "foot_contacts", "foot_sliding",
-    "fk_positions", "manifest_pairs", "manifest_excluded", "limit_pairs", "resolve_dataset",
+    "clip_positions", "manifest_pairs", "manifest_excluded", "limit_pairs", "resolve_dataset",
     "read_result_rows", "score_results", "aggregate_character_pairs", "aggregate_cells", "error_table",
     "count_table", "worst_clips", "run_retarget", "evaluate", "checkpoint_id", "RESULT_SCHEMA",
     "write_result_rows", "COLUMNS", "format_value", "plot_table", "write_report",
@@ -257,7 +257,7 @@ def _score_row(row: dict, truth, info, options: EvalOptions) -> dict:
             raise _Unscorable("results row has neither positions nor root_position + rotation_6d")
         f = _frames_of(row, root, 3)
         try:
-            pred = fk_positions(info.skeleton, root.reshape(f, 3), rot.reshape(f, -1, 6))
+            pred = clip_positions(info.skeleton, root.reshape(f, 3), rot.reshape(f, -1, 6))
         except ValueError as exc:
             raise _Unscorable(f"cannot run FK on the results row: {exc}") from None
     else:

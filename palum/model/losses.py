@@ -66,7 +66,7 @@ def palum_losses(features_rec: torch.Tensor, features: torch.Tensor, joint_mask:
     return terms
 
 
-def global_positions(root_pos: torch.Tensor, rot6d: torch.Tensor, skeleton) -> torch.Tensor:
+def positions_in_root_heights(root_pos: torch.Tensor, rot6d: torch.Tensor, skeleton) -> torch.Tensor:
     """(b, t, j, 3) FK positions in units of each skeleton's rest root height.
 
     root_pos (b, t, 3) in BVH units of ``skeleton``, rot6d (b, t, j, 6) local rotations.
@@ -126,8 +126,8 @@ def paired_losses(root_pos: torch.Tensor, rot6d: torch.Tensor, true_root_pos: to
     is planted, :func:`contact_frames`; 0 in a batch without contact).
     """
     mask = skeleton.joint_mask[:, None, :, None]  # (b, 1, j, 1)
-    predicted = global_positions(root_pos, rot6d, skeleton)
-    truth = global_positions(true_root_pos, true_rot6d, skeleton)
+    predicted = positions_in_root_heights(root_pos, rot6d, skeleton)
+    truth = positions_in_root_heights(true_root_pos, true_rot6d, skeleton)
     step_error = (predicted[:, 1:] - predicted[:, :-1]) - (truth[:, 1:] - truth[:, :-1])  # (b, t-1, j, 3)
     velocity = masked_mse(step_error, torch.zeros_like(step_error), mask)
     planted = contact_frames(truth, foot_joint_mask(skeleton), skeleton.body_height / skeleton.root_height)

@@ -23,7 +23,7 @@ from pipeline.rig.bind import Canonical
 from pipeline.store.shards import read_table
 
 from palum.model.checkpoint import load_checkpoint, model_from_checkpoint
-from palum.evaluate.metrics import fk_positions
+from palum.evaluate.metrics import clip_positions
 from palum.retarget.plan import ClipItem, RetargetTask
 
 if TYPE_CHECKING:
@@ -274,7 +274,7 @@ def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
             continue
         try:
             if key[:2] not in source_positions:
-                source_positions[key[:2]] = fk_positions(source.rig.skeleton, clip.root_position, clip.rotation_6d)
+                source_positions[key[:2]] = clip_positions(source.rig.skeleton, clip.root_position, clip.rotation_6d)
             outputs[key] = (out[0], lock_retargeted_feet(source.rig.skeleton, source.rig.groups, source.rig.height,
                                                          source_positions[key[:2]], clip.fps,
                                                          target.skeleton, target.groups, out[0], out[1]))
@@ -418,7 +418,7 @@ def _stored(out: tuple | str, target: Rig) -> tuple | str:
         rot = np.ascontiguousarray(out[1], dtype=np.float32).reshape(root.shape[0], -1, 6)
         if rot.shape[1] != target.skeleton.num_joints:
             raise ValueError(f"output has {rot.shape[1]} joints, target has {target.skeleton.num_joints}")
-        positions = fk_positions(target.skeleton, root, rot).astype(np.float32)
+        positions = clip_positions(target.skeleton, root, rot).astype(np.float32)
         if not (np.isfinite(root).all() and np.isfinite(rot).all() and np.isfinite(positions).all()):
             raise ValueError("the retargeted motion contains NaN or infinite values")
         return root, rot, positions

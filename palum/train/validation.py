@@ -29,7 +29,7 @@ from palum.train.data import CharacterBank
 from palum.retarget.foot_lock import FootLockOptions, lock_retargeted_feet
 from palum.retarget.infer import RetargetJob, retarget_clips
 from palum.model.kinematics import motion_features
-from palum.evaluate.metrics import clip_error, fk_positions, foot_joints, foot_sliding
+from palum.evaluate.metrics import clip_error, clip_positions, foot_joints, foot_sliding
 from palum.model.network import PalumModel
 
 
@@ -137,7 +137,7 @@ class Validator:
                     outputs[n] = (root, lock_retargeted_feet(source.skeleton, source.groups, source.height,
                                                              clip.positions, clip.fps, rig,
                                                              self.info[p.target].groups, root, rot, options))
-        return [fk_positions(rig, root, rot) for (root, rot), (_, rig, _) in zip(outputs, targets)]
+        return [clip_positions(rig, root, rot) for (root, rot), (_, rig, _) in zip(outputs, targets)]
 
     def clip_errors(self, model: PalumModel | None, device: torch.device | str = "cpu") -> list[float]:
         """One evaluation error per pair, in ``self.pairs`` order (``model`` None: copy)."""

@@ -465,7 +465,7 @@ def rotate_world(skeleton: Skeleton, motion: Motion | None, world: np.ndarray) -
 # Files
 
 
-def global_positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+def positions_with_end_sites(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     """(F, J + E, 3) global positions of every joint, then every End Site (joint order)."""
     positions, global_rot = forward_kinematics(skeleton.parents, motion.rotations, motion.translations)
     ends = [positions[:, j] + global_rot[:, j] @ skeleton.end_sites[j] for j in sorted(skeleton.end_sites)]

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.rig.rename import ReposeError, load_rename_mapping
-from pipeline.rig.repose import a_pose_rotations, global_positions, limb_elevation, parse_world_rotation, repose, rest_extent, \
+from pipeline.rig.repose import a_pose_rotations, positions_with_end_sites, limb_elevation, parse_world_rotation, repose, rest_extent, \
     rotate_world
 
 
@@ -84,9 +84,9 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
         new_skeleton = renamed
     write_bvh(out, new_skeleton, new_motion, decimals)
     check_skeleton, check_motion = parse_bvh_text(Path(out).read_text(encoding="utf-8"), str(out))
-    written = global_positions(check_skeleton, check_motion)
+    written = positions_with_end_sites(check_skeleton, check_motion)
     if rest is not None and floor != "none":
         written = written[:, 1:]  # the floor joint added above the root is no joint of the original
-    summary["max_position_change"] = float(np.abs(written - global_positions(skeleton, motion) @ world.T).max())
+    summary["max_position_change"] = float(np.abs(written - positions_with_end_sites(skeleton, motion) @ world.T).max())
     summary["extent"] = rest_extent(skeleton)
     return summary
