@@ -39,37 +39,6 @@ import numpy as np
 from pipeline.rig.skeleton import Skeleton, forward_kinematics
 from pipeline.rig.world import BodyFrameError, _pose_directions, body_landmarks
 
-def bind_frame_index(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
-                     what: str = "rig", positions: np.ndarray | None = None) -> int:
-    """The frame of the motion (local ``rotations`` (F, J, 3, 3), ``translations`` (F, J, 3); its FK
-    ``positions`` (F, J, 3) when the caller has them) in which the body stands straightest: the sum
-    over both legs of hip-to-ankle reach over thigh plus shin, plus twice the cosine between the
-    spine (pelvis to spine top) and the body's mean up over the standing frames (the first such
-    frame on ties). Raises
-    :class:`pipeline.rig.world.BodyFrameError` when the body stands in none."""
-    marks = body_landmarks(skeleton)
-    frames = len(rotations)
-    if positions is None:
-        positions, _ = forward_kinematics(skeleton.parents, rotations, translations)
-    ups, _, standing = _pose_directions(positions, marks)
-    if not standing.any():
-        raise BodyFrameError(f"{what}: the body stands upright in none of its {frames} frames (the legs never "
-                             "point away from the spine), so no bind pose can be taken from them")
-    up = ups[standing].mean(axis=0)
-    up /= np.linalg.norm(up)
-    spine = positions[:, marks.chest] - positions[:, marks.pelvis]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        straight = 2.0 * np.nan_to_num((spine @ up) / np.linalg.norm(spine, axis=-1))
-    for thigh, foot in ((marks.left_thigh, marks.left_foot), (marks.right_thigh, marks.right_foot)):
-        chain, j = 0.0, foot
-        while j != thigh and j > 0:
-            chain += float(np.linalg.norm(skeleton.offsets[j]))
-            j = int(skeleton.parents[j])
-        reach = np.linalg.norm(positions[:, foot] - positions[:, thigh], axis=-1)
-        straight += reach / chain if chain > 0 else 0.0
-    return int(np.argmax(np.where(standing, straight, -np.inf)))
-
-
 def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.ndarray,
                    frame: int | None = None, what: str = "rig", positions: np.ndarray | None = None) -> np.ndarray:
     """(J, 3, 3) the bind's global rest rotations.
@@ -95,28 +64,31 @@ def bind_rotations(skeleton: Skeleton, rotations: np.ndarray, translations: np.n
     if frame is not None:
         _, global_rot = forward_kinematics(skeleton.parents, rotations[frame:frame + 1], translations[frame:frame + 1])
         return t_posed(skeleton, straightened(skeleton, facing_forward(skeleton, global_rot[0], positions)))
-    frame = bind_frame_index(skeleton, rotations, translations, what, positions)
-    local = mean_pose(skeleton, rotations, positions, frame)
-    _, global_rot = forward_kinematics(skeleton.parents, local[None], translations[frame:frame + 1])
-    return t_posed(skeleton, straightened(skeleton, upright(skeleton, global_rot[0], positions)), min_degrees=0.0)
-
-
-def mean_pose(skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray, frame: int) -> np.ndarray:
-    """(J, 3, 3) local rotations of the motion's mean pose: each joint's local rotation (``rotations``
-    (F, J, 3, 3)) averaged over the standing frames (``positions`` (F, J, 3) tell which; the chordal
-    mean, the rotation nearest the mean matrix); the root keeps frame ``frame``'s, since
-    :func:`upright` stands the whole body square after. Measured on six Mixamo characters rewritten
-    with no rest pose (benchmarks/RESULTS-world.md), the mean pose's bind gives a rest nearer the
-    true T-pose than the straightest single frame's: root height within 1-8% where one frame's was
-    within 4-18%."""
     marks = body_landmarks(skeleton)
     _, _, standing = _pose_directions(positions, marks)
+    if not standing.any():
+        raise BodyFrameError(f"{what}: the body stands upright in none of its {frames} frames (the legs never "
+                             "point away from the spine), so no bind pose can be taken from them")
+    local = mean_pose(rotations, standing)
+    _, global_rot = forward_kinematics(skeleton.parents, local[None], translations[:1])  # rotations only
+    return t_posed(skeleton, straightened(skeleton, upright(skeleton, global_rot[0], positions, marks)),
+                   min_degrees=0.0)
+
+
+def mean_pose(rotations: np.ndarray, standing: np.ndarray) -> np.ndarray:
+    """(J, 3, 3) local rotations of the motion's mean pose: each joint's local rotation (``rotations``
+    (F, J, 3, 3)) averaged over the ``standing`` frames ((F,) bool; the chordal mean, the rotation
+    nearest the mean matrix). The root's is the first standing frame's: :func:`upright` turns the
+    whole body after, and its result does not depend on it. Measured on 18 clips of six Mixamo
+    characters rewritten with no rest pose (3 clips each; benchmarks/RESULTS-world.md), the bind of
+    the mean pose reads a root height 0-15% off the true T-pose's (median 2.5%), that of the
+    straightest single frame, stood the same way, 2-18% (median 4.6%)."""
     mean = rotations[standing].mean(axis=0)  # (J, 3, 3)
     u, _, vt = np.linalg.svd(mean)
     det = np.sign(np.linalg.det(u @ vt))
     u[..., :, -1] *= det[..., None]
     out = u @ vt
-    out[0] = rotations[frame, 0]
+    out[0] = rotations[int(np.argmax(standing)), 0]
     return out
 
 
@@ -144,7 +116,7 @@ def facing_forward(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) 
     return axis_angle_matrix(up, angle) @ bind if abs(angle) > 1e-9 else bind
 
 
-def upright(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) -> np.ndarray:
+def upright(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray, marks=None) -> np.ndarray:
     """``bind`` (J, 3, 3) stood square in the rig's world (:func:`pipeline.rig.world.frame_from_positions`),
     as a T-pose stands: turned as one rigid body so that the pelvis-to-spine-top line runs along the
     world's up and the line from the right thigh to the left one (square to it) along the world's
@@ -152,54 +124,45 @@ def upright(skeleton: Skeleton, bind: np.ndarray, positions: np.ndarray) -> np.n
     it, not the spine above) levelled, its thigh line turned onto the world's left by the smallest
     rotation. A frame of a walk or a throw leans, turns and rolls its pelvis against its spine; a
     T-pose's spine is upright over a level pelvis. ``positions`` (F, J, 3): the motion's global joint
-    positions. Exact like any bind; a rig whose frame cannot be told keeps ``bind``."""
+    positions; ``marks``: the skeleton's :func:`pipeline.rig.world.body_landmarks`, when the caller
+    has them. Exact like any bind; a rig whose frame cannot be told keeps ``bind``."""
     from pipeline.rig.repose import smallest_rotation
     from pipeline.rig.world import frame_from_positions
 
     try:
-        marks = body_landmarks(skeleton)
+        marks = marks or body_landmarks(skeleton)
         world = frame_from_positions(skeleton, positions, marks=marks)
     except BodyFrameError:
         return bind
-
-    def thighs_and_spine(pose: np.ndarray):
-        rest = bound_skeleton(skeleton, pose).rest_positions()
-        return rest[marks.left_thigh] - rest[marks.right_thigh], rest[marks.chest] - rest[marks.pelvis]
-
-    left, up = thighs_and_spine(bind)
-    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(np.cross(up, left)) < 1e-9:
+    rest = bound_skeleton(skeleton, bind).rest_positions()
+    thighs, up = rest[marks.left_thigh] - rest[marks.right_thigh], rest[marks.chest] - rest[marks.pelvis]
+    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(np.cross(up, thighs)) < 1e-9:
         return bind
     up = up / np.linalg.norm(up)
-    left = left - (left @ up) * up
+    left = thighs - (thighs @ up) * up
     left = left / np.linalg.norm(left)
-    body = np.stack([left, up, np.cross(left, up)])  # rows: the body's left, up, forward
-    bind = world.world.T @ body @ bind
+    turn = world.world.T @ np.stack([left, up, np.cross(left, up)])  # rows: the body's left, up, forward
+    bind = turn @ bind
     spine = int(marks.chest)
     while int(skeleton.parents[spine]) != int(marks.pelvis):
         spine = int(skeleton.parents[spine])
         if spine <= 0:
             return bind
-    thighs, _ = thighs_and_spine(bind)
+    thighs = turn @ thighs
     level = smallest_rotation(thighs / np.linalg.norm(thighs), world.left)
-    above = _subtree(skeleton.parents, spine)
-    pelvis = np.array([j not in above and _descends(skeleton.parents, j, int(marks.pelvis))
-                       for j in range(skeleton.num_joints)])
+    pelvis = _below(skeleton.parents, int(marks.pelvis)) & ~_below(skeleton.parents, spine)
     bind = bind.copy()
     bind[pelvis] = level @ bind[pelvis]
     return bind
 
 
-def _subtree(parents: np.ndarray, top: int) -> set[int]:
-    return {j for j in range(len(parents)) if _descends(parents, j, top)}
-
-
-def _descends(parents: np.ndarray, joint: int, ancestor: int) -> bool:
-    """True when ``joint`` is ``ancestor`` or below it."""
-    while joint >= 0:
-        if joint == ancestor:
-            return True
-        joint = int(parents[joint])
-    return False
+def _below(parents: np.ndarray, top: int) -> np.ndarray:
+    """(J,) bool: ``top`` and every joint below it (parents come before their children)."""
+    out = np.zeros(len(parents), dtype=bool)
+    out[top] = True
+    for j in range(top + 1, len(parents)):
+        out[j] = out[int(parents[j])]
+    return out
 
 
 def t_posed(skeleton: Skeleton, bind: np.ndarray, min_degrees: float = 15.0) -> np.ndarray:
