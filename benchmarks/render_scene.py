@@ -47,18 +47,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.rig.skeleton import Motion, motion_positions  # noqa: E402
+from pipeline.rig.skeleton import motion_positions, rest_motion  # noqa: E402
 from pipeline.rig.synthetic import humanoid_skeleton  # noqa: E402
 
 Y_UP_CM_TO_Z_UP_M = np.array([[0.01, 0, 0, 0], [0, 0, -0.01, 0], [0, 0.01, 0, 0], [0, 0, 0, 1.0]])
 SOURCE_COLOR = (0.42, 0.52, 0.66, 1.0)
 TARGET_COLOR = (0.85, 0.47, 0.2, 1.0)
-
-
-def rest_motion(skeleton) -> Motion:
-    """One frame of the rest pose."""
-    rotations = np.broadcast_to(np.eye(3), (1, skeleton.num_joints, 3, 3)).copy()
-    return Motion(rotations, skeleton.offsets[None].copy(), 1 / 30)
 
 
 def build_character(path: Path):

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from cli.shared_options import counted
+
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "palum-small" / "checkpoint.pt"
 
 
@@ -73,22 +75,18 @@ def demo_command(out, checkpoint, frames, fresh):
     click.echo(f"6. rendered {' | '.join(p.title for p in panels)} -> {gif}")
 
 
-def _counted(n: int, word: str) -> str:
-    return f"{n} {word}{'' if n == 1 else 's'}"
-
-
 def ingested_line(summary) -> str:
     """What the demo's ingest did: new clips from new files, and the files a re-run found ingested."""
     new_files = summary.files_seen - summary.files_skipped
-    already = f", {_counted(summary.files_skipped, 'file')} already ingested" if summary.files_skipped else ""
-    return (f"ingested {_counted(summary.clips_written, 'new clip')} from {_counted(new_files, 'file')}{already}, "
-            f"{_counted(summary.rejects_written, 'reject')}")
+    already = f", {counted(summary.files_skipped, 'file')} already ingested" if summary.files_skipped else ""
+    return (f"ingested {counted(summary.clips_written, 'new clip')} from {counted(new_files, 'file')}{already}, "
+            f"{counted(summary.rejects_written, 'reject')}")
 
 
 def embedded_line(names: dict) -> str:
     """What the demo's embed-names did: names computed now, or all of them found in the cache."""
     total, computed, encoder = names["names"], names["computed"], names["encoder_id"]
     if computed == 0:
-        return f"all {_counted(total, 'joint name')} already embedded with {encoder} (cached)"
+        return f"all {counted(total, 'joint name')} already embedded with {encoder} (cached)"
     cached = f" ({names['cached']} already cached)" if names["cached"] else ""
-    return f"embedded {_counted(computed, 'joint name')} with {encoder}{cached}"
+    return f"embedded {counted(computed, 'joint name')} with {encoder}{cached}"

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from cli.shared_options import counted
+
 
 @click.command("embed-names")
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
@@ -57,8 +59,7 @@ def embed_names_command(dataset: Path, encoder_spec: str, allow_download: bool,
     except OSError as e:  # e.g. a read-only dataset directory
         raise click.ClickException(f"{dataset / CACHE_FILENAME}: {e}") from e
     click.echo(
-        f"embedded {summary['names']} joint name{'' if summary['names'] == 1 else 's'} of {summary['characters']} "
-        f"character{'' if summary['characters'] == 1 else 's'} "
+        f"embedded {counted(summary['names'], 'joint name')} of {counted(summary['characters'], 'character')} "
         f"with {summary['encoder_id']} (dim {summary['dim']}): {summary['computed']} computed, "
         f"{summary['cached']} already cached -> {summary['cache']}"
     )

@@ -8,7 +8,7 @@ import time
 
 import click
 
-from cli.shared_options import shared
+from cli.shared_options import counted, shared
 from pipeline.rig.policy_names import builtin_policies
 
 EXIT_OK = 0
@@ -131,11 +131,6 @@ def ingest_command(libraries, out, policy, split, fps, character_from, workers, 
         click.echo(f"{rejected_line(summary)}; `palum-batch inspect {out}` lists the reasons (exit status "
                    f"{EXIT_REJECTS})", err=True)
         sys.exit(EXIT_REJECTS)
-
-
-def counted(n: int, word: str) -> str:
-    """``1 file``, ``2 files``."""
-    return f"{n} {word}{'' if n == 1 else 's'}"
 
 
 def rejected_line(summary) -> str:

@@ -44,6 +44,11 @@ SHARED: dict[str, SharedOption] = {
 }
 
 
+def counted(n: int, word: str) -> str:
+    """``1 file``, ``2 files``: the count wording every command prints."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def shared(name: str, more_help: str = ""):
     """The decorator adding the shared option ``name``; ``more_help`` is appended to its help."""
     option = SHARED[name]

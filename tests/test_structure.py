@@ -182,9 +182,9 @@ def test_only_the_store_reads_parquet_files():
     assert not offenders, "Parquet read outside pipeline.store.shards: " + ", ".join(offenders)
 
 
-#: The modules that rename files into place themselves: the one atomic-write helper, the landing of
-#: a staged shard already flushed to disk, and Blender's writer (a .gltf is several files).
-RENAMERS = {"pipeline/store/atomic.py", "pipeline/store/shards.py", "pipeline/scene/write.py"}
+#: The modules that rename files into place themselves: the one atomic-write helper and the landing
+#: of a staged shard already flushed to disk.
+RENAMERS = {"pipeline/store/atomic.py", "pipeline/store/shards.py"}
 
 
 def test_files_are_written_through_the_one_atomic_helper():

@@ -19,6 +19,8 @@ import pyarrow.parquet as pq
 from pipeline.splits import KINDS, SCENARIOS
 from pipeline.store.atomic import atomic_path, atomic_write_text
 
+from palum.evaluate.confidence import AHEAD, BEHIND
+
 __all__ = ["COLUMNS", "PAPER_TABLE1", "nan_to_none", "table_json", "count_json", "format_value", "plot_table",
            "write_parquet", "write_text", "report_markdown", "confidence_rows", "confidence_text",
            "confidence_summary"]
@@ -149,7 +151,7 @@ def confidence_summary(metrics: Mapping) -> str | None:
     text = (f"copy − palum over {len(verdicts)} cells: "
             + ", ".join(f"{v} in {n}" for v, n in counts.items())
             + f" (within the noise: |copy − palum| < {z:g} standard errors)")
-    unsure = len(verdicts) - counts.get("palum ahead", 0) - counts.get("copy ahead", 0)
+    unsure = len(verdicts) - counts.get(AHEAD, 0) - counts.get(BEHIND, 0)
     if unsure and metrics.get("inputs", {}).get("limit_pairs") is not None:
         text += (f"; {unsure} cells cannot tell palum from copy at --limit-pairs "
                  f"{metrics['inputs']['limit_pairs']}: their order is noise (a larger --limit-pairs or the full "

@@ -31,7 +31,6 @@ def scene_clips(task: FileTask) -> list[tuple]:
     skeleton = scene.skeleton
     if scene.is_rest_file:
         motions = [rest_motion(skeleton, 1, 1.0 / scene.info["fps"])]
-        motions[0].translations[:, 0] = skeleton.offsets[0]
         names = [task.clip]
     else:
         motions = [m for _, m in scene.clips]

@@ -17,6 +17,7 @@ import numpy as np
 from pipeline.rig.armature import bone_tails, matrix_to_quaternion, pose_basis, pose_matrices
 from pipeline.scene.read import SceneError, _armature, _bones, _import, _matrices, _reset, quiet, require_bpy
 from pipeline.rig.skeleton import Motion, Skeleton
+from pipeline.store.atomic import atomic_path
 
 FORMATS = {"fbx": ".fbx", "glb": ".glb", "gltf": ".gltf"}
 
@@ -79,8 +80,8 @@ def write_scene(out: str | os.PathLike, skeleton: Skeleton, clips: list[tuple[st
     ``target``: an FBX/glTF file whose armature (bones in pre-order named as ``skeleton``'s joints)
     and everything else is kept; without one an armature is built from ``skeleton``, its object
     placed by ``object_matrix`` (4x4: armature space -> Blender's world, e.g. Y-up centimetres to
-    Z-up metres). All clips must share one frame time. The file is written to a temporary name
-    and renamed into place. ``skin``: give a built armature a box mesh skinned to it
+    Z-up metres). All clips must share one frame time. A .fbx or .glb is written atomically
+    (pipeline.store.atomic); a .gltf, which refers to its .bin by name, in place. ``skin``: give a built armature a box mesh skinned to it
     (:func:`pipeline.scene.assets.add_box_mesh`, the project's own test character)."""
     bpy = require_bpy()
     out = Path(out)
@@ -139,28 +140,30 @@ def write_scene(out: str | os.PathLike, skeleton: Skeleton, clips: list[tuple[st
             track.strips.new(action.name, 1, action)
             track.mute = True
     scene.frame_start, scene.frame_end = 1, max(n for _, n in made)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # .gltf refers to its .bin by name: written in place; .fbx and .glb to a temporary renamed into place
-    tmp = out if suffix == ".gltf" else out.with_name(f".{out.stem}.tmp{os.getpid()}{suffix}")
-    try:
-        if suffix == ".fbx":
-            with quiet():
-                result = bpy.ops.export_scene.fbx(
-                    filepath=str(tmp), use_selection=False, add_leaf_bones=False, bake_anim=True,
-                    bake_anim_use_all_actions=True, bake_anim_use_nla_strips=False,
-                    bake_anim_force_startend_keying=True, bake_anim_simplify_factor=0.0, bake_anim_step=1.0,
-                    use_armature_deform_only=False)
-        else:
-            with quiet():
-                result = bpy.ops.export_scene.gltf(
-                    filepath=str(tmp), export_format="GLB" if suffix == ".glb" else "GLTF_SEPARATE",
-                    export_animations=True, export_animation_mode="ACTIONS", export_force_sampling=True,
-                    export_optimize_animation_size=False, export_frame_range=False, export_def_bones=False,
-                    export_yup=True)
-        if "FINISHED" not in result:
-            raise SceneError(f"{out}: Blender's exporter returned {sorted(result)}")
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    if suffix == ".gltf":  # it refers to its .bin by name: written in place
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _export(bpy, out, out, suffix)
+    else:
+        with atomic_path(out, keep_suffix=True) as tmp:  # the exporters take the format from the suffix
+            _export(bpy, tmp, out, suffix)
     return out
+
+
+def _export(bpy, tmp: Path, out: Path, suffix: str) -> None:
+    """Blender's FBX or glTF exporter writing the open scene to ``tmp`` (``out``: for the message)."""
+    if suffix == ".fbx":
+        with quiet():
+            result = bpy.ops.export_scene.fbx(
+                filepath=str(tmp), use_selection=False, add_leaf_bones=False, bake_anim=True,
+                bake_anim_use_all_actions=True, bake_anim_use_nla_strips=False,
+                bake_anim_force_startend_keying=True, bake_anim_simplify_factor=0.0, bake_anim_step=1.0,
+                use_armature_deform_only=False)
+    else:
+        with quiet():
+            result = bpy.ops.export_scene.gltf(
+                filepath=str(tmp), export_format="GLB" if suffix == ".glb" else "GLTF_SEPARATE",
+                export_animations=True, export_animation_mode="ACTIONS", export_force_sampling=True,
+                export_optimize_animation_size=False, export_frame_range=False, export_def_bones=False,
+                export_yup=True)
+    if "FINISHED" not in result:
+        raise SceneError(f"{out}: Blender's exporter returned {sorted(result)}")

@@ -1,7 +1,8 @@
 """The one way the project writes a file (issue 19): into a temporary beside it, flushed to disk,
 then renamed onto it in one step, so a reader sees the old file or the new one, never a part,
 and a killed writer leaves only a temporary (``.<name>.<hex>.tmp``, which
-:func:`pipeline.store.shards.remove_stale_temporaries` clears). No heavy imports: the BVH writer
+:func:`pipeline.store.shards.remove_stale_temporaries` clears in a dataset or results folder; one
+that keeps its suffix, ``.<name>.<hex>.tmp.gif``, for a render or a Blender export, it does not). No heavy imports: the BVH writer
 and the checkpoint writer use it too."""
 
 from __future__ import annotations

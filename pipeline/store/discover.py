@@ -48,7 +48,7 @@ def recorded_name(name: str) -> str:
             return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
-#: File names that are archives (ingest reads unpacked ``*.bvh`` files; these are skipped and named).
+#: File names that are archives (ingest reads unpacked motion files; these are skipped and named).
 ARCHIVE_SUFFIXES = (".tar.xz", ".txz", ".tar.gz", ".tgz", ".tar.bz2", ".tbz2", ".tar.zst", ".tar", ".zip", ".7z",
                     ".rar")
 

@@ -122,9 +122,10 @@ def _clip_row(task_path, character, clip, variant, sha, source_fps, source_frame
 
 
 def process_file(task: FileTask, options: IngestOptions, bound_rows: dict | None = None) -> FileResult:
-    """Read one BVH file into clip rows (and skeleton rows), or a reject. ``bound_rows``: a dict one
-    run's files share, so a rig whose rest pose is no pose takes its bind pose once per character
-    there (:func:`_bound_row`); None takes it for every file."""
+    """Read one BVH (or FBX / glTF) file into clip rows (and skeleton rows), or a reject. ``bound_rows``:
+    a dict the files of one serial run or one Dask chunk share, so a rig whose rest pose is no pose
+    takes its bind pose once per character there (:func:`pipeline.store.skeleton_rows.bound_row`);
+    None takes it for every file."""
     try:
         data = Path(task.file).read_bytes()
     except OSError as error:
@@ -169,7 +170,7 @@ def _add_clip(result: FileResult, task: FileTask, clip: str, sha: str, skeleton:
               frame_time: float, needed, policy, options: IngestOptions, bound_rows: dict | None) -> None:
     """One clip of a file (its (F, C) channel ``values`` on ``skeleton``, the ``needed`` joints) as clip
     and skeleton rows of ``result``, its SAN-split variant too; checked for non-finite values."""
-    plan = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups)
+    plan, first_row = rig_plan(skeleton, needed, policy, skeleton_row, body_part_groups), len(result.clips)
     kept = kept_motion(plan, values, frame_time)
     kept_skel, source_motion = kept.kept_skeleton(plan), kept.motion
     # One FK pass of the kept joints at the source rate: the policy's error check and the
@@ -197,13 +198,14 @@ def _add_clip(result: FileResult, task: FileTask, clip: str, sha: str, skeleton:
                                           split_groups, own_row, options.bind_frame))
         result.clips.append(_clip_row(task.path, name, clip, "san_split", sha, source_motion.fps,
                                       source_motion.num_frames, split_skel, split_motion, fk_error))
-    _check_finite(result, skeleton, values)
+    _check_finite(result.clips[first_row:], skeleton, values)  # this clip's rows (and its _m split's)
 
 
-def _check_finite(result: FileResult, skeleton: Skeleton, values: np.ndarray) -> None:
+def _check_finite(rows: list[dict], skeleton: Skeleton, values: np.ndarray) -> None:
     """Huge but finite BVH values (an OFFSET of 1e39) overflow FK or float32 into
-    inf; reject them rather than store non-finite features. ``values``: the file's (F, C) channels."""
-    for row in result.clips:
+    inf; reject them rather than store non-finite features. ``rows``: clip rows of ``skeleton``,
+    ``values``: the file's (F, C) channels."""
+    for row in rows:
         bad = [c for c in ("root_position", "rotation_6d", "positions", "features", "policy_fk_error")
                if not np.isfinite(row[c]).all()]
         if bad:

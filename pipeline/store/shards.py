@@ -167,7 +167,7 @@ def land_staged_clip_shard(dataset: Path, staged: Path, rows: int, keep: list[in
     if len(keep) == rows:
         os.replace(staged, path)
     else:
-        table = pq.read_table(staged)
+        table = read_table(staged)
         atomic_write_table(path, table.take(pa.array(keep, pa.int64())), _FLOAT_COLUMNS)
         staged.unlink(missing_ok=True)
     return path
@@ -325,7 +325,7 @@ def shard_paths(dataset: Path, kind: str) -> list[Path]:
 
 def read_columns(dataset: Path, kind: str, columns: list[str], schema: pa.Schema) -> pa.Table:
     """Concatenate ``columns`` of every shard of ``kind`` (an empty table when none)."""
-    tables = [pq.read_table(p, columns=columns) for p in shard_paths(dataset, kind)]
+    tables = [read_table(p, columns=columns) for p in shard_paths(dataset, kind)]
     if not tables:
         return pa.Table.from_pylist([], schema=pa.schema([schema.field(c) for c in columns]))
     return pa.concat_tables(tables)

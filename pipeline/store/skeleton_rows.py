@@ -33,12 +33,13 @@ def bound_row(plan, character: str, path: str, sha: str, skeleton: Skeleton, mot
     path and hash. A file in which the body never stands gets a NaN root height and the reason.
     ``kept_skel``: the file's kept skeleton (default the plan's; a file's own offsets below still,
     turned removed joints, pipeline.rig.policy.still_turns)."""
-    key = (id(plan), character)
+    kept_skel = plan.kept_skel if kept_skel is None else kept_skel
+    # a file's own offsets (still turns) make its own row: the driver then checks them against the first file's
+    key = (id(plan), character, None if kept_skel is plan.kept_skel else kept_skel.offsets.tobytes())
     known = bound_rows.get(key) if bound_rows is not None else None
     if known is not None and known[0] is plan:
         return {**{k: list(v) if isinstance(v, list) else v for k, v in known[1].items()},
                 "source_path": path, "source_sha256": sha}, None
-    kept_skel = plan.kept_skel if kept_skel is None else kept_skel
     try:
         row = skeleton_row(character, "", "", path, sha, kept_skel, plan.kept_index, skeleton, plan.groups,
                            motion=motion, positions=positions, bind_frame=bind_frame)

@@ -58,7 +58,6 @@ def _scene_rest(path: Path):
     """(skeleton, one-frame motion holding its rest pose) of an FBX/glTF file's armature."""
     scene = read_scene(path)
     motion = rest_motion(scene.skeleton, 1)
-    motion.translations[:, 0] = scene.skeleton.offsets[0]
     return scene.skeleton, motion
 
 
