@@ -123,7 +123,7 @@ def test_no_module_is_longer_than_max_lines():
 
 
 #: The stages (issue 19): every module of pipeline/ and palum/ lives in one of these folders.
-STAGES = {"pipeline": {"bvh", "rig", "scene", "store", "names", "splits"},
+STAGES = {"pipeline": {"bvh", "rig", "scene", "store", "names", "splits", "quality"},
           "palum": {"model", "train", "retarget", "evaluate"}}
 
 
