@@ -1,5 +1,6 @@
-"""Metric kernels of the evaluation (pure numpy, no torch): SAN's position error, end-effector and
-foot joints, ground-truth foot contacts and foot sliding, FK positions from a results row.
+"""Metric kernels of the evaluation (pure numpy, no torch): SAN's position error, end-effector
+joints, foot sliding on the ground truth's contacts (foot joints and the contact rule live in
+pipeline.quality.contact, shared with the quality signals), FK positions from a results row.
 
 The formulas and the averaging order above them: palum.evaluate.run's module docstring.
 """
@@ -10,7 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.rig.joint_words import GROUP_NAMES, name_tokens
+from pipeline.quality.contact import foot_contacts, foot_joints, horizontal_speed
+from pipeline.rig.joint_words import GROUP_NAMES
 from pipeline.rig.rotations import rotation_6d_to_matrix
 from pipeline.rig.skeleton import Skeleton, forward_kinematics
 
@@ -49,49 +51,10 @@ def end_effector_joints(parents: np.ndarray, groups: Sequence[Sequence[int]]) ->
     return sorted(out)
 
 
-_FOOT_WORDS = {"foot", "ankle", "toe", "toebase", "ball", "toes"}
-
-
-def foot_joints(names: Sequence[str], parents: np.ndarray, groups: Sequence[Sequence[int]]) -> list[int]:
-    """Foot joints of both legs: leg-group joints named foot/ankle/toe/ball, else each leg's leaf and its parent."""
-    kids = _children(np.asarray(parents))
-    out: set[int] = set()
-    for g in (GROUP_NAMES.index("left_leg"), GROUP_NAMES.index("right_leg")):
-        named = [j for j in groups[g] if j > 0 and (set(name_tokens(names[j])) & _FOOT_WORDS
-                                                    or any(w in "".join(name_tokens(names[j]))
-                                                           for w in ("foot", "ankle", "toe")))]
-        if named:
-            out.update(named)
-        else:
-            for leaf in (j for j in groups[g] if j > 0 and not kids[j]):
-                out.add(leaf)
-                if int(parents[leaf]) > 0:
-                    out.add(int(parents[leaf]))
-    return sorted(out)
-
-
-def foot_contacts(gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
-                  options: EvalOptions = EvalOptions()) -> np.ndarray:
-    """(F - 1, len(feet)) bool: ground-truth contact of each foot joint on frame t (for the step t -> t+1)."""
-    gt = np.asarray(gt, dtype=np.float64)[:, list(feet)]
-    if gt.shape[0] < 2 or not len(feet):
-        return np.zeros((max(gt.shape[0] - 1, 0), len(feet)), dtype=bool)
-    up = gt[..., options.up_axis]
-    low = up.min(axis=0, keepdims=True)
-    near = (up[:-1] - low) <= options.contact_height * height
-    speed = np.linalg.norm(np.diff(gt, axis=0), axis=-1) * fps / height
-    return near & (speed <= options.contact_speed)
-
-
-def _horizontal_speed(positions: np.ndarray, fps: float, height: float, up_axis: int) -> np.ndarray:
-    step = np.diff(np.asarray(positions, dtype=np.float64), axis=0)
-    keep = [a for a in range(3) if a != up_axis]
-    return np.linalg.norm(step[..., keep], axis=-1) * fps / height
-
-
 def foot_sliding(pred: np.ndarray, gt: np.ndarray, feet: Sequence[int], fps: float, height: float,
                  options: EvalOptions = EvalOptions()) -> tuple[float, float, int]:
-    """(predicted sliding, ground-truth sliding, contact samples) in target heights per second.
+    """(predicted sliding, ground-truth sliding, contact samples) in target heights per second,
+    on the ground truth's contact frames (pipeline.quality.contact.foot_contacts).
 
     NaN sliding when the ground truth has no contact frame.
     """
@@ -100,8 +63,8 @@ def foot_sliding(pred: np.ndarray, gt: np.ndarray, feet: Sequence[int], fps: flo
     if n == 0:
         return float("nan"), float("nan"), 0
     feet = list(feet)
-    pred_speed = _horizontal_speed(np.asarray(pred)[:, feet], fps, height, options.up_axis)
-    gt_speed = _horizontal_speed(np.asarray(gt)[:, feet], fps, height, options.up_axis)
+    pred_speed = horizontal_speed(np.asarray(pred)[:, feet], fps, height, options.up_axis)
+    gt_speed = horizontal_speed(np.asarray(gt)[:, feet], fps, height, options.up_axis)
     return float(pred_speed[contact].mean()), float(gt_speed[contact].mean()), n
 
 

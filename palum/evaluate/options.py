@@ -20,6 +20,9 @@ ADDRESS_HELP = ("DATASET::CHARACTER::CLIP (a clip of an ingested dataset) or "
 class EvalOptions:
     """Thresholds of the secondary metrics (fractions of the target's height, heights per second)."""
 
-    contact_height: float = 0.02   # foot within 2 % of the height above its lowest point in the clip
-    contact_speed: float = 0.15    # and moving slower than 0.15 heights/s in the ground truth
-    up_axis: int = 1               # Y-up (Mixamo, BVH default)
+    # The contact rule's fields and defaults (pipeline.quality.contact.ContactRule, the one home of
+    # the rule): foot within 2 % of the height above its lowest point in the clip, moving slower
+    # than 0.15 heights/s in the ground truth; Y up.
+    contact_height: float = 0.02
+    contact_speed: float = 0.15
+    up_axis: int = 1
