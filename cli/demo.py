@@ -67,7 +67,7 @@ def demo_command(out, checkpoint, frames, fresh):
     except RetargetError as error:
         raise click.ClickException(str(error)) from None
     click.echo(f"4. retargeted {result['ok']} clips of Robo onto Stretch ({result['errors']} errors) "
-               f"-> {out / 'results'}")
+               f"-> {out / 'results'}; quality: {result['quality_summary']}")
     written = export_results(out / "results", out / "bvh")
     click.echo(f"5. exported {len(written)} BVH files -> {out / 'bvh'}")
     gif, panels = render_addresses(f"{out / 'results'}::Stretch::Robo::Walk", out=out / "retarget.gif",

@@ -171,14 +171,44 @@ def dataset_summary(path: str) -> dict:
             "manifest": manifest}
 
 
+def _inspect_results(path, as_json: bool) -> None:
+    """`inspect RESULTS`: verdict counts per target and per flag, and the worst rows."""
+    from pipeline.quality.summary import results_quality
+
+    summary = results_quality(path)
+    if as_json:
+        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        return
+    click.echo(f"{path}: {summary['summary']}")
+    for title, table in (("target", summary["by_target"]), ("flag", summary["by_flag"])):
+        if not table:
+            continue
+        click.echo("")
+        click.echo(f"{title:<28} {'ok':>7} {'review':>7} {'bad':>7} {'error':>7}")
+        for name, counts in table.items():
+            click.echo(f"{name[:28]:<28} " + " ".join(f"{counts[v]:>7,}" for v in ("ok", "review", "bad", "error")))
+    if summary["worst"]:
+        click.echo("\nworst rows:")
+        for row in summary["worst"]:
+            click.echo(f"  {row['verdict']:<6} {row['source_character']}/{row['clip']} -> {row['target']}: "
+                       f"{', '.join(row['flags'])}")
+
+
 @click.command("inspect")
 @click.argument("dataset", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary instead of the human one.")
 def inspect_command(dataset, as_json):
     """Summarise an ingested DATASET: clips and joints per character, heights, groups,
-    rejects with reasons, and the manifest."""
-    from pipeline.store.dataset import DatasetError
+    rejects with reasons, and the manifest.
 
+    Given a RESULTS folder (`retarget`'s or `qa`'s) instead: its rows' quality verdicts (ok,
+    review, bad, error) per target and per flag, and the worst rows."""
+    from pipeline.store.dataset import DatasetError
+    from pipeline.store.results import is_results_folder
+
+    if is_results_folder(dataset):
+        _inspect_results(dataset, as_json)
+        return
     try:
         summary = dataset_summary(dataset)
     except DatasetError as error:

@@ -48,9 +48,18 @@ def _split_names(values) -> list[str] | None:
                    "for files that start with a T-pose calibration frame. Default: a rig whose rest pose is "
                    "a stance uses it; one whose rest pose is no pose (MotionBuilder layout) takes its "
                    "motion's mean pose, stood square (README, World conventions).")
+@click.option("--quality/--no-quality", default=True, show_default=True,
+              help="Score every row without ground truth (signals, a verdict ok/review/bad and its flags in the "
+                   "row; README, Quality without ground truth).")
+@click.option("--thresholds", type=click.Path(dir_okay=False, exists=True), default=None, metavar="FILE",
+              help="Quality thresholds (TOML). Default: data_manifests/quality.toml.")
+@click.option("--fail-on", type=click.Choice(["never", "bad", "review"]), default="never", show_default=True,
+              help="Also exit 3 when a row is bad (or, with review, when a row is review or bad): for pipelines "
+                   "that must stop on doubtful output.")
 @shared("--quiet")
 def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips, targets, out, method, foot_lock,
-                     t_pose, role_names, workers, scheduler, batch_clips, device, encoder, bind_frame, quiet):
+                     t_pose, role_names, workers, scheduler, batch_clips, device, encoder, bind_frame, quality,
+                     thresholds, fail_on, quiet):
     """Retarget every selected clip of --motions onto every --to target; write RESULTS (--out).
 
     Results are Parquet parts (one per task, written atomically) plus targets.parquet and
@@ -62,9 +71,16 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
     writes BVH files.
 
     \b
-    Exit status: 0 every row ok; 3 some rows are errors (listed); 1 the run could not
-    start or stopped (missing checkpoint, unknown target, results folder of another run
-    or being written by another process, a full disk).
+    Every row is scored without ground truth (--no-quality: not): quality signals, a verdict
+    (ok, review, bad) and the flags that caused it; the run ends with the counts and the
+    worst row, and `palum-batch inspect RESULTS` and `palum-batch review RESULTS --out DIR`
+    show them.
+
+    \b
+    Exit status: 0 every row ok; 3 some rows are errors (listed), or with --fail-on bad
+    (review) some rows are bad (review or bad); 1 the run could not start or stopped
+    (missing checkpoint, unknown target, results folder of another run or being written
+    by another process, a full disk, a bad --thresholds file).
     """
     from palum.retarget.plan import RetargetError
     from palum.retarget.library import retarget_library
@@ -72,6 +88,7 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
     from pipeline.store.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
     from pipeline.store.progress import progress_bar
+    from pipeline.quality.verdict import QualityError
 
     bar = None
 
@@ -93,8 +110,8 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
                                    scheduler=scheduler, batch_clips=batch_clips, device=device,
                                    progress=progress, encoder=encoder, foot_lock=foot_lock,
                                    t_pose=t_pose, role_names=role_names, exclude_clips=exclude_clips,
-                                   bind_frame=bind_frame)
-    except (RetargetError, DatasetError, NameEmbeddingError, BlenderMissing) as error:
+                                   bind_frame=bind_frame, quality=quality, thresholds=thresholds)
+    except (RetargetError, DatasetError, NameEmbeddingError, BlenderMissing, QualityError) as error:
         raise click.ClickException(str(error)) from None
     except OSError as error:  # a full disk, a read-only folder: the parts written so far are whole and kept
         raise click.ClickException(f"{error.filename or out}: {error.strerror or error}; the parts written so far "
@@ -111,10 +128,19 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
                f"for {summary['clips']} clips x {len(summary['targets'])} targets, method {summary['method']}; "
                f"{summary['parts_written']} parts written, {summary['parts_skipped']} already there "
                f"({summary['seconds']:.1f}s, {summary['clips_per_s']:.2f} clips/s)")
+    if summary.get("quality_summary"):
+        click.echo(summary["quality_summary"])
+    verdicts = summary.get("verdicts") or {}
+    failed = ((fail_on == "bad" and verdicts.get("bad")) or
+              (fail_on == "review" and (verdicts.get("bad") or verdicts.get("review"))))
     if summary["errors"]:
         shown = summary["error_rows"][:20]
         for row in shown:
             click.echo(f"  error: {row['source_character']}/{row['clip']} -> {row['target']}: {row['error']}", err=True)
         if len(summary["error_rows"]) > len(shown):
             click.echo(f"  ... and {len(summary['error_rows']) - len(shown)} more", err=True)
+        sys.exit(EXIT_ERROR_ROWS)
+    if failed:
+        click.echo(f"--fail-on {fail_on}: {verdicts.get('bad', 0)} bad and {verdicts.get('review', 0)} review rows "
+                   f"(exit status {EXIT_ERROR_ROWS})", err=True)
         sys.exit(EXIT_ERROR_ROWS)

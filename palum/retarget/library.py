@@ -56,6 +56,8 @@ from pipeline.names import NameEmbeddingCache, cache_path
 from pipeline.store.results import (
     RESULTS_FILES, RESULTS_FORMAT, part_files, read_manifest, read_results, write_manifest, write_part, write_targets,
 )
+from pipeline.quality.summary import quality_summary, verdict_counts
+from pipeline.quality.verdict import load_thresholds
 from pipeline.store.shards import FolderBusy, FolderLock, remove_stale_temporaries, row_count
 from pipeline.rig.character import Rig
 from pipeline.store.targets import TargetError, resolve_targets
@@ -260,13 +262,15 @@ def _run_tasks(todo: list[RetargetTask], workers: int, scheduler: str | None,
 
 def _plan_counts(results: Path, part_names: list[str], rows: list[tuple], rigs: list[Rig]):
     """(counts, error rows) over every part of the plan (this run's and earlier runs')."""
-    status = read_results(results, columns=["source_character", "clip", "target", "status", "error"]) \
+    columns = ["source_character", "clip", "target", "status", "error", "verdict", "flags"]
+    status = [{**{"verdict": "", "flags": []}, **r} for r in read_results(results, columns=columns, missing_ok=True)] \
         if part_names else []
     error_rows = [{k: r[k] for k in ("source_character", "clip", "target", "error")}
                   for r in status if r["status"] != "ok"]
     counts = {"rows": len(status), "ok": len(status) - len(error_rows), "errors": len(error_rows),
-              "clips": len({(r[0], r[1]) for r in rows}), "targets": len(rigs), "parts": len(part_names)}
-    return counts, error_rows
+              "clips": len({(r[0], r[1]) for r in rows}), "targets": len(rigs), "parts": len(part_names),
+              "verdicts": verdict_counts(status)}
+    return counts, error_rows, status
 
 
 def _results_manifest(run_id: str, method: str, setup: _ModelSetup, dataset, rigs: list[Rig], selection: dict,
@@ -306,7 +310,8 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                      progress: Callable[[TaskReport | None, RetargetProgress], None] | None = None,
                      encoder: str | None = None, infer_batch: int = 32, foot_lock: bool = True,
                      t_pose: bool = True, role_names: bool = True, exclude_clips: Iterable[str] = (),
-                     bind_frame: int | None = None) -> dict:
+                     bind_frame: int | None = None, quality: bool = True,
+                     thresholds: str | Path | None = None) -> dict:
     """Retarget the selected clips of ``motions_dataset`` onto ``targets``; write RESULTS at ``out``.
 
     ``targets``: character names of the dataset, BVH files or folders (pipeline.store.targets).
@@ -327,10 +332,15 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
     Rigify ``DEF-thigh.L`` read as ``LeftUpLeg``); Mixamo rigs' names are unchanged either way.
     ``bind_frame``: each ``--to FILE.bvh`` target's bind pose from the file's own frame N (a T-pose
     calibration frame; pipeline.store.targets.target_from_bvh).
-    Returns a summary dict (counts, error rows, model loads per worker process, timings).
+    ``quality``: score every ok row without ground truth (pipeline.quality: signals, a verdict and
+    its flags in the row; ``thresholds`` a TOML file, default data_manifests/quality.toml); off,
+    the quality columns are NaN and the verdict "". Parts already written keep the verdicts they
+    were written with.
+    Returns a summary dict (counts, verdict counts, error rows, model loads per worker process, timings).
     """
     started = time.perf_counter()
     _check_options(method, batch_clips)
+    scoring = load_thresholds(thresholds) if quality else None
     device = resolve_device(device, method)
     dataset = open_dataset(motions_dataset)
     in_process = scheduler is None and workers <= 1
@@ -350,7 +360,7 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
                   encoder_id=setup.encoder_id, device=device, targets={r.name: r for r in rigs},
                   target_name_emb=target_name_emb, infer_batch=infer_batch, torch_threads=threads,
                   foot_lock=bool(foot_lock and palum), t_pose=bool(t_pose and palum),
-                  role_names=bool(role_names and palum))
+                  role_names=bool(role_names and palum), quality=scoring)
     tasks = plan_tasks(rows, by_key, rigs, batch_clips, common)
     part_names = [t.part for t in tasks]
     run_id = stable_hash(part_names)[:16]
@@ -374,13 +384,14 @@ def retarget_library(motions_dataset: str | Path, targets: Iterable[str | Path],
         seconds = time.perf_counter() - started
 
         # ---- counts over every part of the plan
-        counts, error_rows = _plan_counts(results, part_names, rows, rigs)
+        counts, error_rows, status = _plan_counts(results, part_names, rows, rigs)
         write_manifest(results, {**manifest, "complete": counts["rows"] == len(rows), "counts": counts})
         return {
             "results": str(results), "method": method, "checkpoint": manifest["checkpoint"]["path"],
             "checkpoint_id": setup.id, "dataset": str(dataset.root), "dataset_id": dataset.dataset_id,
             **{k: v for k, v in counts.items() if k != "targets"}, "targets": [r.name for r in rigs],
-            "error_rows": error_rows, "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
+            "error_rows": error_rows, "quality_summary": quality_summary(status) if quality else "",
+            "parts_written": len(todo), "parts_skipped": len(tasks) - len(todo),
             "clips_retargeted": state.clips_done, "model_loads": model_loads, "names_embedded": setup.names_embedded,
             "tasks_per_worker": dict(tasks_per_worker), "seconds": seconds,
             "clips_per_s": state.clips_done / max(seconds, 1e-9),

@@ -22,6 +22,7 @@ from pipeline.names import (
 )
 from pipeline.store.results import part_file_name
 from pipeline.rig.character import Rig
+from pipeline.quality.verdict import Thresholds
 
 METHODS = ("palum", "copy")
 
@@ -60,6 +61,7 @@ class RetargetTask:
     foot_lock: bool = False  # palum only: planted feet held still (palum.retarget.foot_lock)
     t_pose: bool = False     # palum only: the model sees every rig in a T-pose (palum.model.rest_pose)
     role_names: bool = False  # palum only: role joints embedded under their Mixamo names (pipeline.rig.roles)
+    quality: Thresholds | None = None  # score every ok row (pipeline.quality) with these; None: unscored
 
     @property
     def num_rows(self) -> int:

@@ -288,6 +288,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     clips, problems = _load_clips(dataset, task.clips)
     sources: dict[str, _Source | str] = {}  # character -> its source, or why it cannot be one
     outputs: dict[tuple, tuple | str] = {}  # (character, clip, target) -> (root, rot6d) or reason
+    canonical_clips: dict[tuple, tuple] = {}  # (character, clip) -> (its source, the clip in the canonical world)
     pending = _ModelJobs()
     # ---- each clip: copied at once (copy), or queued for the model (palum)
     for item in task.clips:
@@ -301,6 +302,7 @@ def compute_rows(task: RetargetTask) -> list[dict]:
         except Exception as error:
             outputs.update({(*key, target): _reason(error) for target in item.targets})
             continue
+        canonical_clips[key] = (source, clip)
         for target_name in item.targets:
             row_key = (*key, target_name)
             try:
@@ -311,15 +313,55 @@ def compute_rows(task: RetargetTask) -> list[dict]:
     # ---- the model over every queued job at once, back onto the targets' rest poses, feet locked
     if pending.jobs:
         _run_model(task, pending, outputs)
-    # ---- the rows, as stored (float32, FK of the stored values)
+    # ---- the rows, as stored (float32, FK of the stored values), each scored against its source
     rows = []
+    scorer = _Scorer(task.quality, pending) if task.quality is not None else None
     for item in task.clips:
         clip = clips.get((item.character, item.clip))
         for target_name in item.targets:
             target = task.targets[target_name]
             out = _stored(outputs[(item.character, item.clip, target_name)], target)
-            rows.append(_row(task, item, target, clip, out))
+            row = _row(task, item, target, clip, out)
+            if scorer is not None:
+                row.update(scorer.score(canonical_clips.get((item.character, item.clip)), target_name, task, out))
+            rows.append(row)
     return rows
+
+
+class _Scorer:
+    """The quality columns of a task's rows (pipeline.quality): each source clip's canonical-world
+    positions once, each target's scoring rig once, then signals and verdict per row."""
+
+    def __init__(self, thresholds, pending: "_ModelJobs"):
+        self.thresholds = thresholds
+        self.pending = pending
+        self.sources: dict[tuple, object] = {}
+        self.targets: dict[str, object] = {}
+
+    def score(self, source_clip: tuple | None, target_name: str, task: RetargetTask, out) -> dict:
+        from pipeline.quality.score import ScoringRig, scoring_rig
+        from pipeline.quality.signals import body_parts, clip_signals, nan_signals
+        from pipeline.quality.verdict import verdict
+
+        if isinstance(out, str) or source_clip is None:
+            return {**nan_signals(), "verdict": "error", "flags": []}
+        try:
+            source, clip = source_clip
+            key = (source.rig.name, clip.clip)
+            if key not in self.sources:  # the source rig and clip are canonical already
+                rig = source.rig
+                side = ScoringRig(rig.name, np.eye(3), body_parts(rig.skeleton), float(rig.height),
+                                  float(rig.root_height))
+                self.sources[key] = side.motion(clip_positions(rig.skeleton, clip.root_position, clip.rotation_6d),
+                                                clip.fps)
+            if target_name not in self.targets:
+                target = _target(task, target_name, self.pending)
+                self.targets[target_name] = scoring_rig(task.targets[target_name], (target.rig, target.canon))
+            signals = clip_signals(self.sources[key], self.targets[target_name].motion(out[2], clip.fps))
+            label, flags = verdict(signals, self.thresholds)
+            return {**signals, "verdict": label, "flags": flags}
+        except Exception as error:  # a rig whose body parts cannot be found is not scored, not an error row
+            return {**nan_signals(), "verdict": "", "flags": [f"unscored: {_reason(error)}"]}
 
 
 @dataclass

@@ -30,11 +30,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.quality.signals import SIGNALS, nan_signals
 from pipeline.store.shards import FLOAT_LIST, SKELETON_SCHEMA, atomic_write_json, atomic_write_table, read_schema, read_table
 from pipeline.store.atomic import atomic_path
 
 __all__ = [
-    "RESULTS_FORMAT", "RESULTS_FILES", "MANIFEST_FILE", "TARGETS_FILE", "PARTS_DIR", "PART_GLOB", "RESULT_SCHEMA",
+    "RESULTS_FORMAT", "QUALITY_FIELDS", "QUALITY_COLUMNS", "unscored", "RESULTS_FILES", "MANIFEST_FILE", "TARGETS_FILE", "PARTS_DIR", "PART_GLOB", "RESULT_SCHEMA",
     "ARRAY_COLUMNS", "ResultsError", "part_file_name", "part_files", "result_parts", "is_results_folder",
     "read_manifest", "write_manifest", "recorded_dataset", "recorded_method", "read_targets", "write_targets",
     "rows_to_table", "write_part", "write_result_rows", "iter_results", "read_results", "result_arrays", "index_results",
@@ -42,6 +43,18 @@ __all__ = [
 ]
 
 RESULTS_FORMAT = 1
+
+#: The quality columns of a results row: every signal of pipeline.quality.signals.SIGNALS (its
+#: dtype), ``verdict`` ("ok" | "review" | "bad"; "error" on error rows; "" where not scored) and
+#: ``flags`` (the rules of pipeline.quality.verdict that fired).
+QUALITY_FIELDS = [pa.field(name, pa.int32() if dtype == "int32" else pa.float64()) for name, (dtype, _) in SIGNALS.items()]
+QUALITY_FIELDS += [pa.field("verdict", pa.string()), pa.field("flags", pa.list_(pa.string()))]
+QUALITY_COLUMNS = tuple(f.name for f in QUALITY_FIELDS)
+
+
+def unscored() -> dict:
+    """The quality columns of a row that was not scored (NaN signals, no verdict, no flags)."""
+    return {**nan_signals(), "verdict": "", "flags": []}
 MANIFEST_FILE = "manifest.json"
 TARGETS_FILE = "targets.parquet"
 PARTS_DIR = "parts"
@@ -63,9 +76,10 @@ RESULT_SCHEMA = pa.schema([
     ("root_position", FLOAT_LIST),     # (frames, 3) BVH units of the target
     ("rotation_6d", FLOAT_LIST),       # (frames, joints, 6) local rotations on the target's kept skeleton
     ("positions", FLOAT_LIST),         # (frames, joints, 3) global FK positions on the target's kept skeleton
+    *QUALITY_FIELDS,                   # the row's quality signals, verdict and flags (pipeline.quality)
 ])
 """A results row. Readers (:func:`read_result_rows`) accept any superset and integer/float widths
-other than these."""
+other than these, and parts written before the quality columns existed (issue 18)."""
 
 ARRAY_COLUMNS = ("root_position", "rotation_6d", "positions")
 _FLOAT_COLUMNS = [f"{c}.list.element" for c in ARRAY_COLUMNS]
@@ -197,6 +211,7 @@ def _float_lists(arrays: list[np.ndarray]) -> pa.Array:
 def rows_to_table(rows: list[dict]) -> pa.Table:
     """Result rows (arrays as numpy arrays of any shape, flattened) as a :data:`RESULT_SCHEMA` table."""
     columns = {}
+    rows = [r if all(c in r for c in QUALITY_COLUMNS) else {**unscored(), **r} for r in rows]
     for f in RESULT_SCHEMA:
         if f.name in ARRAY_COLUMNS:
             columns[f.name] = _float_lists([np.asarray(r[f.name], dtype=np.float32).reshape(-1) for r in rows])
@@ -227,7 +242,7 @@ def write_result_rows(results_dir: str | os.PathLike, rows: list[dict], name: st
         r.setdefault("checkpoint_id", "")
         r.setdefault("status", "ok")
         r.setdefault("error", "")
-        clean.append(r)
+        clean.append({**unscored(), **r})
     table = pa.Table.from_pylist(clean, schema=RESULT_SCHEMA)
     path = parts / (name or part_file_name(f"{len(part_files(results_dir)):06d}"))
     with atomic_path(path) as tmp:
@@ -238,17 +253,24 @@ def write_result_rows(results_dir: str | os.PathLike, rows: list[dict], name: st
 # ---------------------------------------------------------------- reading rows
 
 
-def iter_results(results_dir: str | os.PathLike, columns: Sequence[str] | None = None) -> Iterator[dict]:
+def iter_results(results_dir: str | os.PathLike, columns: Sequence[str] | None = None, *,
+                 missing_ok: bool = False) -> Iterator[dict]:
     """Every result row of the run, in plan order (:func:`result_parts`), arrays as flat lists;
-    one part in memory at a time."""
+    one part in memory at a time. ``missing_ok``: ``columns`` a part lacks (one written before
+    the quality columns) are left out of its rows instead of raising."""
     for part in result_parts(results_dir):
         if part.exists():
-            yield from read_table(part, columns=list(columns) if columns else None).to_pylist()
+            wanted = list(columns) if columns else None
+            if wanted and missing_ok:
+                names = set(read_schema(part).names)
+                wanted = [c for c in wanted if c in names]
+            yield from read_table(part, columns=wanted).to_pylist()
 
 
-def read_results(results_dir: str | os.PathLike, columns: Sequence[str] | None = None) -> list[dict]:
+def read_results(results_dir: str | os.PathLike, columns: Sequence[str] | None = None, *,
+                 missing_ok: bool = False) -> list[dict]:
     """Every result row of the run, in plan order (:func:`result_parts`), arrays as flat lists."""
-    return list(iter_results(results_dir, columns))
+    return list(iter_results(results_dir, columns, missing_ok=missing_ok))
 
 
 def result_arrays(row: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
