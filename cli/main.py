@@ -49,6 +49,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "variants": ("cli.variants:variants_command",
                  "Build renamed and re-posed variants of the split manifest's test characters, with a split "
                  "manifest per variant."),
+    "review": ("cli.review:review_command",
+               "Write a static review page of RESULTS to OUT: every row's verdict and signals in a table, and "
+               "each row's source and output playing side by side."),
     "rig": ("cli.rig:rig_command",
             "Show every joint's body role and group in FILE.bvh, what the auto policy drops and why, and the "
             "heights."),
