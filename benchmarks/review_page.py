@@ -2,6 +2,7 @@
 
     python benchmarks/review_page.py                       # 10,000 rows of 120 frames, ~25 joints
     python benchmarks/review_page.py --rows 1000 --out /tmp/review --keep
+    python benchmarks/review_page.py --rows 200 --loads 1 --screenshot reports/review/synthetic.png
 
 Writes a page of synthetic rows (tests/review_fixtures.py: the procedural rigs walking; every row
 loads the same two figures, so writing measures the encoding, not the motion), then opens it in
@@ -63,6 +64,21 @@ def measure_load(browser: Chromium, url: str) -> dict:
     return {**timing, "wall": wall * 1000, "sort": sort, "player": player}
 
 
+def save_screenshot(browser: Chromium, path: Path) -> None:
+    """The viewport with row 2 (turning 25 degrees a second) open, paused at its 46th frame."""
+    browser.navigate(browser.evaluate("location.href"))
+    browser.wait_for("window.palumReview && window.palumReview.renderedAt !== null")
+    browser.click("tbody tr:nth-child(3) td.clip")
+    browser.wait_for("window.palumReview.player.clip !== null")
+    browser.click("#p-play")
+    browser.evaluate("(() => { const r = document.getElementById('p-scrub'); r.value = '45';"
+                     " r.dispatchEvent(new Event('input')); })()")
+    browser.send("Emulation.setDeviceMetricsOverride", width=1100, height=760, deviceScaleFactor=1, mobile=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(browser.screenshot())
+    print(f"  screenshot: {path} ({path.stat().st_size:,} bytes)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rows", type=int, default=10_000)
@@ -71,11 +87,14 @@ def main() -> None:
     parser.add_argument("--loads", type=int, default=3, help="page opens to take the median of")
     parser.add_argument("--out", type=Path, default=None, help="where to write the page (default: a temporary folder)")
     parser.add_argument("--keep", action="store_true", help="keep the page (with --out)")
+    parser.add_argument("--screenshot", type=Path, default=None,
+                        help="also save a PNG of the page with the player open (a turning row, paused)")
     args = parser.parse_args()
 
     out = args.out or Path(tempfile.mkdtemp(prefix="review-bench-"))
     try:
-        rows = synthetic_rows(args.rows, frames=args.frames, fps=args.fps, errors=max(1, args.rows // 100), shared=True)
+        rows = synthetic_rows(args.rows, frames=args.frames, fps=args.fps, errors=max(1, args.rows // 100),
+                              shared=args.screenshot is None)
         start = time.perf_counter()
         index = write_review(rows, out, signals=SIGNALS, title=f"benchmark: {args.rows} rows")
         write_s = time.perf_counter() - start
@@ -83,6 +102,8 @@ def main() -> None:
         clip_sizes = [p.stat().st_size for p in (out / "clips").iterdir()]
         with Chromium(width=1400, height=1000, timeout=120) as browser:
             loads = [measure_load(browser, index.resolve().as_uri()) for _ in range(args.loads)]
+            if args.screenshot:
+                save_screenshot(browser, args.screenshot)
             errors = browser.errors()
         med = {k: statistics.median(load[k] for load in loads) for k in loads[0]}
         print(f"review page: {args.rows} rows x {args.frames} frames at {args.fps:g} fps, "

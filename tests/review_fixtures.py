@@ -29,18 +29,21 @@ def _figure(name: str, frames: int, fps: float, turn: float, **rig) -> ReviewFig
 
 def synthetic_rows(count: int, frames: int = 120, fps: float = 60.0, errors: int = 1,
                    shared: bool = False) -> list[ReviewRow]:
-    """``count`` rows, the last ``errors`` of them error rows (no motion). Row k's source is Robo
-    (24 joints) and its output Stretch (25 joints: a sleeve), walking with k-dependent turning;
+    """``count`` rows, the last ``errors`` of them error rows (no motion). Every source is the Robo
+    rig (22 joints) and every output the taller, longer-limbed Stretch rig (24 joints: a hat and a
+    sleeve), each named after the row's characters, walking with k-dependent turning;
     ``shared``: every row loads the same two figures (fast, for 10,000-row pages)."""
     cache: dict[float, tuple[ReviewFigure, ReviewFigure]] = {}
 
-    def loader(turn: float):
+    def loader(turn: float, source: str, target: str):
         def load():
             if turn not in cache:
                 cache[turn] = (_figure("Robo", frames, fps, turn, fingers=False, accessories=False, spine_joints=3),
                                _figure("Stretch", frames, fps, turn, scale=1.15, limb_scale=1.25, fingers=False,
                                        accessories=True))
-            return cache[turn]
+            a, b = cache[turn]  # the same arrays under the row's own names
+            return (ReviewFigure(source, a.parents, a.positions, a.height),
+                    ReviewFigure(target, b.parents, b.positions, b.height))
         return load
 
     targets, sources = ("Stretch", "Twin_m", "Giant"), ("Robo", "Walker")
@@ -54,5 +57,5 @@ def synthetic_rows(count: int, frames: int = 120, fps: float = 60.0, errors: int
         for s, (name, _) in enumerate(SIGNALS):
             fields[name] = math.nan if error or (k + s) % 9 == 0 else round(((k * 37 + s * 11) % 101) / 40.0, 4)
         rows.append(ReviewRow(f"{fields['target']}::{fields['source_character']}::{fields['clip']}", fields, fps,
-                              None if error else loader(turn)))
+                              None if error else loader(turn, fields["source_character"], fields["target"])))
     return rows
