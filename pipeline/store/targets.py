@@ -68,6 +68,15 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
     with ``fallback`` when given; only when both fail is it an error, with both reasons.
     ``bind_frame``: take the bind pose from the file's own frame N (a T-pose calibration frame),
     whatever its rest pose, as ``ingest --bind-frame`` does."""
+    return rig_and_motion_from_bvh(path, policy, name, fallback, bind_frame)[0]
+
+
+def rig_and_motion_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = None,
+                            fallback: JointPolicy | None = None, bind_frame: int | None = None,
+                            what: str = "target"):
+    """(the :class:`Rig` of :func:`target_from_bvh`, the file's motion on its kept joints, a
+    :class:`pipeline.rig.skeleton.Motion`), the file read once. ``what`` starts each error message
+    (``target PATH:LINE: ...``; ``palum-batch qa`` says ``source`` or ``output``)."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -77,28 +86,29 @@ def target_from_bvh(path: str | Path, policy: JointPolicy, name: str | None = No
     try:
         skeleton, motion = _scene_rest(path) if is_scene_file(path) else parse_bvh_bytes(data, str(path))
     except (BvhError, ValueError) as error:
-        raise TargetError(f"target {_target_error(path, error)}") from None
+        raise TargetError(f"{what} {_target_error(path, error)}") from None
 
-    def rig_with(chosen: JointPolicy) -> Rig:
+    def rig_with(chosen: JointPolicy):
         kept, kept_motion, kept_index = apply_policy(skeleton, motion, chosen)
         body = without_floor_joints(skeleton, kept_index, kept)
         if len(body) < len(kept_index):  # the body's root is the pelvis, as ingest keeps it
             kept_index = body
             kept, kept_motion = reduce(skeleton, motion, kept_index)
         # the frames give a rig whose rest pose is no pose its bind pose (pipeline.rig.bind)
-        return Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
-                                  source_path=source, source_sha256=sha256_bytes(data), origin=source,
-                                  motion=kept_motion, bind_frame=bind_frame)
+        rig = Rig.from_skeletons(name or path.stem, kept, kept_index, skeleton, body_part_groups(kept),
+                                 source_path=source, source_sha256=sha256_bytes(data), origin=source,
+                                 motion=kept_motion, bind_frame=bind_frame)
+        return rig, kept_motion
 
     try:
         return rig_with(policy)
     except (PolicyError, GroupingError, ValueError) as first:
         if fallback is None:
-            raise TargetError(f"target {_target_error(path, first)}") from None
+            raise TargetError(f"{what} {_target_error(path, first)}") from None
         try:
             return rig_with(fallback)
         except (PolicyError, GroupingError, ValueError) as second:
-            raise TargetError(f"target {_target_error(path, first)}; the automatic role policy cannot read it "
+            raise TargetError(f"{what} {_target_error(path, first)}; the automatic role policy cannot read it "
                               f"either: {_target_error(path, second)}") from None
 
 
