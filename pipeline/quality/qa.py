@@ -36,8 +36,9 @@ where the BVH reader gives one); the run goes on.
     QA/manifest.json               method "qa", folders, thresholds file and digest, counts by
                                    verdict, unpaired sources, parts in order
 
-An earlier QA folder given again is replaced (its parts removed first); a folder holding
-anything else is refused. Needs numpy and pyarrow only (no torch).
+An earlier QA folder given again is replaced (its parts removed first; until the run ends its
+manifest says ``"complete": false`` and lists no parts); a folder holding anything else is
+refused. Needs numpy and pyarrow only (no torch).
 """
 
 from __future__ import annotations
@@ -332,7 +333,6 @@ def _prepare(out: Path) -> None:
         raise QaError(f"--out {out} holds {', '.join(others[:5])} beside an earlier qa run; give a new or empty folder")
     for path in (out / PARTS_DIR).glob(PART_GLOB) if (out / PARTS_DIR).is_dir() else ():
         path.unlink()
-    (out / MANIFEST_FILE).unlink()  # a half-replaced folder is no qa run until the new manifest lands
 
 
 def _light(row: dict) -> dict:
@@ -356,6 +356,9 @@ def run_qa(sources: str | os.PathLike, outputs: str | os.PathLike, out: str | os
     pairs, unpaired = pair_outputs(sources, outputs)
     out = Path(out)
     _prepare(out)
+    # until the run ends the manifest lists no parts: a killed run is a qa folder, re-run into it
+    write_manifest(out, {"format": RESULTS_FORMAT, "method": QA_METHOD, "checkpoint_id": "", "complete": False,
+                         "parts": []})
     order = sorted(range(len(pairs)), key=lambda i: (pairs[i].source is None, str(pairs[i].source or ""),
                                                      str(pairs[i].output)))
     rows: list[dict] = []
@@ -403,7 +406,7 @@ def run_qa(sources: str | os.PathLike, outputs: str | os.PathLike, out: str | os
         "thresholds": {"path": rules.source, "digest": rules.digest},
         "counts": {"rows": len(rows), **by_verdict, "unpaired_sources": len(unpaired)},
         "targets": sorted(targets), "source_characters": sorted(source_rigs),
-        "unpaired_sources": [str(p) for p in unpaired], "summary": summary, "parts": parts,
+        "unpaired_sources": [str(p) for p in unpaired], "summary": summary, "parts": parts, "complete": True,
     })
     return {"qa": str(out), "rows": rows, "counts": by_verdict, "unpaired_sources": [str(p) for p in unpaired],
             "summary": summary, "seconds": time.monotonic() - started}
