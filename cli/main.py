@@ -39,6 +39,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "Write each retargeted clip of RESULTS as OUT/<target>/<source_character>__<clip>.<ext>."),
     "export-bvh": ("cli.export_bvh:export_bvh_command",
                    "Write one BVH per retargeted clip, OUT/<target>/<source_character>__<clip>.bvh."),
+    "qa": ("cli.qa:qa_command",
+           "Score retargeted BVH files of any tool (OUTPUTS) against their sources (SOURCES), with no ground "
+           "truth."),
     "evaluate": ("cli.evaluate:evaluate_command",
                  "Retarget the split manifest's evaluation pairs and score them against the ground truth."),
     "render": ("cli.render:render_command",

@@ -39,7 +39,7 @@ SHARED: dict[str, SharedOption] = {
                  "variants": "its ingest runs on --workers local processes only"}),
     "--quiet": SharedOption(
         help="No progress bar (off a terminal the bar is a line every few seconds at most).",
-        is_flag=True, commands=("ingest", "retarget", "train"),
+        is_flag=True, commands=("ingest", "qa", "retarget", "train"),
         without={"evaluate": "it has no bar: one line per stage, on stderr"}),
 }
 
