@@ -21,6 +21,7 @@ from pipeline.quality.qa import QA_COLUMNS, QA_SCHEMA, pair_outputs
 from pipeline.quality.signals import SIGNALS
 from pipeline.quality.summary import counts_by, quality_summary
 from pipeline.rig.groups import body_part_groups
+from pipeline.rig.no_pose import no_pose_layout
 from pipeline.rig.repose import rotate_world
 from pipeline.rig.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from pipeline.rig.skeleton import Motion
@@ -68,6 +69,8 @@ def library(tmp_path_factory):
     write_bvh(good / "Stretch60" / "Robo__Walk.bvh", stretch, _motion(stretch, "Walk", frames=2 * FRAMES, fps=60.0))
     write_bvh(good / "Short" / "Robo__Walk.bvh", stretch, _motion(stretch, "Walk", frames=60))
     write_bvh(good / "Plain" / "Walk.bvh", stretch, _motion(stretch, "Walk"))
+    write_bvh(good / "NoPose" / "Robo__Walk.bvh",  # a rest that is no pose: its bind from its own frames
+              *no_pose_layout(stretch, _motion(stretch, "Walk"), floor="moving", twist_seed=3))
     broken = root / "broken"
     for kind in ("world_rotated", "sides_swapped", "frames_shuffled"):
         write_bvh(broken / kind / "Robo__Walk.bvh", stretch, _broken(kind, stretch, _motion(stretch, "Walk")))
@@ -97,11 +100,11 @@ def test_the_same_motion_on_another_proportion_is_ok(good):
     result, out, rows = good
     assert result.exit_code == 0, result.output
     assert set(rows) == {("Stretch", "Walk"), ("Stretch", "Turn Walk"), ("StretchZ", "Walk"),
-                         ("Stretch60", "Walk"), ("Short", "Walk"), ("Plain", "Walk")}
+                         ("Stretch60", "Walk"), ("Short", "Walk"), ("Plain", "Walk"), ("NoPose", "Walk")}
     for key, row in rows.items():
         assert (row["status"], row["verdict"], row["flags"]) == ("ok", "ok", []), (key, row["error"], row["flags"])
         assert row["source_character"] == "Robo" and row["method"] == "qa" and row["checkpoint_id"] == ""
-    assert "6 rows: 6 ok, 0 review, 0 bad" in result.output and str(out) in result.output
+    assert "7 rows: 7 ok, 0 review, 0 bad" in result.output and str(out) in result.output
     assert rows["Plain", "Walk"]["source_path"].endswith("Robo/Walk.bvh")
 
 
@@ -197,7 +200,7 @@ def test_the_folder_is_a_results_folder_of_the_documented_schema(good):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["method"] == "qa" and len(manifest["thresholds"]["digest"]) == 16
     assert manifest["thresholds"]["path"].endswith("quality.toml")
-    assert manifest["counts"] == {"rows": 6, "ok": 6, "review": 0, "bad": 0, "error": 0, "unpaired_sources": 0}
+    assert manifest["counts"] == {"rows": 7, "ok": 7, "review": 0, "bad": 0, "error": 0, "unpaired_sources": 0}
 
 
 def test_a_qa_folder_is_replaced_and_another_folder_refused(library, tmp_path):

@@ -14,6 +14,10 @@ that write rows with :func:`write_result_rows` may choose other names, and those
 :func:`result_parts` is the run's parts in plan order: the manifest's list when it has one,
 else every part by name.
 
+``palum-batch qa`` writes the same layout (pipeline.quality.qa: method "qa", rows of a superset of
+:data:`RESULT_SCHEMA` with the quality signals, verdict and flags, plus QA/sources.parquet); every
+reader here reads it as it reads a retarget run.
+
 Reading rows: :func:`iter_results` / :func:`read_results` (every row, plan order, as flat lists) and
 :func:`read_result_rows` (the chosen row per (source, clip, target) key, last ok row wins, arrays
 as float32). Needs numpy and pyarrow only (no torch).
