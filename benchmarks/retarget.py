@@ -470,7 +470,8 @@ class _Bench:
         return retarget_clips(mdl, self.jobs if subset is None else self.jobs[:subset],
                               batch_size=self.args.infer_batch, device=device)
 
-    def library(self, key, *, workers=1, scheduler=None, method="palum", device="cpu", keep=False, run_pairs=None):
+    def library(self, key, *, workers=1, scheduler=None, method="palum", device="cpu", keep=False, run_pairs=None,
+                quality=True):
         """Rows 3-5: ``retarget_library`` into a fresh temp dir (removed after); its wall time (and
         the rows it wrote with ``keep``). Records the run's task seconds in ``extras[key]``."""
         from palum.retarget import library as R
@@ -487,7 +488,8 @@ class _Bench:
                                          checkpoint=self.checkpoint if method == "palum" else None,
                                          method=method, pairs=run_pairs or pairs, workers=workers, scheduler=scheduler,
                                          batch_clips=args.batch_clips, device=device, progress=progress,
-                                         infer_batch=args.infer_batch, foot_lock=args.foot_lock)
+                                         infer_batch=args.infer_batch, foot_lock=args.foot_lock,
+                                         quality=quality)
             dt = time.perf_counter() - t0
             expected = len(run_pairs or pairs)
             if summary["rows"] != expected or summary["errors"]:
@@ -669,7 +671,11 @@ def _process_measures(bench: _Bench, meta_out: dict) -> tuple[list[Measure], str
         Measure("library_w1", "3. retarget_library workers=1", n_clips, n_windows,
                 lambda: bench.library("library_w1"),
                 f"in this process; batch_clips {args.batch_clips} ({meta_out['tasks']} tasks); reads shards, FK, "
-                "writes Parquet parts into a fresh temp dir; model cached in-process"),
+                "writes Parquet parts into a fresh temp dir; model cached in-process; every row scored "
+                "(pipeline.quality)"),
+        Measure("library_w1_noq", "3n. retarget_library workers=1 --no-quality", n_clips, n_windows,
+                lambda: bench.library("library_w1_noq", quality=False),
+                "as 3 without the quality signals: 3 over 3n is their cost"),
     ]
     return measures, balance
 
@@ -724,8 +730,11 @@ def _copy_and_device_measures(bench: _Bench, extra_devices: list[str], extra_mod
     n_clips, n_windows = bench.n_clips, bench.n_windows
     measures = [Measure("copy_w1", "5. retarget_library --method copy workers=1", n_clips, n_windows,
                         lambda: bench.library("copy_w1", method="copy"),
-                        "no model: the machinery (read shards, copy rotations, FK, write parts); "
-                        "windows/s is nominal")]
+                        "no model: the machinery (read shards, copy rotations, FK, write parts, quality signals); "
+                        "windows/s is nominal"),
+                Measure("copy_w1_noq", "5n. retarget_library --method copy workers=1 --no-quality", n_clips,
+                        n_windows, lambda: bench.library("copy_w1_noq", method="copy", quality=False),
+                        "as 5 without the quality signals")]
     for dev in extra_devices:
         measures += [
             Measure(f"batched_{dev}", f"2-{dev}. one process, batched, device={dev}", n_clips, n_windows,
