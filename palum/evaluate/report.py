@@ -198,10 +198,17 @@ def plot_table(table: pd.DataFrame, path: str | os.PathLike, title: str = "Retar
     return path
 
 
-def write_parquet(frame: pd.DataFrame, path: Path) -> None:
-    """``frame`` (index dropped) as Parquet at ``path``, atomically."""
+def write_parquet(frame: pd.DataFrame, path: Path, string_lists: tuple[str, ...] = ()) -> None:
+    """``frame`` (index dropped) as Parquet at ``path``, atomically; the columns ``string_lists``
+    (lists of strings) typed list<string> even where every list is empty."""
+    table = pa.Table.from_pandas(frame.reset_index(drop=True), preserve_index=False)
+    for name in string_lists:
+        if name in table.column_names:
+            i = table.column_names.index(name)
+            table = table.set_column(i, pa.field(name, pa.list_(pa.string())),
+                                     table.column(i).cast(pa.list_(pa.string())))
     with atomic_path(path) as tmp:
-        pq.write_table(pa.Table.from_pandas(frame.reset_index(drop=True), preserve_index=False), tmp)
+        pq.write_table(table, tmp)
 
 
 def write_text(path: Path, text: str) -> None:
@@ -210,9 +217,10 @@ def write_text(path: Path, text: str) -> None:
 
 
 def report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files, options,
-                    notes) -> str:
+                    notes, sections=()) -> str:
     """report.md from the metrics.json dict, the value tables (error_table per value), the count
-    tables, the worst clips, the per-pair scores, the excluded pairs and the render files."""
+    tables, the worst clips, the per-pair scores, the excluded pairs and the render files;
+    ``sections``: further lines after the worst clips (the quality signals' section)."""
     inputs = metrics["inputs"]
     lines = ["# Retargeting evaluation", ""]
     for key in ("dataset", "splits", "checkpoint", "checkpoint_id", "limit_pairs", "pair_sampling", "palum_foot_lock",
@@ -269,14 +277,18 @@ def report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, ex
                                           for m in tables["gt_foot_sliding"].index[:1]}), "",
               "### Worst clips (top 10 by error)", ""]
     if len(worst):
-        lines += ["| # | method | scenario | kind | source | target | clip | error | end-effector | foot sliding |",
-                  "|---:|---|---|---|---|---|---|---:|---:|---:|"]
+        verdicts = "verdict" in worst.columns
+        lines += ["| # | method | scenario | kind | source | target | clip | error | end-effector | foot sliding |"
+                  + (" verdict |" if verdicts else ""),
+                  "|---:|---|---|---|---|---|---|---:|---:|---:|" + ("---|" if verdicts else "")]
         for i, r in enumerate(worst.itertuples(index=False), 1):
             lines.append(f"| {i} | {r.method} | {r.scenario} | {r.kind} | {r.source_character} | "
                          f"{r.target_character} | {r.clip} | {format_value(r.error)} | "
-                         f"{format_value(r.end_effector_error)} | {format_value(r.foot_sliding, 4)} |")
+                         f"{format_value(r.end_effector_error)} | {format_value(r.foot_sliding, 4)} |"
+                         + (f" {r.verdict} |" if verdicts else ""))
     else:
         lines.append("No scored clips.")
+    lines += ["", *sections] if sections else []
     if render_files:
         lines += ["", "## Renders", ""]
         for _, path, meta in render_files:

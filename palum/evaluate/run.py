@@ -36,6 +36,9 @@ What the error table hides, reported beside it with the same averaging order:
 - the **worst clips** (top 10 by error);
 - each cell's **standard error** and number of pairs, and whether copy - palum is beyond the
   noise (:mod:`palum.evaluate.confidence`), so a small ``--limit-pairs`` run says what it can tell.
+- the **quality signals** (pipeline.quality, no ground truth: each row against its source clip),
+  verdict and flags per row in pairs.parquet, and how well they rank the rows by the true error
+  (:mod:`palum.evaluate.quality`).
 
 Pairs that cannot be scored (the retargeting failed, the row is missing, the
 frame or joint counts differ from the ground truth, non-finite positions) are
@@ -69,6 +72,7 @@ from palum.evaluate.options import EvalOptions
 from palum.evaluate.metrics import (
     clip_error, end_effector_joints, clip_positions, foot_contacts, foot_joints, foot_sliding,
 )
+from palum.evaluate.quality import QUALITY_COLUMNS, QUALITY_DTYPES, QualityScorer, quality_defaults, quality_markdown, quality_metrics
 from palum.evaluate.report import (
     COLUMNS, PAPER_TABLE1, count_json, format_value, nan_to_none, plot_table, report_markdown, table_json,
     write_parquet, write_text,
@@ -87,7 +91,7 @@ METHODS = ("palum", "copy")
 PAIR_KEY = ["source_character", "clip", "target_character"]
 SCORE_COLUMNS = ["method", "scenario", "kind", "source_character", "clip", "target_character", "status", "reason",
                  "checkpoint_id", "frames", "fps", "error", "end_effector_error", "foot_sliding",
-                 "gt_foot_sliding", "contact_frames"]
+                 "gt_foot_sliding", "contact_frames", *QUALITY_COLUMNS]
 VALUES = ("error", "end_effector_error", "foot_sliding", "gt_foot_sliding")
 
 
@@ -163,13 +167,15 @@ def _frames_of(row: dict, arr: np.ndarray, width: int) -> int:
 def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.PathLike,
                   manifest: SplitManifest | Mapping[str, Any] | str | os.PathLike, *, pairs: pd.DataFrame | None = None,
                   method: str | None = None, checkpoint: str | None = None,
-                  options: EvalOptions = EvalOptions()) -> pd.DataFrame:
+                  options: EvalOptions = EvalOptions(), quality: QualityScorer | None = None) -> pd.DataFrame:
     """Score a results directory against the dataset's ground truth on the manifest's pairs.
 
     One row per evaluation pair (``pairs`` or every manifest pair), columns :data:`SCORE_COLUMNS`:
     ``status`` is "ok", "error" (the retargeting failed, or the row cannot be scored: see
     ``reason``) or "missing" (no results row). ``method`` filters the rows (default: the method
-    the results record); ``checkpoint`` (an id) ignores rows of another checkpoint.
+    the results record); ``checkpoint`` (an id) ignores rows of another checkpoint. The quality
+    columns (palum.evaluate.quality) score each row against its source clip; ``quality``: a scorer
+    to share between calls (it caches the scoring rigs), else one of the default thresholds.
     """
     results_dir = Path(results_dir)
     if not results_dir.is_dir():
@@ -194,8 +200,8 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
     ok = {k: e for k, e in chosen.items() if e[3] == "ok"}
     rows_data = load_rows(ok, ("positions", "root_position", "rotation_6d"))
 
-    # Ground truth: the target's own clip, loaded once per (target, clip).
-    needed = {(k[2], k[1]) for k in ok}
+    # Ground truth: the target's own clip, loaded once per (target, clip); the source's clip too (quality).
+    needed = {(k[2], k[1]) for k in ok} | {(k[0], k[1]) for k in ok}
     gt: dict[tuple[str, str], Any] = {}
     if needed:
         for clip in ds.iter_clips(characters=sorted({t for t, _ in needed}), clips=sorted({c for _, c in needed}),
@@ -203,6 +209,7 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
             if (clip.character, clip.clip) in needed:
                 gt[(clip.character, clip.clip)] = clip
     infos: dict[str, Rig | str] = {}
+    quality = quality or QualityScorer(ds.character)
 
     def info_of(name: str):
         if name not in infos:
@@ -218,7 +225,8 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
         rec = {"method": method, "scenario": scenario, "kind": kind, "source_character": src, "clip": clip,
                "target_character": tgt, "status": "ok", "reason": "", "checkpoint_id": "", "frames": 0,
                "fps": float("nan"), "error": float("nan"), "end_effector_error": float("nan"),
-               "foot_sliding": float("nan"), "gt_foot_sliding": float("nan"), "contact_frames": 0}
+               "foot_sliding": float("nan"), "gt_foot_sliding": float("nan"), "contact_frames": 0,
+               **quality_defaults()}
         entry = chosen.get(key)
         if entry is None:
             rec.update(status="missing", reason=f"no results row for {src} -> {tgt} {clip!r} in {results_dir}")
@@ -232,18 +240,25 @@ def score_results(results_dir: str | os.PathLike, dataset: Dataset | str | os.Pa
             out.append(rec)
             continue
         try:
-            rec.update(_score_row(rows_data[key], gt.get((tgt, clip)), info_of(tgt), options))
+            values, pred = _score_row(rows_data[key], gt.get((tgt, clip)), info_of(tgt), options)
         except _Unscorable as exc:
             rec.update(status="error", reason=str(exc))
+        else:
+            source = gt.get((src, clip))
+            rec.update(values, **quality.row(src, tgt, None if source is None else source.positions, pred,
+                                             values["fps"]))
         out.append(rec)
-    return pd.DataFrame(out, columns=SCORE_COLUMNS)
+    return pd.DataFrame(out, columns=SCORE_COLUMNS).astype(_INT_SIGNALS)
+
+
+_INT_SIGNALS = {c: "int32" for c in QUALITY_COLUMNS if QUALITY_DTYPES[c] == "int32"}
 
 
 class _Unscorable(Exception):
     pass
 
 
-def _score_row(row: dict, truth, info, options: EvalOptions) -> dict:
+def _score_row(row: dict, truth, info, options: EvalOptions) -> tuple[dict, np.ndarray]:
     if isinstance(info, str):
         raise _Unscorable(f"target not in the dataset: {info}")
     if truth is None:
@@ -281,7 +296,7 @@ def _score_row(row: dict, truth, info, options: EvalOptions) -> dict:
     slide, gt_slide, contacts = foot_sliding(pred, gt, feet, fps, height, options)
     return {"frames": frames, "fps": fps, "error": clip_error(pred, gt, height),
             "end_effector_error": clip_error(pred, gt, height, ee),
-            "foot_sliding": slide, "gt_foot_sliding": gt_slide, "contact_frames": contacts}
+            "foot_sliding": slide, "gt_foot_sliding": gt_slide, "contact_frames": contacts}, pred
 
 
 # ----------------------------------------------------------------------------
@@ -357,7 +372,7 @@ def count_table(cells: pd.DataFrame, what: str = "character_pairs",
 def worst_clips(scores: pd.DataFrame, n: int = 10, best: bool = False) -> pd.DataFrame:
     ok = scores[scores["status"] == "ok"]
     cols = ["method", "scenario", "kind", "source_character", "target_character", "clip", "error",
-            "end_effector_error", "foot_sliding"]
+            "end_effector_error", "foot_sliding", *(["verdict"] if "verdict" in scores.columns else [])]
     ordered = ok.sort_values(["error", "method", "target_character", "clip", "source_character"],
                              ascending=[best, True, True, True, True], kind="stable")
     return ordered[cols].head(n).reset_index(drop=True)
@@ -460,7 +475,7 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
     out.mkdir(parents=True, exist_ok=True)
 
     runner = retarget or run_retarget
-    frames = []
+    frames, quality = [], QualityScorer(ds.character)  # one scorer: scoring rigs cached across methods
     for m in methods:
         results_dir = out / f"results-{m}"
         if len(pairs):
@@ -471,7 +486,7 @@ def evaluate(splits: str | os.PathLike, out: str | os.PathLike, *, dataset: str 
             results_dir.mkdir(parents=True)
         say(f"scoring {m}")
         scored = score_results(results_dir, ds, manifest, pairs=pairs, method=m,
-                               checkpoint=ckpt_id if m == "palum" else None, options=options)
+                               checkpoint=ckpt_id if m == "palum" else None, options=options, quality=quality)
         scored["method"] = m
         frames.append(scored)
     scores = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=SCORE_COLUMNS)
@@ -498,11 +513,14 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scores = scores.copy()
+    defaults = quality_defaults(reason="no signals in the scores given")
     for col in SCORE_COLUMNS:
-        if col not in scores.columns:
+        if col in defaults and col not in scores.columns:
+            scores[col] = [list(defaults[col]) if col == "flags" else defaults[col] for _ in range(len(scores))]
+        elif col not in scores.columns:
             scores[col] = {"status": "ok", "reason": "", "checkpoint_id": ""}.get(
                 col, 0 if col in ("frames", "contact_frames") else float("nan"))
-    scores = scores[SCORE_COLUMNS]
+    scores = scores[SCORE_COLUMNS].astype(_INT_SIGNALS)
     methods = _methods_in(scores, methods)
     excluded = excluded if excluded is not None else (manifest_excluded(manifest) if manifest else
                                                       pd.DataFrame(columns=["scenario"]))
@@ -518,7 +536,7 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame,
 
     files: dict[str, Path] = {}
     files["pairs"] = out / "pairs.parquet"
-    write_parquet(scores, files["pairs"])
+    write_parquet(scores, files["pairs"], string_lists=("flags",))
     files["character_pairs"] = out / "character_pairs.parquet"
     write_parquet(char_pairs, files["character_pairs"])
     files["table_png"] = plot_table(tables["error"], out / "table.png")
@@ -559,12 +577,13 @@ def write_report(out: str | os.PathLike, scores: pd.DataFrame,
         "renders": [{"file": p.name, **meta} for _, p, meta in render_files],
         "notes": notes,
         **confidence_metrics(scores, methods),
+        "quality": quality_metrics(scores, methods),
     }
     files["metrics"] = out / "metrics.json"
     write_text(files["metrics"], json.dumps(metrics, indent=1, sort_keys=False, allow_nan=False) + "\n")
 
     md = report_markdown(metrics, tables, pair_counts, clip_counts, worst, scores, excluded, render_files,
-                         options, notes)
+                         options, notes, sections=quality_markdown(metrics["quality"], scores))
     files["report"] = out / "report.md"
     write_text(files["report"], md)
     return EvaluationReport(out=out, scores=scores, character_pairs=char_pairs, cells=cells, table=tables["error"],
