@@ -201,4 +201,4 @@ def quality_markdown(quality: Mapping, scores: pd.DataFrame) -> list[str]:
         first = scores.loc[scores["quality_reason"] != "", "quality_reason"].iloc[0]
         lines += ["", "Scored rows without signals (verdict `error`): "
                   + ", ".join(f"{m}: {n}" for m, n in missing.items()) + f"; first reason: {first}"]
-    return lines + [""]
+    return lines
