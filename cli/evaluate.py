@@ -62,7 +62,7 @@ def evaluate_command(checkpoint, splits, dataset, out, method, workers, limit_pa
       report.md, table.png            Table 1 layout + paper row, counts, end-effector error,
                                       foot sliding, worst clips, renders
       metrics.json                    the tables, machine-readable
-      pairs.parquet                   one row per (method, pair): error, status, reason
+      pairs.parquet                   one row per (method, pair): error, status, reason, and the quality signals, verdict and flags (no ground truth)
       character_pairs.parquet         one row per (method, scenario, kind, source, target)
     \b
     Example:
