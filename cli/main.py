@@ -31,8 +31,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "splits": ("cli.splits:splits_command",
                "Write the evaluation-split manifest of DATASET (an ingested dataset directory)."),
     "train": ("cli.train:train_command",
-              "Train PALUM on DATASET's training clips (the objective the config weights: the paper's "
-              "L_rec + 20 L_cyc + 7 L_root by default, or the paired terms of docs/TRAINING.md)."),
+              "Train PALUM on DATASET's training clips with the shipped model's recipe (--objective paired, "
+              "the default) or the paper's L_rec + 20 L_cyc + 7 L_root (--objective paper)."),
     "retarget": ("cli.retarget:retarget_command",
                  "Retarget every selected clip of --motions onto every --to target; write RESULTS (--out)."),
     "export": ("cli.export:export_command",

@@ -27,6 +27,11 @@ def _parse_override(text: str):
               help="Split manifest from `palum-batch splits`; training uses its training clips only.")
 @click.option("--preset", type=click.Choice(["tiny", "small", "paper"]), default="small", show_default=True,
               help="Model/optimiser preset: small trains on 2 CPU cores, paper is for GPUs.")
+@click.option("--objective", type=click.Choice(["paired", "paper"]), default="paired", show_default=True,
+              help="paired: the shipped model's recipe (paired supervision against each training character's own "
+                   "take of the clip, root residual, decoder joint memory; docs/TRAINING.md), the one that trains "
+                   "on CPU. paper: the paper's unpaired L_rec + 20 L_cyc + 7 L_root, which collapses in CPU-length "
+                   "runs. --config and --set apply on top of either.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
               help="A TOML or JSON file of PalumConfig fields applied on top of the preset.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
@@ -56,15 +61,15 @@ def _parse_override(text: str):
 @click.option("--validation-pairs", type=click.IntRange(min=1), default=48, show_default=True,
               help="How many validation pairs to score (an evenly spread, fixed subset).")
 @shared("--quiet")
-def train_command(dataset, splits, preset, config_file, overrides, out, steps, encoder, allow_download, device,
+def train_command(dataset, splits, preset, objective, config_file, overrides, out, steps, encoder, allow_download, device,
                   resume, init_from, seed, checkpoint_every, log_every, threads, validate_every, validation_pairs, quiet):
-    """Train PALUM on DATASET's training clips (the objective the config weights: the paper's
-    L_rec + 20 L_cyc + 7 L_root by default, or the paired terms of docs/TRAINING.md).
+    """Train PALUM on DATASET's training clips with the shipped model's recipe (--objective paired, the default) or the paper's L_rec + 20 L_cyc + 7 L_root (--objective paper).
 
-    
-    The shipped model's recipe (docs/TRAINING.md, models/palum-small/README.md):
-      palum-batch train DATA --splits S.json --preset small \\
-          --config models/palum-small/train-config.toml --out runs/cpu --threads 1
+    \b
+    The shipped model's base run is the default (docs/TRAINING.md, models/palum-small/README.md):
+      palum-batch train DATA --splits S.json --out runs/cpu --threads 1
+    The paper's unpaired objective, one option away:
+      palum-batch train DATA --splits S.json --objective paper --out runs/paper-objective
 
     Writes OUT/checkpoint.pt (config, encoder id, dataset and split hashes, step,
     optimiser state), OUT/best.pt (the weights that scored best on the manifest's
@@ -90,7 +95,7 @@ def train_command(dataset, splits, preset, config_file, overrides, out, steps, e
             raise click.ClickException(f"{config_file}: not a valid config file: {error}") from None
     values.update(dict(_parse_override(o) for o in overrides))
     try:
-        config = PalumConfig.preset(preset, **values)
+        config = PalumConfig.recipe(preset, objective, **values)
     except (TypeError, ValueError) as error:
         raise click.ClickException(f"config: {error}") from None
     options = TrainOptions(dataset=dataset, splits=splits, out=out, steps=steps, encoder=encoder,

@@ -444,3 +444,29 @@ def test_init_from_starts_from_the_weights_with_a_new_optimiser(data, straight, 
     with pytest.raises(TrainingError, match="do not fit"):
         train(options(data, tmp_path / "wide", steps=1, init_from=str(source)),
               dataclasses.replace(CONFIG, d_model=CONFIG.d_model * 2))
+
+
+def test_the_default_objective_is_the_shipped_recipe_and_paper_is_one_option_away(data, tmp_path):
+    """Issue 21 item 12: `train` with no --config trains the paired recipe that works (the shipped
+    base run's train-config.toml, field for field); --objective paper is the paper's objective."""
+    import json
+    import tomllib
+
+    from palum.model.config import OBJECTIVES, PalumConfig
+
+    shipped = tomllib.loads((Path(__file__).resolve().parents[1] / "models" / "palum-small" / "train-config.toml")
+                            .read_text())
+    assert OBJECTIVES["paired"] == shipped
+    assert PalumConfig.recipe("small") == PalumConfig.preset("small", **shipped)
+    assert PalumConfig.recipe("small", "paper") == PalumConfig.preset("small")
+    runner = CliRunner()
+    for objective, expected in ((None, dict(lambda_paired=1.0, lambda_cyc=0.0, root_residual=True)),
+                                ("paper", dict(lambda_paired=0.0, lambda_cyc=20.0, root_residual=False))):
+        out = tmp_path / (objective or "default")
+        extra = ("--objective", objective) if objective else ()
+        result = runner.invoke(train_command, cli_args(data, out, "--steps", "2", *extra))
+        assert result.exit_code == 0, result.output
+        config = json.loads((out / "run.json").read_text())["config"]
+        assert {k: config[k] for k in expected} == expected, objective
+    shown = runner.invoke(train_command, ["--help"]).output
+    assert "--objective [paired|paper]" in shown and "collapses" in shown

@@ -13,6 +13,22 @@ ATTENTION_MODES = ("joint", "factorised")
 LR_SCHEDULES = ("constant", "cosine")
 
 
+#: Training objectives: PalumConfig fields applied on top of a preset (``palum-batch train
+#: --objective``). ``paired``, the default, is the shipped model's base recipe
+#: (models/palum-small/train-config.toml, docs/TRAINING.md): paired supervision only (positions,
+#: 6D rotations, frame-to-frame displacements against the target's own take of the clip; a
+#: character with no partner for a clip is its own, plain reconstruction), the root predicted as a
+#: residual of the source's path, the decoder attending to the source's joint tokens, batch 16,
+#: lr 1e-3 on a cosine schedule with 200 warm-up steps. ``paper`` is the paper's unpaired
+#: L_rec + 20 L_cyc + 7 L_root and nothing else (on CPU it collapses: README, Results).
+OBJECTIVES: dict[str, dict[str, Any]] = {
+    "paired": dict(batch_size=16, lambda_rec=0.0, lambda_cyc=0.0, lambda_root=0.0, lambda_paired=1.0,
+                   lambda_paired_rot=1.0, lambda_paired_vel=10.0, paired_self_prob=0.1, lr=1e-3,
+                   lr_schedule="cosine", warmup_steps=200, decoder_joint_memory=True, root_residual=True),
+    "paper": dict(),
+}
+
+
 @dataclass(frozen=True)
 class PalumConfig:
     # --- architecture -----------------------------------------------------------
@@ -177,6 +193,14 @@ class PalumConfig:
             raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
         cls._check_fields(overrides)
         return replace(cls(), **{**presets[name], **overrides})
+
+    @classmethod
+    def recipe(cls, preset: str, objective: str = "paired", **overrides: Any) -> "PalumConfig":
+        """:meth:`preset` with the :data:`OBJECTIVES` entry ``objective`` on top, then ``overrides``
+        (what ``palum-batch train`` builds: --preset, --objective, then --config and --set)."""
+        if objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {objective!r}; choose one of {sorted(OBJECTIVES)}")
+        return cls.preset(preset, **{**OBJECTIVES[objective], **overrides})
 
     @classmethod
     def _check_fields(cls, values: dict[str, Any]) -> None:

@@ -191,23 +191,47 @@ def _bones(m: Motion) -> np.ndarray:
     return _unit(np.stack(dirs, axis=1))
 
 
-def _hinges(m: Motion, bones: np.ndarray):
-    """(bend degrees (F, 4), bend normals (F, 4, 3) unit, left (F, 3) unit) of knees and elbows."""
+def _hinges(bones: np.ndarray):
+    """(bend degrees (F, 4), bend normals (F, 4, 3) unit) of knees and elbows."""
     upper, lower = bones[:, 1::2], bones[:, 2::2]
-    bend = _angle(upper, lower)
-    normal = _unit(np.cross(upper, lower))
-    return bend, normal, _left(m)
+    return _angle(upper, lower), _unit(np.cross(upper, lower))
 
 
-def _limbs_in_trunk(m: Motion, bones: np.ndarray) -> np.ndarray:
-    """(F, 9, 3) bones with each limb's in the frame of the trunk it hangs from: legs in the hips'
-    (left from thigh to thigh), arms in the chest's (left from shoulder to shoulder); the trunk
-    bone as it is."""
-    out = bones.copy()
+@dataclass
+class _Trunk:
+    """One motion's per-frame trunk frames, (F, 3, 3) rows (left, up, forward): ``hips`` (left from
+    the right thigh to the left one) and ``chest`` (left from shoulder to shoulder), both with up
+    from the pelvis to the spine top; ``left`` (F, 3) the hips' left as measured."""
+
+    hips: np.ndarray
+    chest: np.ndarray
+    left: np.ndarray
+
+
+def _trunk(m: Motion) -> _Trunk:
     p, parts = m.positions, m.parts
-    shoulders = _unit(p[:, parts.shoulders[0]] - p[:, parts.shoulders[1]])
-    out[:, 1:5] = _in_body(m, bones[:, 1:5], _left(m))
-    out[:, 5:9] = _in_body(m, bones[:, 5:9], shoulders)
+    up = _unit(p[:, parts.chest] - p[:, parts.pelvis])
+    left = _left(m)
+
+    def frame(side: np.ndarray) -> np.ndarray:
+        side = _unit(side - np.sum(side * up, axis=-1, keepdims=True) * up)
+        return np.stack([side, up, np.cross(side, up)], axis=1)
+
+    return _Trunk(hips=frame(left), chest=frame(_unit(p[:, parts.shoulders[0]] - p[:, parts.shoulders[1]])),
+                  left=left)
+
+
+def _in_frame(frame: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """(F, K, 3) world vectors in per-frame ``frame`` (F, 3, 3) rows."""
+    return np.matmul(vectors, np.swapaxes(frame, 1, 2))
+
+
+def _limbs_in_trunk(trunk: _Trunk, bones: np.ndarray) -> np.ndarray:
+    """(F, 9, 3) bones with each limb's in the frame of the trunk it hangs from: legs in the hips',
+    arms in the chest's; the trunk bone as it is."""
+    out = bones.copy()
+    out[:, 1:5] = _in_frame(trunk.hips, bones[:, 1:5])
+    out[:, 5:9] = _in_frame(trunk.chest, bones[:, 5:9])
     return out
 
 
@@ -290,8 +314,9 @@ def clip_signals(source: Motion, output: Motion, rule: ContactRule = ContactRule
         out["upright_deviation"] = float(np.nanmean(angles[:, 0]))
         out["pose_deviation"] = float(np.nanmean(angles))
         out["limb_deviation"] = float(np.nanmax(np.nanmean(angles[:, 1:].reshape(frames, 4, 2), axis=(0, 2))))
-    out["limb_sync"] = _limb_sync(_limbs_in_trunk(src, bones_s), _limbs_in_trunk(dst, bones_o))
-    out["hinge_violations"], out["source_hinge_violations"] = _hinge_violations(src, dst, bones_s, bones_o)
+    trunk_s, trunk_o = _trunk(src), _trunk(dst)
+    out["limb_sync"] = _limb_sync(_limbs_in_trunk(trunk_s, bones_s), _limbs_in_trunk(trunk_o, bones_o))
+    out["hinge_violations"], out["source_hinge_violations"] = _hinge_violations(trunk_s, trunk_o, bones_s, bones_o)
 
     # ---- jitter
     acc_s, acc_o = _rms_acceleration(src), _rms_acceleration(dst)
@@ -321,9 +346,11 @@ def _limb_sync(bones_s: np.ndarray, bones_o: np.ndarray) -> float:
     return lowest
 
 
-def _hinge_violations(src: Motion, dst: Motion, bones_s: np.ndarray, bones_o: np.ndarray) -> tuple[float, float]:
-    bend_s, normal_s, left_s = _hinges(src, bones_s)
-    bend_o, normal_o, left_o = _hinges(dst, bones_o)
+def _hinge_violations(trunk_s: _Trunk, trunk_o: _Trunk, bones_s: np.ndarray,
+                      bones_o: np.ndarray) -> tuple[float, float]:
+    bend_s, normal_s = _hinges(bones_s)
+    bend_o, normal_o = _hinges(bones_o)
+    left_s, left_o = trunk_s.left, trunk_o.left
     with np.errstate(invalid="ignore"):
         over_s = bend_s > HINGE_RANGE_DEGREES
         over_o = bend_o > HINGE_RANGE_DEGREES
@@ -334,18 +361,7 @@ def _hinge_violations(src: Motion, dst: Motion, bones_s: np.ndarray, bones_o: np
                              & (bend_s[:, :2] > _KNEE_REVERSED_DEGREES)))
         # elbows (limbs 2, 3): against the source's bend, in each body's own left-up-forward frame
         elbow_reversed = ((bend_o[:, 2:] > _BENT_DEGREES) & (bend_s[:, 2:] > _BENT_DEGREES)
-                          & (np.sum(_in_body(src, normal_s[:, 2:], left_s) * _in_body(dst, normal_o[:, 2:], left_o),
+                          & (np.sum(_in_frame(trunk_s.hips, normal_s[:, 2:]) * _in_frame(trunk_o.hips, normal_o[:, 2:]),
                                     axis=-1) < 0))
     output = over_o.any(axis=1) | knee_reversed.any(axis=1) | elbow_reversed.any(axis=1)
     return float(output.mean()), float(over_s.any(axis=1).mean())
-
-
-def _in_body(m: Motion, vectors: np.ndarray, left: np.ndarray) -> np.ndarray:
-    """(F, K, 3) world vectors in the body's own (left, up, forward) frame of each frame."""
-    p = m.positions
-    up = _unit(p[:, m.parts.chest] - p[:, m.parts.pelvis])
-    left = _unit(left - np.sum(left * up, axis=-1, keepdims=True) * up)
-    forward = np.cross(left, up)
-    frame = np.stack([left, up, forward], axis=1)  # (F, 3, 3) rows
-    return np.einsum("fij,fkj->fki", frame, vectors)
-
