@@ -5,7 +5,8 @@ with the mixamo policy, retargeted with copy and with the shipped checkpoint (on
 both target characters: the sha256 of every result array (root path, local rotations, positions, as
 float32, rows in (source, clip, target) order) is the one recorded here. The digests were recorded
 with the tree before the stage folders (commit a2c385e) and are unchanged by them. A change that
-moves a number on purpose records new digests and says why in its commit.
+moves a number on purpose records new digests and says why in its commit. Recorded since: copy's
+root path scaled by the rigs' heights above their floor (issue 21 item 11), a new copy digest.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pipeline.store.ingest import ingest
 from pipeline.store.results import read_results
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "palum-small" / "checkpoint.pt"
-DIGESTS = {"copy": "5ec6a3c45f0fefe7f7011902e977e47324d49c6bf37ae6f79f2d5d9bc0af7c70",
+DIGESTS = {"copy": "adfd5b0c72c757a6263c1da2f1defd2fc7fa42a8ce7e5a83110a833e6d74faea",
            "palum": "cae5f6b6889fd2a641380a6f1c6d92c4183652e9477bc09c7681181eff461466"}
 
 
@@ -56,4 +57,4 @@ def test_a_fixed_retarget_gives_the_recorded_bytes(dataset, method):
     for row in rows:
         for column in ("root_position", "rotation_6d", "positions"):
             digest.update(np.ascontiguousarray(np.asarray(row[column], dtype=np.float32)).tobytes())
-    assert digest.hexdigest() == DIGESTS[method]
+    assert digest.hexdigest() == DIGESTS[method], digest.hexdigest()

@@ -258,3 +258,20 @@ def test_quality_summary_and_counts():
     assert by_target["U"] == {"ok": 0, "review": 0, "bad": 2, "error": 1, "unscored": 0}
     by_flag = counts_by(rows, "flag")
     assert list(by_flag) == ["limb", "pose", "upright"] and by_flag["upright"]["bad"] == 2
+
+
+def test_the_review_of_a_qa_folder_shows_every_output_upright(good):
+    """review_rows reads a qa folder: each figure turned into the display world (Y up), the Z-up and
+    the no-pose outputs too (the latter's world read from its own frames)."""
+    from pipeline.quality.review_rows import review_rows
+
+    _, out, _ = good
+    rows, signals = review_rows(out)
+    assert len(rows) == 7 and {name for name, _ in signals} == set(SIGNALS)
+    for row in rows:
+        source, output = row.load()
+        for figure in (source, output):
+            pose = figure.positions[0]  # a standing walk: tall along Y, narrow across X and Z
+            tall = np.ptp(pose[:, 1])
+            assert tall > 0.6 * figure.height and tall > 1.5 * max(np.ptp(pose[:, 0]), np.ptp(pose[:, 2])), \
+                (row.fields["target"], figure.name)

@@ -76,7 +76,11 @@ Explicit rest frames (``source_rest`` / ``target_rest``, (J, 3, 3)), e.g. from
 :func:`pipeline.rig.repose.global_rest_rotations`, replace the estimate and make the transfer exact for
 any re-pose of any joint.
 
-Root: the root translation is scaled by the ratio of rest root heights (target / source), as before.
+Root: the root translation is scaled by the ratio of the root heights the caller gives (target /
+source). ``retarget --method copy`` and training's validation give the heights above each rig's
+floor (pipeline.rig.character.floor_root_height): on the 182 validation pairs that fits Mixamo's
+own retargeting better than the height above the lowest joint (mean error 0.000626 against
+0.000674, better on 71% of the pairs; benchmarks/root_height_check.py, issue 21 item 11).
 """
 
 from __future__ import annotations

@@ -418,15 +418,17 @@ def _copy_or_queue(task: RetargetTask, source: _Source, clip, target: _Target, r
     queued. ``clip`` and both rigs are in the canonical world; outputs go back to the target's."""
     from palum.retarget.baselines import copy_rotation_plan, copy_rotation_retarget
     from palum.retarget.infer import RetargetJob
+    from pipeline.rig.character import floor_root_height
 
     rig = target.rig
     if task.method == "copy":
         plan_key = (row_key[0], row_key[2])  # (source character, target)
         if plan_key not in pending.copy_plans:
             pending.copy_plans[plan_key] = copy_rotation_plan(source.rig.skeleton, rig.skeleton)
-        outputs[row_key] = _back_in_world(copy_rotation_retarget(
+        outputs[row_key] = _back_in_world(copy_rotation_retarget(  # the root path scaled by floor heights
             source.rig.skeleton, rig.skeleton, clip.root_position, clip.rotation_6d,
-            source.rig.root_height, rig.root_height, plan=pending.copy_plans[plan_key]), target)
+            floor_root_height(source.rig.skeleton, source.rig.root_height),
+            floor_root_height(rig.skeleton, rig.root_height), plan=pending.copy_plans[plan_key]), target)
         return
     source_pose, target_pose = _model_rigs(source, rig, task, pending.t_posed_targets)
     pending.jobs.append(RetargetJob(source_pose.input, target_pose.input, clip.root_position,

@@ -105,12 +105,14 @@ class Validator:
         targets = [target_of(p) for p in self.pairs]
         if model is None:
             from palum.retarget.baselines import copy_rotation_retarget
+            from pipeline.rig.character import floor_root_height
 
             outputs = []
-            for p, (_, rig, root_height) in zip(self.pairs, targets):
+            for p, (_, rig, root_height) in zip(self.pairs, targets):  # the root path scaled by floor heights
                 source, clip = self.info[p.source], self.clips[(p.source, p.clip)]
                 outputs.append(copy_rotation_retarget(source.skeleton, rig, clip.root_position, clip.rotation_6d,
-                                                      source.root_height, root_height))
+                                                      floor_root_height(source.skeleton, source.root_height),
+                                                      floor_root_height(rig, root_height)))
         else:
             from palum.model.rest_pose import TPosed, t_posed
 

@@ -67,9 +67,22 @@ def _display(rig) -> tuple[np.ndarray, np.ndarray]:
                 ids[j], assigned[j] = g, True
     try:
         world = scoring_rig(rig).world
-    except Exception:  # no body frame (a rig without limbs, a no-pose rig with no bind): as it is
-        world = np.eye(3)
+    except Exception:  # no body frame from the rest (a no-pose rig read back with no bind): from the frames
+        world = None
     return world, ids
+
+
+def _world_of(rig, world: np.ndarray | None, positions: np.ndarray) -> np.ndarray:
+    """``world``, or where the rest gave none, the body frame the clip's own frames give
+    (pipeline.rig.world.frame_from_positions); the identity where neither can be read."""
+    if world is not None:
+        return world
+    from pipeline.rig.world import frame_from_positions
+
+    try:
+        return frame_from_positions(rig.skeleton, positions, what=rig.name).world
+    except Exception:
+        return np.eye(3)
 
 
 class _Loader:
@@ -96,8 +109,10 @@ class _Loader:
         frames, joints = int(row["frames"]), int(row["joints"])
         positions = np.asarray(self.part[1]["positions"][index], dtype=np.float64).reshape(frames, joints, 3)
         rig, world, ids = self._target(row["target"])
+        world = _world_of(rig, world, positions)
         output = ReviewFigure(row["target"], rig.skeleton.parents, positions @ world.T, float(rig.height), ids)
         s_rig, s_world, s_ids, s_positions = self._source_figure(row)
+        s_world = _world_of(s_rig, s_world, s_positions)
         source = ReviewFigure(row["source_character"], s_rig.skeleton.parents, s_positions @ s_world.T,
                               float(s_rig.height), s_ids)
         return source, output

@@ -56,6 +56,19 @@ def rest_root_height(skeleton: Skeleton) -> float:
     return root_rest_height(skeleton, None if np.array_equal(frame.up, [0.0, 1.0, 0.0]) else frame.up)
 
 
+def floor_root_height(skeleton: Skeleton, root_height: float, up_axis: int = 1) -> float:
+    """The rest height of the root above the rig's floor, the BVH origin plane: the root offset's
+    ``up_axis`` component, where the rest pose stands on that plane (its lowest joint at most 10%
+    of ``root_height`` above it, and not below it); else ``root_height`` (the height above the
+    lowest joint: a rig whose root sits at the origin, or floats). Mixamo's Goblin_m: 100.48
+    against 99.02 cm. ``skeleton`` in a world with ``up_axis`` up (the canonical one: Y)."""
+    above_floor = float(skeleton.offsets[0][up_axis])
+    lowest = above_floor - float(root_height)  # the lowest rest joint's height above the origin plane
+    if root_height > 0 and -1e-6 * root_height <= lowest <= 0.1 * root_height:
+        return above_floor
+    return float(root_height)
+
+
 def _skeleton_from_row(row: dict, prefix: str = "") -> Skeleton:
     """The kept (``prefix=""``) or original (``prefix="original_"``) Skeleton of a skeleton row."""
     names = row[f"{prefix}names" if prefix else "joint_names"]
