@@ -31,6 +31,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from pipeline.store.dataset import Dataset, DatasetError, open_dataset
+from pipeline.rig.groups import GROUP_COLOURS, joint_group_ids
 from pipeline.rig.joint_words import GROUP_NAMES
 from pipeline.store.results import is_results_folder, read_result_rows, read_targets, recorded_dataset
 from pipeline.rig.character import Rig
@@ -47,14 +48,6 @@ __all__ = ["GROUP_COLOURS", "Panel", "RenderError", "Address", "joint_group_ids"
            "project", "render_frames", "render_panels", "parse_address", "address_panels", "render_addresses",
            "render_examples"]
 
-GROUP_COLOURS = {
-    "torso": (90, 90, 90),
-    "left_leg": (31, 119, 180),
-    "right_leg": (214, 39, 40),
-    "left_arm": (44, 160, 44),
-    "right_arm": (255, 127, 14),
-    "head": (148, 103, 189),
-}
 
 
 # Palette indices.
@@ -91,19 +84,6 @@ class Panel:
                               f"joint_groups {self.joint_groups.shape}")
         if self.positions.shape[0] == 0:
             raise RenderError(f"panel {self.title!r}: no frames")
-
-
-def joint_group_ids(groups: Sequence[Sequence[int]], num_joints: int) -> np.ndarray:
-    """(J,) group id per joint from six member lists; a shared joint (root, spine top) gets the
-    lowest group id, i.e. the torso."""
-    ids = np.zeros(num_joints, dtype=np.int64)
-    assigned = np.zeros(num_joints, dtype=bool)
-    for g, members in enumerate(groups):
-        for j in members:
-            if 0 <= j < num_joints and not assigned[j]:
-                ids[j] = g
-                assigned[j] = True
-    return ids
 
 
 def character_panel(title: str, positions: np.ndarray, rig: Rig) -> Panel:

@@ -51,21 +51,13 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from pipeline.quality.review_rows import ReviewFigure, ReviewRow
+from pipeline.rig.groups import GROUP_COLOURS
 from pipeline.rig.joint_words import GROUP_NAMES
 from pipeline.store.atomic import atomic_write_text
 
 __all__ = ["GROUP_COLOURS", "MAX_FPS", "PAGE_ROWS", "QUANT_TOLERANCE", "TABLE_FIELDS", "decode_positions",
            "encode_positions", "figure_groups", "write_review"]
 
-#: Body-part colours, in GROUP_NAMES order (the same as palum.evaluate.render.GROUP_COLOURS).
-GROUP_COLOURS = {
-    "torso": (90, 90, 90),
-    "left_leg": (31, 119, 180),
-    "right_leg": (214, 39, 40),
-    "left_arm": (44, 160, 44),
-    "right_arm": (255, 127, 14),
-    "head": (148, 103, 189),
-}
 #: Stored frames per second at most: faster clips keep every ``ceil(fps / MAX_FPS)``-th frame.
 MAX_FPS = 30.0
 #: Rows the table draws at a time.

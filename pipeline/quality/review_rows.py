@@ -58,13 +58,9 @@ def _display(rig) -> tuple[np.ndarray, np.ndarray]:
     """(world rotation into the display world (3, 3), group id per kept joint) of a rig; the
     identity where its body frame cannot be read."""
     from pipeline.quality.score import scoring_rig
+    from pipeline.rig.groups import joint_group_ids
 
-    ids = np.zeros(rig.skeleton.num_joints, dtype=np.int64)
-    assigned = np.zeros(rig.skeleton.num_joints, dtype=bool)
-    for g, members in enumerate(rig.groups):
-        for j in members:
-            if 0 <= j < len(ids) and not assigned[j]:
-                ids[j], assigned[j] = g, True
+    ids = joint_group_ids(rig.groups, rig.skeleton.num_joints)
     try:
         world = scoring_rig(rig).world
     except Exception:  # no body frame from the rest (a no-pose rig read back with no bind): from the frames

@@ -254,3 +254,28 @@ def group_sort_key(skeleton: Skeleton) -> np.ndarray:
         in_groups = [GROUP_NAMES[i] for i, m in enumerate(members) if j in m and i > 0]
         rank[j] = order[in_groups[0]] if len(in_groups) == 1 and j not in members[0] else 0
     return rank
+
+
+#: Body-part colours (RGB), one per group of GROUP_NAMES: what `render`'s GIFs and the review page
+#: draw each group's bones in.
+GROUP_COLOURS = {
+    "torso": (90, 90, 90),
+    "left_leg": (31, 119, 180),
+    "right_leg": (214, 39, 40),
+    "left_arm": (44, 160, 44),
+    "right_arm": (255, 127, 14),
+    "head": (148, 103, 189),
+}
+
+
+def joint_group_ids(groups, num_joints: int):
+    """(J,) int64 group id per joint (index into GROUP_NAMES) from six member lists; a shared joint
+    (root, spine top) gets the lowest group id, i.e. the torso."""
+    ids = np.zeros(num_joints, dtype=np.int64)
+    assigned = np.zeros(num_joints, dtype=bool)
+    for g, members in enumerate(groups):
+        for j in members:
+            if 0 <= j < num_joints and not assigned[j]:
+                ids[j] = g
+                assigned[j] = True
+    return ids
