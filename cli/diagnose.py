@@ -44,12 +44,12 @@ def diagnose_command(dataset, checkpoint, character, count, as_json):
     if as_json:
         click.echo(json.dumps(stats, indent=1, sort_keys=True))
         return
-    ratio = stats["h_across_clips"] / max(stats["h_across_frames"], 1e-12)
+    ratio = stats["h_ratio"]
     click.echo(f"{checkpoint} on {stats['clips']} clips of {character}:")
     click.echo(f"  H std across clips   {stats['h_across_clips']:.4f}")
     click.echo(f"  H std across frames  {stats['h_across_frames']:.4f}   (ratio {ratio:.2f})")
     click.echo(f"  output / input rotation std across clips  {stats['output_std_across_clips']:.4f} / "
                f"{stats['input_std_across_clips']:.4f}")
     click.echo(f"  output change when H is shuffled between clips  {stats['output_change_when_shuffled']:.4f}")
-    verdict = "collapsed: H carries the frame index, not the motion" if ratio < 0.5 else "not collapsed"
+    verdict = "collapsed: H carries the frame index, not the motion" if stats["collapsed"] else "not collapsed"
     click.echo(f"  -> {verdict}")

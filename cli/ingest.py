@@ -143,34 +143,6 @@ def rejected_line(summary) -> str:
     return f"{files} rejected: {summary.rejects_written} by this run, {summary.rejects_earlier} by an earlier run"
 
 
-def dataset_summary(path: str) -> dict:
-    """The machine summary `inspect --json` prints."""
-    from pipeline.store.dataset import open_dataset
-    from pipeline.rig.joint_words import GROUP_NAMES
-
-    ds = open_dataset(path)
-    table = ds.clip_table()
-    counts = table.groupby("character").size().to_dict() if len(table) else {}
-    characters = {}
-    for name in ds.characters:
-        info = ds.character(name)
-        characters[name] = {
-            "clips": int(counts.get(name, 0)),
-            "joints": list(info.skeleton.names),
-            "joint_count": info.skeleton.num_joints,
-            "original_joint_count": info.original.num_joints,
-            "height": info.height,
-            "root_height": info.root_height,
-            "variant": info.variant,
-            "groups": {g: [info.skeleton.names[j] for j in idx] for g, idx in zip(GROUP_NAMES, info.groups)},
-            "frames": int(table.loc[table.character == name, "frames"].sum()) if len(table) else 0,
-        }
-    rejects = [{"path": r.path, "reason": r.reason} for r in ds.rejects().itertuples()]
-    manifest = {k: v for k, v in ds.manifest.items() if k != "inputs"}
-    return {"dataset": str(ds.root), "clips": int(len(table)), "characters": characters, "rejects": rejects,
-            "manifest": manifest}
-
-
 def _inspect_results(path, as_json: bool) -> None:
     """`inspect RESULTS`: verdict counts per target and per flag, and the worst rows."""
     from pipeline.quality.summary import results_quality
@@ -210,6 +182,8 @@ def inspect_command(dataset, as_json):
         _inspect_results(dataset, as_json)
         return
     try:
+        from pipeline.store.dataset import dataset_summary
+
         summary = dataset_summary(dataset)
     except DatasetError as error:
         raise click.ClickException(str(error)) from None

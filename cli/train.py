@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import tomllib
 
 import click
 
@@ -80,19 +79,16 @@ def train_command(dataset, splits, preset, objective, config_file, overrides, ou
     \b
       torchrun --nproc-per-node 8 -m cli.main train DATA --splits S.json --preset paper --out runs/paper
     """
-    from palum.model.config import PalumConfig
+    from palum.model.config import PalumConfig, read_config_file
     from palum.train.loop import TrainingError, TrainOptions, train
     from pipeline.store.dataset import DatasetError
     from pipeline.names import NameEmbeddingError
     from pipeline.splits import SplitError
 
-    values: dict = {}
-    if config_file:
-        text = open(config_file, "rb").read()
-        try:
-            values = tomllib.loads(text.decode()) if config_file.endswith(".toml") else json.loads(text)
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise click.ClickException(f"{config_file}: not a valid config file: {error}") from None
+    try:
+        values = read_config_file(config_file) if config_file else {}
+    except ValueError as error:
+        raise click.ClickException(str(error)) from None
     values.update(dict(_parse_override(o) for o in overrides))
     try:
         config = PalumConfig.recipe(preset, objective, **values)

@@ -182,7 +182,8 @@ def test_every_option_of_every_command_has_help():
 
 def test_help_texts_a_new_user_copies_from():
     train = CliRunner().invoke(cli, ["train", "--help"]).output
-    assert "--preset small \\\n        --config models/palum-small/train-config.toml" in train  # two lines, as written
+    assert "palum-batch train DATA --splits S.json --out runs/cpu --threads 1" in train  # the default recipe
+    assert "--objective paper --out runs/paper-objective" in train
     main = CliRunner().invoke(cli, ["--help"]).output
     assert "palum-batch ingest LIBRARY --out data/mixamo --policy mixamo --split san" in main
 

@@ -219,3 +219,23 @@ class PalumConfig:
     def from_dict(cls, values: dict[str, Any]) -> "PalumConfig":
         cls._check_fields(values)
         return cls(**values)
+
+
+def read_config_file(path) -> dict[str, Any]:
+    """The PalumConfig fields of a TOML (``.toml``) or JSON file (what ``palum-batch train --config``
+    applies). Raises ValueError naming the file when it cannot be read or parsed, or holds no table."""
+    import json
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+        values = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read the config file: {error.strerror or error}") from None
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not a valid config file: {error}") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"{path}: not a valid config file: expected a table of fields, got {type(values).__name__}")
+    return values

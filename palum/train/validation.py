@@ -235,12 +235,20 @@ def representation_spread(model: PalumModel, root_pos: torch.Tensor, rot6d: torc
     }
 
 
+#: H's spread across clips over its spread across frames below which an encoder is collapsed (it
+#: carries the frame index, not the motion: docs/TRAINING.md; the collapsed first model 0.1-0.2,
+#: healthy ones about 1).
+COLLAPSE_RATIO = 0.5
+
+
 def collapse_check(model: PalumModel, dataset_dir: str | Path, bank: CharacterBank, character: str,
                    clips: Sequence[str] | None = None, count: int = 16, window: int | None = None,
                    starts: Sequence[int] | None = None) -> dict[str, float]:
     """:func:`representation_spread` on ``window`` frames of ``count`` different clips of ``character``
     (its clips in name order when ``clips`` is None), from frame 0 or from ``starts[i]`` for the
-    i-th clip read. ``bank`` must hold the character."""
+    i-th clip read, with ``clips`` (how many were read), ``h_ratio`` (across clips over across
+    frames) and the verdict ``collapsed`` (``h_ratio`` < :data:`COLLAPSE_RATIO`). ``bank`` must hold
+    the character."""
     from palum.train.data import pad_frames, relative_root
     from palum.model.skeleton_batch import SkeletonBatch
 
@@ -260,4 +268,5 @@ def collapse_check(model: PalumModel, dataset_dir: str | Path, bank: CharacterBa
         raise ValueError(f"{dataset_dir}: character {character!r} needs at least 2 clips for the collapse check")
     skeleton = SkeletonBatch.from_skeletons([bank.inputs[character]] * len(used))
     stats = representation_spread(model, torch.from_numpy(np.stack(roots)), torch.from_numpy(np.stack(rots)), skeleton)
-    return {**stats, "clips": len(used)}
+    ratio = stats["h_across_clips"] / max(stats["h_across_frames"], 1e-12)
+    return {**stats, "clips": len(used), "h_ratio": ratio, "collapsed": bool(ratio < COLLAPSE_RATIO)}

@@ -202,3 +202,32 @@ class Dataset:
 
 def open_dataset(path: str | Path) -> Dataset:
     return Dataset(path)
+
+
+def dataset_summary(path: str) -> dict:
+    """A dataset as plain data (what `palum-batch inspect DATASET --json` prints): clips, each
+    character's joints, heights, groups and frames, the rejects with their reasons, the manifest
+    (without its input list). Raises :class:`DatasetError` for a folder that is no dataset."""
+    from pipeline.rig.joint_words import GROUP_NAMES
+
+    ds = open_dataset(path)
+    table = ds.clip_table()
+    counts = table.groupby("character").size().to_dict() if len(table) else {}
+    characters = {}
+    for name in ds.characters:
+        info = ds.character(name)
+        characters[name] = {
+            "clips": int(counts.get(name, 0)),
+            "joints": list(info.skeleton.names),
+            "joint_count": info.skeleton.num_joints,
+            "original_joint_count": info.original.num_joints,
+            "height": info.height,
+            "root_height": info.root_height,
+            "variant": info.variant,
+            "groups": {g: [info.skeleton.names[j] for j in idx] for g, idx in zip(GROUP_NAMES, info.groups)},
+            "frames": int(table.loc[table.character == name, "frames"].sum()) if len(table) else 0,
+        }
+    rejects = [{"path": r.path, "reason": r.reason} for r in ds.rejects().itertuples()]
+    manifest = {k: v for k, v in ds.manifest.items() if k != "inputs"}
+    return {"dataset": str(ds.root), "clips": int(len(table)), "characters": characters, "rejects": rejects,
+            "manifest": manifest}
