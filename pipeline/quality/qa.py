@@ -28,8 +28,8 @@ where the BVH reader gives one); the run goes on.
 **The QA folder** (:func:`run_qa`), a results folder (pipeline.store.results) readable by
 ``read_results`` / ``read_result_rows``::
 
-    QA/parts/part-NNNNNN.parquet   rows of QA_SCHEMA (RESULT_SCHEMA, then source_path, output_path,
-                                   note, every signal of SIGNALS, verdict, flags), method "qa";
+    QA/parts/part-NNNNNN.parquet   rows of QA_SCHEMA (RESULT_SCHEMA, whose quality columns hold every
+                                   signal, verdict and flags, then source_path, output_path, note), method "qa";
                                    the arrays are the output's as read (its own frames, fps and world)
     QA/targets.parquet             the output rigs, SKELETON_SCHEMA, one per target name (the first file's)
     QA/sources.parquet             the source rigs, one per source character (the first file's)
@@ -55,7 +55,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.quality.score import scoring_rig
-from pipeline.quality.signals import SIGNALS, clip_signals, nan_signals
+from pipeline.quality.signals import clip_signals, nan_signals
 from pipeline.quality.summary import quality_summary, verdict_of
 from pipeline.quality.verdict import Thresholds, load_thresholds, verdict
 from pipeline.rig.rotations import matrix_to_rotation_6d
@@ -63,7 +63,7 @@ from pipeline.rig.skeleton import forward_kinematics
 from pipeline.store.results import (ARRAY_COLUMNS, MANIFEST_FILE, PARTS_DIR, PART_GLOB, RESULT_SCHEMA, RESULTS_FORMAT,
                                     TARGETS_FILE, part_file_name, read_manifest, rows_to_table, write_manifest,
                                     write_targets)
-from pipeline.store.shards import SKELETON_SCHEMA, STRING_LIST, atomic_write_table
+from pipeline.store.shards import SKELETON_SCHEMA, atomic_write_table
 
 __all__ = ["QA_METHOD", "SOURCES_FILE", "QA_COLUMNS", "QA_SCHEMA", "QaError", "Pair", "bvh_files", "pair_outputs",
            "common_timeline", "score_pair", "error_row", "qa_table", "run_qa"]

@@ -115,7 +115,6 @@ class _Loader:
 
     def _source_figure(self, row: dict):
         from pipeline.rig.skeleton import forward_kinematics
-        from pipeline.rig.rotations import rotation_6d_to_matrix
 
         if self.dataset is not None:
             key = ("source", row["source_character"])
