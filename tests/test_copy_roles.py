@@ -280,3 +280,25 @@ def test_one_retarget_run_mixing_conventions(tmp_path):
         base = by_target[(s, c, "Mini")]
         for other in ("MiniUE5", "MiniRigify"):
             assert np.abs(by_target[(s, c, other)] - base).max() <= 1e-4 * scale, (s, c, other)
+
+
+def test_copy_scales_the_root_by_the_height_above_the_floor():
+    """Issue 21 item 11: the root height copy scales the root path by is the rest root's height
+    above the BVH origin plane where the rest stands on it, else the height above the lowest joint."""
+    from pipeline.rig.character import floor_root_height, rest_root_height
+    from pipeline.rig.skeleton import Skeleton
+
+    standing = humanoid_skeleton(fingers=False, accessories=False)
+    lowest = rest_root_height(standing)
+    lifted = Skeleton(standing.names, standing.parents, standing.offsets.copy(), standing.channels,
+                      end_sites=standing.end_sites)
+    lifted.offsets[0, 1] = lowest + 1.5  # the feet 1.5 units above the floor (Goblin_m: 100.48 vs 99.02)
+    assert floor_root_height(lifted, lowest) == pytest.approx(lowest + 1.5)
+    at_origin = Skeleton(standing.names, standing.parents, standing.offsets.copy(), standing.channels,
+                         end_sites=standing.end_sites)
+    at_origin.offsets[0] = 0.0  # the root at the origin: the floor is not the origin plane
+    assert floor_root_height(at_origin, lowest) == lowest
+    floating = Skeleton(standing.names, standing.parents, standing.offsets.copy(), standing.channels,
+                        end_sites=standing.end_sites)
+    floating.offsets[0, 1] = 2.0 * lowest  # feet far above the plane: not standing on it
+    assert floor_root_height(floating, lowest) == lowest
