@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.shared_options import counted
+
 
 @click.command("export")
 @click.argument("results", type=click.Path(file_okay=False))
@@ -40,7 +42,7 @@ def export_command(results, fmt, out, one_file):
 
 def echo_written(out, written: list, results, fmt: str, skipped: list[dict]) -> None:
     """The lines an export ends with: how many files, then the error rows it skipped (20 at most)."""
-    click.echo(f"{out}: {len(written)} {fmt.upper()} files written from {results}"
+    click.echo(f"{out}: {counted(len(written), fmt.upper() + ' file')} written from {results}"
                + (f", {len(skipped)} error rows skipped" if skipped else ""))
     for row in skipped[:20]:
         click.echo(f"  skipped: {row['source_character']}/{row['clip']} -> {row['target']}: {row['reason']}", err=True)

@@ -193,7 +193,7 @@ def inspect_command(dataset, as_json):
     manifest = summary["manifest"]
     options = manifest.get("options", {})
     click.echo(f"{summary['dataset']}: {summary['clips']} clips, {len(summary['characters'])} characters, "
-               f"{len(summary['rejects'])} rejects")
+               f"{counted(len(summary['rejects']), 'reject')}")
     click.echo(f"policy {options.get('policy', {}).get('name')}, fps {options.get('fps')}, "
                f"split {options.get('split')}, dataset id {manifest.get('dataset_id')}"
                + ("" if manifest.get("complete", True) else "  (INCOMPLETE: re-run ingest to finish)"))

@@ -4,6 +4,7 @@ ground truth (pipeline.quality.qa)."""
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 
@@ -91,7 +92,7 @@ def qa_command(sources, outputs, out, thresholds, fail_on, quiet):
         for path in unpaired[:_SHOWN]:
             click.echo(f"  {path}", err=True)
         if len(unpaired) > _SHOWN:
-            click.echo(f"  ... and {len(unpaired) - _SHOWN} more (QA/manifest.json lists them all)", err=True)
+            click.echo(f"  ... and {len(unpaired) - _SHOWN} more ({Path(out) / 'manifest.json'} lists them all)", err=True)
     errors = [r for r in rows if r["status"] == "error"]
     for row in errors[:_SHOWN]:
         click.echo(f"  error: {row['error']}", err=True)

@@ -7,7 +7,7 @@ import sys
 import click
 
 from cli.palum_options import palum_output_options
-from cli.shared_options import shared
+from cli.shared_options import counted, shared
 
 EXIT_ERROR_ROWS = 3  # the run finished, some clips became error rows
 
@@ -29,8 +29,9 @@ def _split_names(values) -> list[str] | None:
               help="Leave out clips whose name matches GLOB (repeatable), e.g. std_bvh: the Mixamo skeleton "
                    "file's clip that Aj, BigVegas and Mousey_m hold beside their clips.")
 @click.option("--to", "targets", multiple=True, required=True, metavar="TARGET",
-              help="Target: a character of --motions, a BVH file (its hierarchy; one T-pose frame is enough) "
-                   "or a folder of BVH files (one target per file). Repeatable.")
+              help="Target: a character of --motions, a BVH file (its hierarchy; one T-pose frame is enough), an "
+                   ".fbx, .glb or .gltf file (with the blender extra: its rest / bind pose) or a folder of such files "
+                   "(one target per file). Repeatable.")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Results directory.")
 @click.option("--method", type=click.Choice(["palum", "copy"]), default="palum", show_default=True,
               help="'copy' runs the copy-rotation baseline through the same machinery.")
@@ -124,8 +125,9 @@ def retarget_command(checkpoint, motions, characters, clips_glob, exclude_clips,
         click.echo(f"embedded {summary['names_embedded']} joint names of {motions} that were not embedded yet, "
                    "with the checkpoint's name encoder, into its name cache (as `palum-batch embed-names` would)",
                    err=True)
-    click.echo(f"{summary['results']}: {summary['rows']} rows ({summary['ok']} ok, {summary['errors']} errors) "
-               f"for {summary['clips']} clips x {len(summary['targets'])} targets, method {summary['method']}; "
+    click.echo(f"{summary['results']}: {counted(summary['rows'], 'row')} ({summary['ok']} retargeted, "
+               f"{counted(summary['errors'], 'error')}) for {counted(summary['clips'], 'clip')} x "
+               f"{counted(len(summary['targets']), 'target')}, method {summary['method']}; "
                f"{summary['parts_written']} parts written, {summary['parts_skipped']} already there "
                f"({summary['seconds']:.1f}s, {summary['clips_per_s']:.2f} clips/s)")
     if summary.get("quality_summary"):

@@ -54,7 +54,7 @@ def test_without_bpy_ingest_says_how_to_install(tmp_path, monkeypatch):
     (tmp_path / "Char" / "Walk.fbx").write_bytes(b"Kaydara FBX Binary  \x00")
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bpy" else real(name, *a))
-    with pytest.raises(IngestError, match=r'pip install -e "\.\[blender\]"'):
+    with pytest.raises(IngestError, match=r'pip install -e "\.\[test,blender\]"'):
         ingest([tmp_path], tmp_path / "ds", load_policy("mixamo"))
     assert not (tmp_path / "ds").exists()
 
@@ -62,7 +62,7 @@ def test_without_bpy_ingest_says_how_to_install(tmp_path, monkeypatch):
 def test_require_bpy_message(monkeypatch):
     from pipeline.scene import read as blender_io
     monkeypatch.setitem(sys.modules, "bpy", None)  # import bpy raises ImportError
-    with pytest.raises(blender_io.BlenderMissing, match=r"\[blender\]"):
+    with pytest.raises(blender_io.BlenderMissing, match=r"\[test,blender\]"):
         blender_io.require_bpy()
     assert "bpy 5.0.1" in INSTALL_HINT
 

@@ -319,7 +319,7 @@ def test_retarget_on_a_full_disk_says_so_and_a_rerun_completes(small, tmp_path, 
     assert f"Error: {out.resolve()}/parts/part-" in result.output and "No space left on device" in result.output
     monkeypatch.setattr(pipeline.store.shards.pq, "write_table", real)
     again = CliRunner().invoke(cli, args)
-    assert again.exit_code == 0 and "6 rows (6 ok, 0 errors)" in again.output, again.output
+    assert again.exit_code == 0 and "6 rows (6 retargeted, 0 errors)" in again.output, again.output
 
 
 def test_out_under_a_regular_file_is_an_error_message(small, tmp_path):
@@ -405,7 +405,7 @@ def test_retarget_with_a_builtin_encoder_embeds_missing_names_on_the_way(small, 
                                       str(tmp_path / "results"), "--quiet"])
     assert result.exit_code == 0, result.output
     assert "embedded 44 joint names of" in result.output and "not embedded yet" in result.output
-    assert "3 rows (3 ok, 0 errors)" in result.output
+    assert "3 rows (3 retargeted, 0 errors)" in result.output
     names = open_dataset(dataset).character("Stretch").skeleton.names
     assert not NameEmbeddingCache(cache_path(dataset)).missing("builtin:v1", names)
     again = CliRunner().invoke(cli, ["retarget", "--checkpoint", str(small["checkpoint"]), "--motions",

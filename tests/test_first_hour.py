@@ -214,6 +214,6 @@ def test_retarget_exclude_clips_leaves_them_out_of_results_and_export(library, t
                                       "--to", "Stretch", "--out", str(tmp_path / "res"), "--exclude-clips", "Wave*",
                                       "--exclude-clips", "Turn Walk", "--quiet"])
     assert result.exit_code == 0, result.output
-    assert "1 rows (1 ok, 0 errors) for 1 clips" in result.output
+    assert "1 row (1 retargeted, 0 errors) for 1 clip" in result.output
     written = export_results(tmp_path / "res", tmp_path / "bvh")
     assert sorted(Path(p).name for p in written) == ["Robo__Walk.bvh"]

@@ -356,9 +356,13 @@ def test_command_errors_name_the_file(tmp_path):
     assert result.exit_code == 1
     assert f"{tmp_path / 'in.bvh'} (mapping {mapping}): mapping names 1 unknown joint(s): 'LeftElbow'" \
         in result.output
-    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "no" / "out.bvh"), "--a-pose",
+    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "new" / "out.bvh"), "--a-pose",
+                                 "45"])  # a new folder is made, as every command makes its output's
+    assert result.exit_code == 0 and (tmp_path / "new" / "out.bvh").is_file(), result.output
+    (tmp_path / "file").write_text("")
+    result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "file" / "out.bvh"), "--a-pose",
                                  "45"])
-    assert result.exit_code == 1 and "the folder" in result.output and "does not exist" in result.output
+    assert result.exit_code == 1 and "cannot be made" in result.output and str(tmp_path / "file") in result.output
     result = runner.invoke(cli, ["repose", str(tmp_path / "in.bvh"), str(tmp_path / "out.bvh")])
     assert result.exit_code == 2 and "nothing to do" in result.output
     assert not (tmp_path / "out.bvh").exists()

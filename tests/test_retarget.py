@@ -312,7 +312,7 @@ def test_cli_retarget_and_export(fixture, tmp_path):
     result = runner.invoke(retarget_command, ["--motions", str(fixture["dataset"]), "--to", "Stretch",
                                               "--method", "copy", "--clips", "W*", "--out", str(out), "--quiet"])
     assert result.exit_code == 0, result.output
-    assert "4 rows (4 ok, 0 errors)" in result.output
+    assert "4 rows (4 retargeted, 0 errors)" in result.output
     result = runner.invoke(export_bvh_command, [str(out), "--out", str(tmp_path / "bvh")])
     assert result.exit_code == 0, result.output
     assert "4 BVH files written" in result.output

@@ -41,8 +41,11 @@ def repose_bvh_file(source: str | os.PathLike, out: str | os.PathLike, a_pose: f
 
     source = str(source)
     folder = Path(out).resolve().parent
-    if not folder.is_dir():
-        raise ReposeError(f"{out}: cannot write there, the folder {folder} does not exist")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)  # as every other command makes its output's folder
+    except OSError as error:
+        raise ReposeError(f"{out}: cannot write there: the folder {folder} cannot be made "
+                          f"({error.strerror or error})") from None
     renaming = load_rename_mapping(rename) if rename is not None else None
     world = np.eye(3)
     for spec in world_rotate:

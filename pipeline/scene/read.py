@@ -33,8 +33,9 @@ from pipeline.rig.armature import depth_first, motion_from_pose, skeleton_from_r
 from pipeline.rig.skeleton import Motion, Skeleton
 
 SUFFIXES = (".fbx", ".glb", ".gltf")
-INSTALL_HINT = ('reading and writing FBX and glTF needs Blender\'s Python module: pip install -e ".[blender]" '
-                "(bpy 5.0.1, Python 3.11 only; about 370 MB)")
+INSTALL_HINT = ("reading and writing FBX and glTF needs Blender's Python module, best in its own environment "
+                "(bpy 5.0.1 pins numpy < 2): python3.11 -m venv .venv-blender && .venv-blender/bin/pip install -e "
+                "\".[test,blender]\" (about 370 MB; README, FBX and glTF)")
 
 
 class BlenderMissing(RuntimeError):
