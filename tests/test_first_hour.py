@@ -217,3 +217,23 @@ def test_retarget_exclude_clips_leaves_them_out_of_results_and_export(library, t
     assert "1 row (1 retargeted, 0 errors) for 1 clip" in result.output
     written = export_results(tmp_path / "res", tmp_path / "bvh")
     assert sorted(Path(p).name for p in written) == ["Robo__Walk.bvh"]
+
+
+def test_line_progress_does_not_repeat_its_last_line():
+    """The walkthrough saw train's last line twice (its update printed, then close printed the same
+    step with the new loss): close prints only what the last line did not say."""
+    import io
+
+    from pipeline.store.progress import LineProgress
+
+    now = [0.0]
+    out = io.StringIO()
+    bar = LineProgress(20, "step", "train", file=out, clock=lambda: now[0])
+    for step in range(20):
+        now[0] += 1.0
+        bar.set_postfix(loss=f"{1.0 / (step + 1):.4g}")
+        bar.update(1)
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert lines[-1].startswith("train: 20/20 steps (100%)") and lines[-1].endswith("loss=0.05")
+    assert sum(line.startswith("train: 20/20") for line in lines) == 1, lines

@@ -550,9 +550,9 @@ class _TrainingLoop:
             if validate_now and self.bar is not None:
                 self.bar.write(f"step {done}: validation intra {scores['val_intra']:.5f} cross "
                                f"{scores['val_cross']:.5f} mean {scores['val_mean']:.5f} (best {self.best_val:.5f})")
-        if self.bar is not None:
-            self.bar.update(1)
+        if self.bar is not None:  # the postfix first: the line update prints shows this step's loss
             self.bar.set_postfix(loss=f"{losses['total']:.4g}")
+            self.bar.update(1)
 
 
 def _finish(loop: _TrainingLoop, start_step: int, last: dict[str, float]) -> dict:

@@ -26,6 +26,7 @@ class LineProgress:
         self.started = self.last_time = clock()
         self.last_n = initial
         self.postfix: dict = {}
+        self.last_postfix: dict | None = None  # the postfix of the last line printed
         self.closed = False
 
     def update(self, n: int = 1) -> None:
@@ -48,12 +49,14 @@ class LineProgress:
         rate = (self.n - self.initial) / elapsed if elapsed > 0 else 0.0
         print(f"{self.desc}: {self.n}/{self.total} {self.unit}s{share}, {elapsed:.1f}s, "
               f"{rate:.1f} {self.unit}/s{extra}", file=self.file, flush=True)
-        self.last_time, self.last_n = now, self.n
+        self.last_time, self.last_n, self.last_postfix = now, self.n, dict(self.postfix)
 
     def close(self) -> None:
+        """The last line, unless the last one printed said the same already."""
         if not self.closed:
             self.closed = True
-            self._line(self.clock())
+            if self.n != self.last_n or self.postfix != self.last_postfix:
+                self._line(self.clock())
 
 
 def progress_bar(total: int, unit: str, desc: str, initial: int = 0):
