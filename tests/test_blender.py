@@ -212,11 +212,22 @@ def test_bvh_scene_bvh_round_trip(tmp_path, suffix):
 
     skeleton = humanoid_skeleton(fingers=True, accessories=True)
     clips = _clips(skeleton)
-    path = write_scene(tmp_path / f"rt{suffix}", skeleton, clips)
+    centimetres = np.eye(4)  # as `export` writes a cm rig: 0.01 x, Z up (pipeline.scene.export.object_matrix)
+    centimetres[:3, :3] = 0.01 * np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    path = write_scene(tmp_path / f"rt{suffix}", skeleton, clips, object_matrix=centimetres)
     scene = read_scene(path)
     assert scene.skeleton.names == skeleton.names
     assert sorted(n for n, _ in scene.clips) == ["Turn", "Walk"]
     height = _height(skeleton)
+    # End Sites (bone tails) come back in the rig's units, so its SAN height does too: a GLB read with
+    # Blender's default bone heuristic had every End Site 100x (a 15x height, walkthrough of issue 21)
+    from pipeline.rig.features import skeleton_height
+    from pipeline.rig.groups import body_part_groups
+
+    ends = [np.linalg.norm(v) for v in scene.skeleton.end_sites.values()]
+    assert ends and max(ends) < height, ends
+    read_height = skeleton_height(scene.skeleton, body_part_groups(scene.skeleton))
+    assert read_height == pytest.approx(skeleton_height(skeleton, body_part_groups(skeleton)), rel=0.15)
     for name, motion in scene.clips:
         original = dict(clips)[name]
         assert motion.num_frames == original.num_frames

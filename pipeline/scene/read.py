@@ -178,8 +178,9 @@ def _import(bpy, path: str) -> None:
             rate = gltf_frame_rate(path)
             if rate is not None:  # the importer places keys at time * the scene's rate
                 bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = max(1, round(rate)), 1.0
-            with quiet():
-                result = bpy.ops.import_scene.gltf(filepath=path)
+            with quiet():  # glTF has no bone tails: TEMPERANCE gives a leaf its parent's length, where
+                # the default heuristic's came back 100x in an exported cm rig (its End Sites, so its height)
+                result = bpy.ops.import_scene.gltf(filepath=path, bone_heuristic="TEMPERANCE")
     except RuntimeError as error:
         message = str(error).strip().removeprefix("Error:").strip()
         raise SceneError(f"{path}: Blender cannot import it ({message.splitlines()[0] if message else 'no reason'})") \
