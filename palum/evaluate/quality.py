@@ -108,6 +108,20 @@ def spearman(x, y) -> tuple[float, int]:
     return float(np.clip(np.dot(rx, ry) / norm, -1.0, 1.0)), n
 
 
+def _shown(path: str) -> str:
+    """A thresholds file as the report names it: relative to the repository when inside it (the
+    default, data_manifests/quality.toml), so a committed report holds no machine's path."""
+    from pathlib import Path
+
+    from pipeline.quality.verdict import DEFAULT_THRESHOLDS
+
+    root = DEFAULT_THRESHOLDS.parents[1]
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def _mean(values: pd.Series):
     values = values[np.isfinite(values.to_numpy(dtype=np.float64))]
     return nan_to_none(float(values.mean())) if len(values) else None
@@ -119,7 +133,7 @@ def quality_metrics(scores: pd.DataFrame, methods: Sequence[str], thresholds: Th
     rows, share of the method's rows and mean true error; each flag's rows and mean true error."""
     thresholds = thresholds if thresholds is not None else load_thresholds()
     out: dict[str, Any] = {
-        "thresholds": {"file": thresholds.source, "digest": thresholds.digest},
+        "thresholds": {"file": _shown(thresholds.source), "digest": thresholds.digest},
         "correlation": ("Spearman rank correlation between each signal (computed without ground truth, "
                         "against the source clip) and the true per-row error, over the scored rows where both "
                         "are finite"),

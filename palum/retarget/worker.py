@@ -262,21 +262,27 @@ def _infer(model, jobs: list, keys: list, task: RetargetTask) -> dict:
         return out
 
 
-def _lock_feet(outputs: dict, keys: list, contexts: list) -> None:
+def _source_positions(cache: dict, key: tuple, source: "_Source", clip) -> np.ndarray:
+    """(F, J, 3) FK of a source clip in the canonical world, once per task (``cache``: (character,
+    clip) -> positions; the foot lock and the quality signals both read it)."""
+    if key not in cache:
+        cache[key] = clip_positions(source.rig.skeleton, clip.root_position, clip.rotation_6d)
+    return cache[key]
+
+
+def _lock_feet(outputs: dict, keys: list, contexts: list, source_positions: dict) -> None:
     """Hold the retargeted feet still where the source's are planted (palum.retarget.foot_lock), in place in
     ``outputs``; a row the lock fails on becomes an error row saying so."""
     from palum.retarget.foot_lock import lock_retargeted_feet
 
-    source_positions = {}
     for key, (source, clip, target, *_) in zip(keys, contexts):
         out = outputs.get(key)
         if isinstance(out, str):
             continue
         try:
-            if key[:2] not in source_positions:
-                source_positions[key[:2]] = clip_positions(source.rig.skeleton, clip.root_position, clip.rotation_6d)
+            positions = _source_positions(source_positions, key[:2], source, clip)
             outputs[key] = (out[0], lock_retargeted_feet(source.rig.skeleton, source.rig.groups, source.rig.height,
-                                                         source_positions[key[:2]], clip.fps,
+                                                         positions, clip.fps,
                                                          target.skeleton, target.groups, out[0], out[1]))
         except Exception as error:
             outputs[key] = f"foot lock failed: {_reason(error)}"
@@ -352,8 +358,8 @@ class _Scorer:
                 rig = source.rig
                 side = ScoringRig(rig.name, np.eye(3), body_parts(rig.skeleton), float(rig.height),
                                   float(rig.root_height))
-                self.sources[key] = side.motion(clip_positions(rig.skeleton, clip.root_position, clip.rotation_6d),
-                                                clip.fps)
+                self.sources[key] = side.motion(
+                    _source_positions(self.pending.source_positions, key, source, clip), clip.fps)
             if target_name not in self.targets:
                 target = _target(task, target_name, self.pending)
                 self.targets[target_name] = scoring_rig(task.targets[target_name], (target.rig, target.canon))
@@ -375,6 +381,7 @@ class _ModelJobs:
     contexts: list = field(default_factory=list)
     copy_plans: dict = field(default_factory=dict)  # (character, target) -> palum.retarget.baselines.CopyPlan
     t_posed_targets: dict = field(default_factory=dict)  # target name -> palum.model.rest_pose.TPosed
+    source_positions: dict = field(default_factory=dict)  # (character, clip) -> canonical FK (_source_positions)
     targets: dict = field(default_factory=dict)  # target name -> _Target (the rig in the canonical world)
 
 
@@ -446,7 +453,7 @@ def _run_model(task: RetargetTask, pending: _ModelJobs, outputs: dict) -> None:
         if not isinstance(outputs[key], str):
             outputs[key] = (outputs[key][0], target_pose.from_model(outputs[key][1]))
     if task.foot_lock:
-        _lock_feet(outputs, pending.keys, pending.contexts)
+        _lock_feet(outputs, pending.keys, pending.contexts, pending.source_positions)
     for key, context in zip(pending.keys, pending.contexts):  # back into the target's own world
         outputs[key] = _back_in_world(outputs[key], context[4])
 

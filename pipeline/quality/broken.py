@@ -68,12 +68,10 @@ def break_motion(kind: str, skeleton: Skeleton, groups, root: np.ndarray, rotati
     rot = np.array(rotations, dtype=np.float64, copy=True)
     frames = root.shape[0]
     if kind == "world_rotated":  # the root's global rotation and path turned: the body turns as a whole
+        from pipeline.rig.repose import axis_angle_matrix
         from pipeline.rig.rotations import matrix_to_rotation_6d
 
-        axis = np.asarray(left if left is not None else (1.0, 0.0, 0.0), dtype=np.float64)
-        axis = axis / np.linalg.norm(axis)
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        turn = np.eye(3) + k + k @ k  # Rodrigues at 90 degrees
+        turn = axis_angle_matrix(left if left is not None else (1.0, 0.0, 0.0), 90.0)
         rot[:, 0] = matrix_to_rotation_6d(turn @ rotation_6d_to_matrix(rot[:, 0]))
         return root @ turn.T, rot
     if kind == "sides_swapped":

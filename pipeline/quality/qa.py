@@ -18,7 +18,8 @@ and listed in the summary (not rows).
 automatic role policy (pipeline.store.targets.rig_and_motion_from_bvh, as ``retarget --to
 FILE`` reads a target; a rig whose rest is no pose gets its bind pose from its own motion) and
 FK positions of its kept joints in its own world. Where the frame rates differ (by over 0.1%),
-the faster clip is linearly interpolated at the slower one's frame times; where the frame
+the faster clip is resampled to the slower one's rate as ingest resamples (every k-th frame, else
+the nearest frame: pipeline.rig.features.frame_index); where the frame
 counts then differ, the common length (the first frames) is scored, and by over one frame the
 ``note`` says so. Then :func:`pipeline.quality.signals.clip_signals` in each rig's canonical world
 (pipeline.quality.score) and the verdict of the thresholds (pipeline.quality.verdict). A pair
@@ -209,19 +210,17 @@ def _read_clip(path: Path, name: str, what: str) -> _Clip:
 
 
 def _resample(positions: np.ndarray, fps: float, new_fps: float) -> np.ndarray:
-    """(F', J, 3) ``positions`` linearly interpolated at ``new_fps``'s frame times within the clip."""
-    frames = positions.shape[0]
-    if frames < 2:
-        return positions
-    times = np.arange(int(np.floor((frames - 1) / fps * new_fps + 1e-9)) + 1) * (fps / new_fps)
-    low = np.minimum(np.floor(times).astype(np.int64), frames - 2)
-    weight = (times - low)[:, None, None]
-    return positions[low] * (1.0 - weight) + positions[low + 1] * weight
+    """(F', J, 3) ``positions`` at ``new_fps``, as ingest resamples (pipeline.rig.features.resample:
+    every k-th frame for an integer ratio, else the nearest frame)."""
+    from pipeline.rig.features import frame_index
+
+    index, _ = frame_index(positions.shape[0], 1.0 / fps, new_fps)
+    return positions if index is None else positions[index]
 
 
 def common_timeline(source: np.ndarray, source_fps: float, output: np.ndarray, output_fps: float):
     """(source positions, output positions, fps, note): both at the slower frame rate (the faster
-    one interpolated, :func:`_resample`) and cut to their common length; ``note`` says what was
+    one resampled as ingest does, :func:`_resample`) and cut to their common length; ``note`` says what was
     done ("" when the rates agree and the counts differ by at most one frame)."""
     notes = []
     fps = source_fps

@@ -22,7 +22,7 @@ import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping
 
 from pipeline.quality.signals import SIGNALS
 
@@ -136,7 +136,3 @@ def verdict(signals: Mapping, thresholds: Thresholds) -> tuple[str, list[str]]:
             worst = "bad" if level == "bad" else (worst or "review")
     return (worst or "ok"), flags
 
-
-def verdicts(rows: Sequence[Mapping], thresholds: Thresholds) -> list[tuple[str, list[str]]]:
-    """:func:`verdict` of each row."""
-    return [verdict(row, thresholds) for row in rows]

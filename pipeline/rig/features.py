@@ -97,14 +97,21 @@ def skeleton_height(skeleton: Skeleton, groups: list[list[int]] | None = None) -
 def resample_index(motion: Motion, target_fps: float | None) -> tuple[np.ndarray | None, float]:
     """(source frame of each output frame, output frame time) of :func:`resample`; the index is
     None when the native rate is kept."""
-    if not target_fps or target_fps >= motion.fps * 0.999:
-        return None, motion.frame_time
-    ratio = motion.fps / target_fps
+    return frame_index(motion.num_frames, motion.frame_time, target_fps)
+
+
+def frame_index(frames: int, frame_time: float, target_fps: float | None) -> tuple[np.ndarray | None, float]:
+    """:func:`resample_index` of a clip of ``frames`` frames ``frame_time`` seconds apart (for
+    per-frame arrays that are no Motion, e.g. FK positions read from another tool's file)."""
+    fps = 1.0 / frame_time
+    if not target_fps or target_fps >= fps * 0.999:
+        return None, frame_time
+    ratio = fps / target_fps
     if abs(ratio - round(ratio)) < 1e-3:
         step = int(round(ratio))
-        return np.arange(0, motion.num_frames, step), motion.frame_time * step
-    count = max(1, int(np.floor((motion.num_frames - 1) / ratio)) + 1)
-    index = np.minimum(np.round(np.arange(count) * ratio).astype(np.int64), motion.num_frames - 1)
+        return np.arange(0, frames, step), frame_time * step
+    count = max(1, int(np.floor((frames - 1) / ratio)) + 1)
+    index = np.minimum(np.round(np.arange(count) * ratio).astype(np.int64), frames - 1)
     return index, 1.0 / target_fps
 
 
